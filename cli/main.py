@@ -1,0 +1,42 @@
+"""The ``rehearsal`` command: a thin face over :mod:`rehearsal_data`.
+
+Each command group lives in its own module and registers itself here; every command is
+one library call that a notebook can make too.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from cli import compile, datasets, ingest, inspect, train
+
+app = typer.Typer(
+    name="rehearsal",
+    help="Train control policies with less real data: ingest logged transitions, compile "
+    "them into a simulator, rehearse in it between short real sessions.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+for module in (ingest, datasets, compile, inspect, train):
+    module.register(app)
+
+
+@app.command("version")
+def version_command() -> None:
+    """Print the installed version of rehearsal."""
+    from rehearsal_data import __version__
+
+    print(__version__)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point."""
+    app(args=argv)
+
+
+if __name__ == "__main__":
+    main()
