@@ -75,7 +75,9 @@ def _json_default(value: Any) -> Any:
 
 
 @contextmanager
-def progress(description: str, total: int | None, enabled: bool = True) -> Iterator[Callable[[int], None]]:
+def progress(
+    description: str, total: int | None, enabled: bool = True
+) -> Iterator[Callable[[int], None]]:
     """A progress bar on stderr (shown only on a terminal); yields ``advance(n)``."""
     if not enabled or not stderr.is_terminal:
         yield lambda n=1: None

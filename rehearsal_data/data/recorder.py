@@ -1,0 +1,160 @@
+"""Record every transition of a real env into a dataset, durably, an episode at a time.
+
+:class:`Recorder` is a plain ``gymnasium.Wrapper``: wrap the real env, use it as usual.
+When an episode ends (terminated or truncated), its transitions are handed to an
+:class:`~rehearsal_data.data.journal.EpisodeWriter` before ``step`` returns, so they are
+durable before anyone can ``reset``. An episode abandoned by a ``reset`` in the middle
+(a trainer switching to the simulator, a collection budget running out), or still in
+progress when the writer closes, is recorded up to where it stopped, its last transition marked ``truncated``: the real data is kept, and
+the cut is honest.
+
+Box actions are clipped to the action space before they reach the env, and the clipped
+action is what is recorded, so the stored action is exactly the one the env applied.
+(Stable-Baselines3 clips the same way before stepping.)
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from rehearsal_data.data.journal import EpisodeWriter
+
+__all__ = ["Recorder"]
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, float | int | str | bool) or value is None:
+        return value
+    return repr(value)
+
+
+class Recorder(gym.Wrapper[Any, Any, Any, Any]):
+    """Hands every finished real episode to a writer.
+
+    Args:
+        env: the real env (Box observations; Box or Discrete actions).
+        writer: where episodes go; its dataset's spaces must match the env's.
+        keep_info: also store each step's ``info`` dict (as JSON).
+
+    Attributes:
+        recorded_steps: transitions this wrapper has made durable.
+        recorded_episodes: episodes (or pieces of episodes) made durable.
+    """
+
+    def __init__(
+        self, env: gym.Env[Any, Any], writer: EpisodeWriter, *, keep_info: bool = False
+    ) -> None:
+        super().__init__(env)
+        writer.store.check_spaces(
+            env.observation_space, env.action_space, what=str(env.spec.id if env.spec else env)
+        )
+        self.writer = writer
+        writer.on_close(self.flush_partial)
+        self.keep_info = keep_info
+        self.recorded_steps = 0
+        self.recorded_episodes = 0
+        self._obs: np.ndarray | None = None
+        self._t = 0  # steps since the env's last reset
+        self._clear()
+
+    def _clear(self) -> None:
+        self._rows: dict[str, list[Any]] = {
+            "obs": [],
+            "action": [],
+            "reward": [],
+            "next_obs": [],
+            "terminated": [],
+            "truncated": [],
+            "info": [],
+        }
+
+    @property
+    def steps_in_progress(self) -> int:
+        """Transitions of the current episode, not yet durable."""
+        return len(self._rows["reward"])
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        self.flush_partial()
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._obs = np.asarray(obs, dtype=np.float64).reshape(-1)
+        self._t = 0
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        if self._obs is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        if isinstance(self.action_space, spaces.Box):
+            action = np.clip(
+                np.asarray(action, dtype=self.action_space.dtype),
+                self.action_space.low,
+                self.action_space.high,
+            )
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        next_obs = np.asarray(obs, dtype=np.float64).reshape(-1)
+        rows = self._rows
+        rows["obs"].append(self._obs)
+        rows["action"].append(np.asarray(action, dtype=np.float64).reshape(-1))
+        rows["reward"].append(float(reward))
+        rows["next_obs"].append(next_obs)
+        rows["terminated"].append(bool(terminated))
+        rows["truncated"].append(bool(truncated))
+        if self.keep_info:
+            rows["info"].append(json.dumps(_jsonable(info)))
+        self._obs = next_obs
+        self._t += 1
+        if terminated or truncated:
+            self._write()
+            self._obs = None
+        return obs, reward, terminated, truncated, info
+
+    def flush_partial(self) -> int:
+        """Record the episode in progress, cut here (its last step marked truncated).
+
+        Returns:
+            The number of transitions written (0 if none were pending).
+        """
+        if not self._rows["reward"]:
+            return 0
+        self._rows["truncated"][-1] = True
+        return self._write()
+
+    def _write(self) -> int:
+        rows = self._rows
+        n = len(rows["reward"])
+        columns: dict[str, Any] = {
+            # Steps count from the env's reset, so a piece cut by flush_partial() and the
+            # piece after it keep their true place in the episode.
+            "step": np.arange(self._t - n, self._t, dtype=np.int64),
+            "obs": np.stack(rows["obs"]),
+            "action": np.stack(rows["action"]),
+            "reward": np.asarray(rows["reward"]),
+            "next_obs": np.stack(rows["next_obs"]),
+            "terminated": np.asarray(rows["terminated"]),
+            "truncated": np.asarray(rows["truncated"]),
+        }
+        if self.keep_info:
+            columns["info"] = rows["info"]
+        self.writer.add_episode(columns)
+        self.recorded_steps += n
+        self.recorded_episodes += 1
+        self._clear()
+        return n
+
+    def close(self) -> None:
+        self.flush_partial()
+        super().close()

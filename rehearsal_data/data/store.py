@@ -1,0 +1,531 @@
+"""The transition store: an append-only, versioned table of real transitions.
+
+Every transition a user paid for lands here and is never rewritten. The table is a Delta
+Lake table (Parquet files plus a commit log) at a directory of its own:
+
+- every append is one atomic Delta commit, and its version number is the dataset's
+  version (version 0 is the empty table made by :meth:`TransitionStore.create`);
+- a crash in the middle of an append leaves the previous version intact and readable,
+  because a Delta commit becomes visible only when its log entry is written;
+- every version stays readable (``PATH@VERSION``), with the source that added it (env,
+  policy, seed, Minari id, file, training run) and the time, in the commit's metadata;
+- the env id and the spaces live in the table's description, written once at creation.
+
+Writers that produce data an episode at a time (collection on a real env, the trainer's
+real phases) use :meth:`TransitionStore.writer`, which makes each finished episode
+durable in a journal at once and commits the lot as one version (see
+:mod:`rehearsal_data.data.journal`).
+
+One process appends to a dataset at a time (an advisory lock serialises appends made on
+one machine); any number may read.
+
+Example:
+    >>> store = TransitionStore.create("data/pendulum", env.observation_space,
+    ...                                env.action_space, env_id="Pendulum-v1")
+    >>> store.append(columns, source={"kind": "file", "path": "log.parquet"})
+    1
+    >>> TransitionStore.open("data/pendulum").count()
+    (200, 1)
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.dataset as pads
+from deltalake import CommitProperties, DeltaTable, write_deltalake
+from deltalake.exceptions import TableNotFoundError
+from gymnasium import spaces
+
+from rehearsal_data.data.schema import (
+    VECTOR_COLUMNS,
+    arrow_schema,
+    columns_from_arrow,
+    columns_to_arrow,
+    validate_columns,
+)
+from rehearsal_data.data.spaces import (
+    action_dim,
+    check_supported,
+    describe_space,
+    obs_dim,
+    space_from_dict,
+    space_to_dict,
+    spaces_match,
+)
+from rehearsal_data.errors import InputError
+
+if TYPE_CHECKING:
+    from rehearsal_data.data.journal import EpisodeWriter
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "TransitionStore", "VersionInfo", "parse_ref"]
+
+FORMAT = "rehearsal.transitions"
+FORMAT_VERSION = 1
+_META_KEY = "rehearsal"
+#: Side files of the store (journal, lock) live here; Delta ignores directories starting with "_".
+SIDE_DIR = "_rehearsal"
+
+
+def parse_ref(ref: str | os.PathLike[str]) -> tuple[Path, int | None]:
+    """Split ``PATH[@VERSION]`` into the path and the version (None = latest).
+
+    Raises:
+        InputError: when the part after ``@`` is not a non-negative integer.
+    """
+    text = os.fspath(ref)
+    if "@" in text:
+        head, _, tail = text.rpartition("@")
+        if not tail.isdigit():
+            raise InputError(
+                f"'{text}': the version after '@' must be a whole number, got '{tail}'"
+            )
+        return Path(head), int(tail)
+    return Path(text), None
+
+
+@dataclass(frozen=True)
+class VersionInfo:
+    """One commit of a dataset.
+
+    Attributes:
+        version: the version number (0 is the empty table made at creation).
+        added_transitions: transitions the commit added.
+        added_episodes: episodes the commit added.
+        transitions: transitions in the dataset at this version.
+        episodes: episodes in the dataset at this version.
+        source: what the data came from (``kind`` plus kind-specific fields).
+        timestamp: commit time, ISO 8601 UTC.
+    """
+
+    version: int
+    added_transitions: int
+    added_episodes: int
+    transitions: int
+    episodes: int
+    source: dict[str, Any]
+    timestamp: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "version": self.version,
+            "added_transitions": self.added_transitions,
+            "added_episodes": self.added_episodes,
+            "transitions": self.transitions,
+            "episodes": self.episodes,
+            "source": self.source,
+            "time": self.timestamp,
+        }
+
+
+def source_tag(source: Mapping[str, Any]) -> str:
+    """The short string stored in each row's ``source`` column, e.g. ``gym:Hopper-v5``."""
+    if "tag" in source:
+        return str(source["tag"])
+    kind = str(source.get("kind", "unknown"))
+    for key in ("env_id", "dataset_id", "path", "run"):
+        if key in source:
+            return f"{kind}:{source[key]}"
+    return kind
+
+
+class TransitionStore:
+    """A versioned, append-only dataset of transitions. Make one with :meth:`create` or :meth:`open`."""
+
+    def __init__(self, path: Path, table: DeltaTable, header: dict[str, Any]) -> None:
+        self.path = path
+        self._table = table
+        self._header = header
+        self.observation_space: spaces.Space[Any] = space_from_dict(header["observation_space"])
+        self.action_space: spaces.Space[Any] = space_from_dict(header["action_space"])
+        self.env_id: str | None = header.get("env_id")
+        self.spaces_inferred: bool = bool(header.get("spaces_inferred", False))
+        self._history: list[VersionInfo] | None = None
+
+    # -- making and opening ---------------------------------------------------------------
+
+    @classmethod
+    def create(
+        cls,
+        path: str | os.PathLike[str],
+        observation_space: spaces.Space[Any],
+        action_space: spaces.Space[Any],
+        env_id: str | None = None,
+        *,
+        spaces_inferred: bool = False,
+    ) -> TransitionStore:
+        """Create an empty dataset (version 0) for data of these spaces.
+
+        Raises:
+            InputError: if ``path`` already holds a dataset or other files, or the spaces
+                are not supported.
+        """
+        path = Path(path)
+        check_supported(observation_space, action_space)
+        if cls.exists(path):
+            raise InputError(f"{path}: a dataset already exists there")
+        if path.exists() and (not path.is_dir() or any(path.iterdir())):
+            raise InputError(f"{path}: exists and is not empty; give a new folder for the dataset")
+        header = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "env_id": env_id,
+            "observation_space": space_to_dict(observation_space),
+            "action_space": space_to_dict(action_space),
+            "spaces_inferred": spaces_inferred,
+        }
+        path.mkdir(parents=True, exist_ok=True)
+        meta = {
+            "source": {"kind": "create"},
+            "added_transitions": 0,
+            "added_episodes": 0,
+            "transitions": 0,
+            "episodes": 0,
+            "next_episode_id": 0,
+        }
+        table = DeltaTable.create(
+            path,
+            arrow_schema(with_info=True),
+            description=json.dumps(header),
+            commit_properties=CommitProperties(custom_metadata={_META_KEY: json.dumps(meta)}),
+        )
+        return cls(path, table, header)
+
+    @staticmethod
+    def exists(path: str | os.PathLike[str]) -> bool:
+        """Whether ``path`` holds a Delta table (a dataset or, if foreign, something else)."""
+        return (Path(path) / "_delta_log").is_dir()
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str]) -> TransitionStore:
+        """Open an existing dataset.
+
+        Raises:
+            InputError: if there is no dataset at ``path``, or it was written by something
+                else or by a newer rehearsal.
+        """
+        path = Path(path)
+        if not cls.exists(path):
+            raise InputError(
+                f"{path}: no dataset there (expected a folder made by 'rehearsal ingest')"
+            )
+        try:
+            table = DeltaTable(path)
+        except TableNotFoundError:
+            raise InputError(
+                f"{path}: no dataset there (expected a folder made by 'rehearsal ingest')"
+            ) from None
+        try:
+            header = json.loads(table.metadata().description or "")
+        except json.JSONDecodeError:
+            header = {}
+        if not isinstance(header, dict) or header.get("format") != FORMAT:
+            raise InputError(f"{path}: a Delta table, but not a rehearsal dataset")
+        if int(header.get("format_version", 0)) > FORMAT_VERSION:
+            raise InputError(
+                f"{path}: dataset format version {header['format_version']} is newer than this "
+                f"rehearsal reads ({FORMAT_VERSION}); upgrade rehearsal"
+            )
+        return cls(path, table, header)
+
+    @classmethod
+    def open_or_create(
+        cls,
+        path: str | os.PathLike[str],
+        observation_space: spaces.Space[Any],
+        action_space: spaces.Space[Any],
+        env_id: str | None = None,
+        *,
+        spaces_inferred: bool = False,
+    ) -> TransitionStore:
+        """Open the dataset at ``path`` and check it takes these spaces, or create it.
+
+        Raises:
+            InputError: if the existing dataset's spaces differ from the given ones.
+        """
+        if not cls.exists(path):
+            return cls.create(
+                path, observation_space, action_space, env_id, spaces_inferred=spaces_inferred
+            )
+        store = cls.open(path)
+        store.check_spaces(observation_space, action_space, what=env_id or "the new data")
+        return store
+
+    def check_spaces(
+        self, observation_space: spaces.Space[Any], action_space: spaces.Space[Any], what: str
+    ) -> None:
+        """Refuse data whose spaces differ from the dataset's, naming both."""
+        for name, mine, theirs in (
+            ("observation", self.observation_space, observation_space),
+            ("action", self.action_space, action_space),
+        ):
+            if not spaces_match(mine, theirs):
+                raise InputError(
+                    f"{self.path}: {what} has {name} space {describe_space(theirs)}, "
+                    f"the dataset has {describe_space(mine)}"
+                )
+
+    # -- versions -------------------------------------------------------------------------
+
+    @property
+    def version(self) -> int:
+        """The latest version."""
+        return int(self._table.version())
+
+    def history(self) -> list[VersionInfo]:
+        """Every version, oldest first."""
+        if self._history is None:
+            infos = []
+            for entry in self._table.history():
+                meta = json.loads(entry.get(_META_KEY, "{}"))
+                infos.append(
+                    VersionInfo(
+                        version=int(entry["version"]),
+                        added_transitions=int(meta.get("added_transitions", 0)),
+                        added_episodes=int(meta.get("added_episodes", 0)),
+                        transitions=int(meta.get("transitions", 0)),
+                        episodes=int(meta.get("episodes", 0)),
+                        source=dict(meta.get("source", {})),
+                        timestamp=datetime.fromtimestamp(entry["timestamp"] / 1000, UTC).isoformat(
+                            timespec="seconds"
+                        ),
+                    )
+                )
+            self._history = sorted(infos, key=lambda v: v.version)
+        return self._history
+
+    def _meta(self, version: int) -> dict[str, Any]:
+        for entry in self._table.history(limit=max(1, self.version - version + 1)):
+            if int(entry["version"]) == version:
+                return json.loads(entry.get(_META_KEY, "{}"))
+        raise InputError(f"{self.path}: version {version} has no rehearsal record")
+
+    def resolve(self, version: int | None) -> int:
+        """The given version, checked to exist, or the latest.
+
+        Raises:
+            InputError: for a version that does not exist.
+        """
+        latest = self.version
+        if version is None:
+            return latest
+        if not 0 <= version <= latest:
+            raise InputError(f"{self.path}: unknown version {version}; versions are 0..{latest}")
+        return version
+
+    def count(self, version: int | None = None) -> tuple[int, int]:
+        """(transitions, episodes) in the dataset at ``version`` (default latest)."""
+        meta = self._meta(self.resolve(version))
+        return int(meta.get("transitions", 0)), int(meta.get("episodes", 0))
+
+    def fingerprint(self, version: int | None = None) -> str:
+        """A stable identifier of the data at ``version``: the table's id and the version.
+
+        The store is append-only, so the pair identifies the content exactly.
+        """
+        return f"{self._table.metadata().id}@{self.resolve(version)}"
+
+    # -- writing --------------------------------------------------------------------------
+
+    def append(self, columns: Mapping[str, Any] | pa.Table, source: Mapping[str, Any]) -> int:
+        """Validate transitions and commit them as one new version.
+
+        Episode ids in the input only group rows; the store gives each input episode a new
+        id after the dataset's last one (in order of first appearance), and stores rows
+        grouped by episode, in input order within each.
+
+        Args:
+            columns: the required columns (:data:`rehearsal_data.data.schema.REQUIRED_COLUMNS`)
+                as array-likes, or a pyarrow table of them.
+            source: what the data came from; needs ``kind``; recorded with the version.
+
+        Returns:
+            The new version number.
+
+        Raises:
+            InputError: if the data does not fit the dataset's spaces (nothing is written).
+        """
+        if isinstance(columns, pa.Table):
+            columns = columns_from_arrow(columns, self._widths())
+        valid = validate_columns(
+            columns,
+            self.observation_space,
+            self.action_space,
+            where=str(source.get("path", source_tag(source))),
+        )
+        return self._commit(valid, dict(source))
+
+    def _commit(
+        self, valid: dict[str, Any], source: dict[str, Any], journal_id: str | None = None
+    ) -> int:
+        """Commit already-validated columns (renumbering episodes) under the append lock."""
+        order, new_ids, n_episodes = _group_by_episode(valid["episode_id"])
+        with self._append_lock():
+            # Re-read the log under the lock: another writer may have committed meanwhile.
+            self._table = DeltaTable(self.path)
+            prev = self._meta(self.version)
+            base = int(prev.get("next_episode_id", 0))
+            rows = {
+                k: (v[order] if isinstance(v, np.ndarray) else [v[i] for i in order])
+                for k, v in valid.items()
+            }
+            rows["episode_id"] = new_ids + base
+            table = columns_to_arrow(rows, source_tag(source), with_info=True)
+            meta = {
+                "source": source,
+                "added_transitions": int(table.num_rows),
+                "added_episodes": n_episodes,
+                "transitions": int(prev.get("transitions", 0)) + int(table.num_rows),
+                "episodes": int(prev.get("episodes", 0)) + n_episodes,
+                "next_episode_id": base + n_episodes,
+            }
+            if journal_id is not None:
+                meta["journal"] = journal_id
+            write_deltalake(
+                self._table,
+                table,
+                mode="append",
+                commit_properties=CommitProperties(custom_metadata={_META_KEY: json.dumps(meta)}),
+            )
+            self._table = DeltaTable(self.path)
+            self._history = None
+            return self.version
+
+    @contextmanager
+    def _append_lock(self) -> Iterator[None]:
+        side = self.path / SIDE_DIR
+        side.mkdir(exist_ok=True)
+        with open(side / "append.lock", "a+") as fh:
+            fcntl.flock(fh, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
+
+    def committed_journals(self, last: int = 50) -> set[str]:
+        """Journal ids committed by the last ``last`` versions (to make recovery idempotent)."""
+        ids = set()
+        for entry in self._table.history(limit=last):
+            meta = json.loads(entry.get(_META_KEY, "{}"))
+            if "journal" in meta:
+                ids.add(meta["journal"])
+        return ids
+
+    def writer(
+        self, source: Mapping[str, Any], *, sync_seconds: float = 1.0, keep_info: bool = False
+    ) -> EpisodeWriter:
+        """A writer that makes each finished episode durable at once and commits on close.
+
+        Episodes left in journals by a writer that crashed are committed first (their
+        version's source says ``"recovered": true``).
+        """
+        from rehearsal_data.data.journal import EpisodeWriter, recover
+
+        recover(self)
+        return EpisodeWriter(self, dict(source), sync_seconds=sync_seconds, keep_info=keep_info)
+
+    def recover(self) -> list[int]:
+        """Commit the episodes of crashed writers' journals; returns the new versions."""
+        from rehearsal_data.data.journal import recover
+
+        return recover(self)
+
+    # -- reading --------------------------------------------------------------------------
+
+    def _widths(self) -> dict[str, int]:
+        d_obs, d_act = obs_dim(self.observation_space), action_dim(self.action_space)
+        return {"obs": d_obs, "next_obs": d_obs, "action": d_act}
+
+    def _files(self, version: int) -> list[str]:
+        """The version's Parquet files in dataset order (by episode id, then step)."""
+        table = DeltaTable(self.path, version=version)
+        actions = pa.table(table.get_add_actions(flatten=True))
+        if actions.num_rows == 0:
+            return []
+        keys = zip(
+            actions.column("min.episode_id").to_pylist(),
+            actions.column("max.episode_id").to_pylist(),
+            actions.column("min.step").to_pylist(),
+            actions.column("path").to_pylist(),
+            strict=True,
+        )
+        return [str(self.path / p) for *_, p in sorted(keys)]
+
+    def scan(
+        self,
+        version: int | None = None,
+        columns: Sequence[str] | None = None,
+        batch_size: int = 65_536,
+    ) -> Iterator[pa.RecordBatch]:
+        """Stream the rows of ``version`` in dataset order, in batches.
+
+        Vector columns come back as ``fixed_size_list<float64>[width]``.
+
+        Args:
+            version: the version to read (default latest).
+            columns: the columns to read (default all).
+            batch_size: rows per batch, at most.
+        """
+        files = self._files(self.resolve(version))
+        if not files:
+            return
+        schema = arrow_schema(with_info=True)
+        dataset = pads.dataset(files, format="parquet", schema=schema)
+        widths = self._widths()
+        for batch in dataset.to_batches(
+            columns=list(columns) if columns else None, batch_size=batch_size
+        ):
+            if batch.num_rows == 0:
+                continue
+            arrays, fields = [], []
+            for name, col in zip(batch.schema.names, batch.columns, strict=True):
+                if name in VECTOR_COLUMNS:
+                    col = col.cast(pa.list_(pa.float64(), widths[name]))
+                arrays.append(col)
+                fields.append(pa.field(name, col.type))
+            yield pa.RecordBatch.from_arrays(arrays, schema=pa.schema(fields))
+
+    def read_numpy(
+        self, version: int | None = None, columns: Sequence[str] | None = None
+    ) -> dict[str, np.ndarray]:
+        """All rows of ``version`` as numpy arrays (``obs``: (n, obs_dim) float64, ...).
+
+        For data larger than memory, use :meth:`scan`.
+        """
+        names = list(columns) if columns else arrow_schema(with_info=True).names
+        parts = [columns_from_arrow(b, self._widths()) for b in self.scan(version, names)]
+        if not parts:
+            widths = self._widths()
+            empty: dict[str, np.ndarray] = {}
+            for name in names:
+                if name in VECTOR_COLUMNS:
+                    empty[name] = np.zeros((0, widths[name]))
+                elif name in ("source", "info"):
+                    empty[name] = np.zeros(0, dtype=object)
+                else:
+                    field = arrow_schema(with_info=True).field(name)
+                    empty[name] = np.zeros(0, dtype=field.type.to_pandas_dtype())
+            return empty
+        return {name: np.concatenate([p[name] for p in parts]) for name in names}
+
+    def __repr__(self) -> str:
+        return f"TransitionStore({str(self.path)!r}, version={self.version})"
+
+
+def _group_by_episode(episode_id: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Row order grouping rows by episode (first appearance; stable within) and 0-based new ids."""
+    _, first, inverse = np.unique(episode_id, return_index=True, return_inverse=True)
+    rank_of_unique = np.argsort(np.argsort(first))  # rank by first appearance
+    dense = rank_of_unique[inverse]
+    order = np.argsort(dense, kind="stable")
+    return order, dense[order].astype(np.int64), int(first.shape[0])
