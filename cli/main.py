@@ -10,7 +10,7 @@ import sys
 
 import typer
 
-from cli import compile_sim, datasets, ingest, inspect_sim, train
+from cli import bench, compile_sim, datasets, ingest, inspect_sim, train
 
 app = typer.Typer(
     name="rehearsal",
@@ -21,7 +21,7 @@ app = typer.Typer(
     add_completion=False,
 )
 
-for module in (ingest, datasets, compile_sim, inspect_sim, train):
+for module in (ingest, datasets, compile_sim, inspect_sim, train, bench):
     module.register(app)
 
 

@@ -1,0 +1,79 @@
+"""``rehearsal bench``: run a grid of training runs and report returns with CIs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from cli._common import emit_json, fail, handle_errors, progress, stderr
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``bench`` to the main app."""
+    app.command("bench")(bench)
+
+
+@handle_errors
+def bench(
+    grid: Annotated[
+        Path,
+        typer.Argument(help="The grid file (TOML): envs, seeds, configs; see benchmarks/grids/."),
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", help="The sweep folder; an existing one is resumed.")
+    ],
+    jobs: Annotated[
+        int, typer.Option("--jobs", min=1, help="Runs at once (default: one per core).")
+    ] = 0,
+    report_only: Annotated[
+        bool,
+        typer.Option("--report-only", help="Only rebuild the report from the runs done so far."),
+    ] = False,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
+) -> None:
+    """Run every (env, config, seed) of GRID not finished yet, then write the report.
+
+    Each run is one `rehearsal train` process; finished runs are skipped and killed
+    ones resumed, so the same command picks a sweep up where it stopped.
+    """
+    from rehearsal_data.train.bench import collect_results, load_grid, plan_jobs, run_grid
+    from rehearsal_data.train.report import write_report
+
+    spec = load_grid(grid)
+    rows: list[dict] = []
+    if report_only:
+        if not out.is_dir():
+            raise fail(f"--out {out}: no sweep folder there")
+        collect_results(spec, out)
+    else:
+        total = len(plan_jobs(spec))
+        with progress(f"bench {spec.name}", total) as advance:
+
+            def done(row: dict) -> None:
+                advance(1)
+                stderr.print(
+                    f"{row['status']}: {row['env']} {row['config']} seed {row['seed']} "
+                    f"→ {row['final_return'] or '–'}"
+                )
+
+            rows = run_grid(spec, out, jobs=jobs or None, on_done=done)
+    report = write_report(spec, out)
+    failed = [r for r in rows if r["status"] == "failed"]
+    if json_out:
+        emit_json(
+            {
+                "sweep": str(out),
+                "grid": spec.name,
+                "runs": len(rows),
+                "failed": len(failed),
+                **report,
+            }
+        )
+    else:
+        print(Path(report["report"]).read_text())
+    if failed:
+        raise typer.Exit(1)

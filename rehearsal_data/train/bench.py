@@ -1,0 +1,451 @@
+"""``rehearsal bench``: a grid of training runs (configs × envs × seeds), run and reported.
+
+A grid is a TOML file (see ``benchmarks/grids/``)::
+
+    name = "hopper-100k"
+    seeds = [0, 1, 2, 3, 4]
+    budgets = [25000, 50000, 100000]      # real-step budgets the report tabulates
+
+    [envs."Hopper-v5"]
+    real_budget = 100000                  # real steps each run spends
+    initial_steps = 10000                 # random-policy prior data each run starts from
+    plateau = 1100                        # report the share of seeds above this return
+
+    [compile]                             # flags of `rehearsal compile-sim`
+    cells = "auto"
+
+    [configs.ppo-real]                    # flags of `rehearsal train`, 1:1
+    preset = "zoo-ppo-hopper"
+    schedule = "real-only"
+
+    [configs.ppo-rehearse]
+    preset = "zoo-ppo-hopper"
+    schedule = "real:2048,sim:8192"
+    sim_horizon = 50
+
+Every run is one ``rehearsal train`` process, so a run in a sweep is exactly what a user
+would run by hand; up to ``jobs`` run at once (one per core by default). The sweep folder
+holds everything and makes the sweep resumable: a finished run (``summary.json``) is
+skipped, a killed one continues with ``--resume``::
+
+    SWEEP/
+      grid.toml                       the grid, as run
+      data/ENV/seedK/                 the prior data of (env, seed), shared read-only
+      runs/ENV/CONFIG/seedK/
+        data/   sim0/   run/          the run's own copy of the data, first artifact, run folder
+        summary.json  train.log       `rehearsal train --json` output and its log
+      results.csv                     tidy: one row per evaluation of every run
+      runs.csv                        one row per run (status, wall time, final figures)
+
+Each run gets its own copy of the prior data because the trainer appends the real
+transitions it spends to its dataset; runs never see each other's data.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import tomllib
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rehearsal_data.errors import InputError, RehearsalError
+
+__all__ = ["BenchGrid", "EnvSpec", "Job", "collect_results", "load_grid", "plan_jobs", "run_grid"]
+
+RESULT_COLUMNS = (
+    "env",
+    "config",
+    "seed",
+    "phase",
+    "real_steps",
+    "sim_steps",
+    "eval_return",
+    "eval_std",
+    "eval_velocity",
+    "wall_seconds",
+)
+RUN_COLUMNS = (
+    "env",
+    "config",
+    "seed",
+    "status",
+    "real_steps",
+    "sim_steps",
+    "eval_steps",
+    "final_return",
+    "final_std",
+    "wall_seconds",
+    "run_dir",
+)
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """What a grid says of one env."""
+
+    env_id: str
+    real_budget: int
+    initial_steps: int = 10_000
+    initial_policy: str = "random"
+    plateau: float | None = None
+
+
+@dataclass(frozen=True)
+class BenchGrid:
+    """A parsed grid file (see the module docstring)."""
+
+    name: str
+    seeds: tuple[int, ...]
+    envs: tuple[EnvSpec, ...]
+    configs: dict[str, dict[str, Any]]
+    compile: dict[str, Any] = field(default_factory=dict)
+    budgets: tuple[int, ...] = ()
+    source: str = ""
+
+
+@dataclass(frozen=True)
+class Job:
+    """One training run of a sweep."""
+
+    env: EnvSpec
+    config: str
+    seed: int
+    flags: dict[str, Any]
+
+    def folder(self, sweep: Path) -> Path:
+        return sweep / "runs" / _safe(self.env.env_id) / self.config / f"seed{self.seed}"
+
+    @property
+    def real_only(self) -> bool:
+        return str(self.flags.get("schedule", "")) == "real-only"
+
+
+def _safe(name: str) -> str:
+    return name.replace("/", "_").replace(":", "_")
+
+
+def _require(table: dict[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
+    if key not in table:
+        raise InputError(f"{where}: missing '{key}'")
+    value = table[key]
+    if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
+        raise InputError(
+            f"{where}: '{key}' must be {getattr(kind, '__name__', kind)}, got {value!r}"
+        )
+    return value
+
+
+def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
+    """Read and check a grid file.
+
+    Raises:
+        InputError: a missing file, bad TOML, or a missing or ill-typed key (named).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such grid file")
+    text = path.read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    where = str(path)
+    name = str(data.get("name", path.stem))
+    seeds = _require(data, "seeds", list, where)
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+        raise InputError(f"{where}: 'seeds' must be a non-empty list of integers, got {seeds!r}")
+    envs_table = _require(data, "envs", dict, where)
+    if not envs_table:
+        raise InputError(f"{where}: [envs] names no env")
+    envs = []
+    for env_id, spec in envs_table.items():
+        at = f"{where} [envs.{env_id!r}]"
+        if not isinstance(spec, dict):
+            raise InputError(f"{at}: expected a table")
+        budget = _require(spec, "real_budget", int, at)
+        if budget < 1:
+            raise InputError(f"{at}: 'real_budget' must be at least 1, got {budget}")
+        plateau = spec.get("plateau")
+        if plateau is not None and not isinstance(plateau, int | float):
+            raise InputError(f"{at}: 'plateau' must be a number, got {plateau!r}")
+        envs.append(
+            EnvSpec(
+                env_id=env_id,
+                real_budget=budget,
+                initial_steps=int(spec.get("initial_steps", 10_000)),
+                initial_policy=str(spec.get("initial_policy", "random")),
+                plateau=None if plateau is None else float(plateau),
+            )
+        )
+    configs = _require(data, "configs", dict, where)
+    if not configs:
+        raise InputError(f"{where}: [configs] names no config")
+    for cname, flags in configs.items():
+        if not isinstance(flags, dict):
+            raise InputError(
+                f"{where} [configs.{cname}]: expected a table of `rehearsal train` flags"
+            )
+        for reserved in ("env", "sim", "dataset", "out", "seed", "real_budget", "json", "resume"):
+            if reserved in flags:
+                raise InputError(
+                    f"{where} [configs.{cname}]: '{reserved}' is set by the bench for every run; remove it"
+                )
+    budgets = tuple(int(b) for b in data.get("budgets", []))
+    compile_flags = data.get("compile", {})
+    if not isinstance(compile_flags, dict):
+        raise InputError(f"{where}: [compile] must be a table of `rehearsal compile-sim` flags")
+    return BenchGrid(
+        name=name,
+        seeds=tuple(seeds),
+        envs=tuple(envs),
+        configs={k: dict(v) for k, v in configs.items()},
+        compile=dict(compile_flags),
+        budgets=budgets,
+        source=text,
+    )
+
+
+def plan_jobs(grid: BenchGrid) -> list[Job]:
+    """Every (env, config, seed) of the grid, seed-major.
+
+    Seed-major order means a sweep cut short still has every config at the first seeds.
+    """
+    return [
+        Job(env=env, config=cname, seed=seed, flags=flags)
+        for seed in grid.seeds
+        for env in grid.envs
+        for cname, flags in grid.configs.items()
+    ]
+
+
+def flags_to_args(flags: dict[str, Any]) -> list[str]:
+    """``{"sim_horizon": 50, "bc_init": True}`` → ``["--sim-horizon", "50", "--bc-init"]``."""
+    args: list[str] = []
+    for key, value in flags.items():
+        flag = "--" + key.replace("_", "-")
+        if value is True:
+            args.append(flag)
+        elif value is False:
+            args.append("--no-" + key.replace("_", "-"))
+        elif isinstance(value, list):
+            for item in value:
+                args += [flag, str(item)]
+        else:
+            args += [flag, str(value)]
+    return args
+
+
+def _cli() -> list[str]:
+    # The same interpreter, so a sweep runs the installed rehearsal it was started from.
+    return [sys.executable, "-m", "cli.main"]
+
+
+def _run(cmd: list[str], log: Path, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    with open(log, "a") as fh:
+        fh.write(f"$ {' '.join(cmd)}\n")
+        fh.flush()
+        return subprocess.run(
+            cmd, stdout=subprocess.PIPE, stderr=fh, text=True, env=env, check=False
+        )
+
+
+def _child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    # One core per run: runs are the unit of parallelism.
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        env[var] = "1"
+    return env
+
+
+def prepare_prior_data(sweep: Path, env: EnvSpec, seed: int) -> Path:
+    """The shared prior dataset of (env, seed), collected once with the grid's policy."""
+    target = sweep / "data" / _safe(env.env_id) / f"seed{seed}"
+    if (target / "_delta_log").is_dir():
+        return target
+    tmp = target.with_name(target.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    log = target.with_name(target.name + ".log")
+    cmd = _cli() + [
+        "ingest",
+        f"gym:{env.env_id}",
+        "--dataset",
+        str(tmp),
+        "--steps",
+        str(env.initial_steps),
+        "--policy",
+        env.initial_policy,
+        "--seed",
+        str(seed),
+        "--json",
+    ]
+    proc = _run(cmd, log, _child_env())
+    if proc.returncode != 0:
+        raise RehearsalError(
+            f"collecting prior data for {env.env_id} seed {seed} failed; see {log}"
+        )
+    tmp.rename(target)
+    return target
+
+
+def run_job(job: Job, sweep: Path, grid: BenchGrid) -> dict[str, Any]:
+    """Run (or resume, or skip) one job; returns its row for ``runs.csv``."""
+    folder = job.folder(sweep)
+    summary_path = folder / "summary.json"
+    if summary_path.is_file():
+        return _run_row(job, folder, "done", json.loads(summary_path.read_text()))
+    folder.mkdir(parents=True, exist_ok=True)
+    log = folder / "train.log"
+    env = _child_env()
+    prior = sweep / "data" / _safe(job.env.env_id) / f"seed{job.seed}"
+    data = folder / "data"
+    if not (data / "_delta_log").is_dir():
+        tmp = folder / "data.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(prior, tmp, ignore=shutil.ignore_patterns("_rehearsal"))
+        tmp.rename(data)
+    cmd = _cli() + [
+        "train",
+        "--env",
+        job.env.env_id,
+        "--dataset",
+        str(data),
+        "--real-budget",
+        str(job.env.real_budget),
+        "--seed",
+        str(job.seed),
+        "--out",
+        str(folder / "run"),
+        "--json",
+    ]
+    if not job.real_only:
+        sim0 = folder / "sim0"
+        if not (sim0 / "manifest.json").is_file():
+            shutil.rmtree(sim0, ignore_errors=True)
+            ccmd = (
+                _cli()
+                + ["compile-sim", str(data), "--out", str(sim0), "--seed", str(job.seed), "--json"]
+                + flags_to_args(grid.compile)
+            )
+            if _run(ccmd, log, env).returncode != 0:
+                return _run_row(job, folder, "failed", {})
+        cmd += ["--sim", str(sim0)]
+    if (folder / "run" / "config.json").is_file():
+        cmd.append("--resume")
+    cmd += flags_to_args(job.flags)
+    start = time.monotonic()
+    proc = _run(cmd, log, env)
+    if proc.returncode != 0:
+        return _run_row(job, folder, "failed", {})
+    try:
+        summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    except (json.JSONDecodeError, IndexError):
+        return _run_row(job, folder, "failed", {})
+    summary.setdefault("wall_seconds", round(time.monotonic() - start, 1))
+    tmp = summary_path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(summary, indent=2))
+    tmp.replace(summary_path)
+    return _run_row(job, folder, "done", summary)
+
+
+def _run_row(job: Job, folder: Path, status: str, summary: dict[str, Any]) -> dict[str, Any]:
+    ev = summary.get("eval", {}) or {}
+    return {
+        "env": job.env.env_id,
+        "config": job.config,
+        "seed": job.seed,
+        "status": status,
+        "real_steps": summary.get("real_steps", ""),
+        "sim_steps": summary.get("sim_steps", ""),
+        "eval_steps": summary.get("eval_steps", ""),
+        "final_return": ev.get("mean_return", ""),
+        "final_std": ev.get("std_return", ""),
+        "wall_seconds": summary.get("wall_seconds", ""),
+        "run_dir": str(folder / "run"),
+    }
+
+
+def run_grid(
+    grid: BenchGrid,
+    sweep: str | os.PathLike[str],
+    *,
+    jobs: int | None = None,
+    on_done: Callable[[dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run every job of the grid that is not finished yet; write ``runs.csv`` and ``results.csv``.
+
+    Args:
+        grid: the parsed grid.
+        sweep: the sweep folder (created; an existing one is resumed).
+        jobs: runs at once (default: the number of cores).
+        on_done: called with each run's row as it finishes (for progress).
+
+    Returns:
+        One row per run (see ``runs.csv``).
+    """
+    sweep = Path(sweep)
+    sweep.mkdir(parents=True, exist_ok=True)
+    grid_file = sweep / "grid.toml"
+    if grid_file.is_file() and grid_file.read_text() != grid.source:
+        raise InputError(
+            f"{sweep}: holds a sweep of another grid ({grid_file} differs); use a new --out"
+        )
+    grid_file.write_text(grid.source)
+    for env in grid.envs:
+        for seed in grid.seeds:
+            prepare_prior_data(sweep, env, seed)
+    rows: list[dict[str, Any]] = []
+    planned = plan_jobs(grid)
+    with ThreadPoolExecutor(max_workers=jobs or os.cpu_count() or 1) as pool:
+        futures = [pool.submit(run_job, job, sweep, grid) for job in planned]
+        for future in as_completed(futures):
+            row = future.result()
+            rows.append(row)
+            if on_done is not None:
+                on_done(row)
+    order = {(j.env.env_id, j.config, j.seed): i for i, j in enumerate(planned)}
+    rows.sort(key=lambda r: order[(r["env"], r["config"], r["seed"])])
+    _write_csv(sweep / "runs.csv", RUN_COLUMNS, rows)
+    collect_results(grid, sweep)
+    return rows
+
+
+def collect_results(grid: BenchGrid, sweep: Path) -> list[dict[str, Any]]:
+    """Gather every evaluation of every run into ``results.csv`` (tidy, one row each)."""
+    rows = []
+    for job in plan_jobs(grid):
+        metrics = job.folder(sweep) / "run" / "metrics.csv"
+        if not metrics.is_file():
+            continue
+        with open(metrics, newline="") as fh:
+            for m in csv.DictReader(fh):
+                if m.get("eval_return", "") == "":
+                    continue
+                rows.append(
+                    {
+                        "env": job.env.env_id,
+                        "config": job.config,
+                        "seed": job.seed,
+                        **{k: m.get(k, "") for k in RESULT_COLUMNS[3:]},
+                    }
+                )
+    _write_csv(sweep / "results.csv", RESULT_COLUMNS, rows)
+    return rows
+
+
+def _write_csv(path: Path, columns: Iterable[str], rows: list[dict[str, Any]]) -> None:
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    tmp.replace(path)

@@ -1,0 +1,245 @@
+"""The report of a sweep: returns at fixed real budgets, with CIs, and learning curves.
+
+The figure for a run at budget B is its last evaluation made at or before B real steps
+(runs evaluate after each cycle, so this is what a user stopping at B would have). A run
+that has not reached B yet contributes nothing to B's row, and the table says how many
+seeds each cell holds.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rehearsal_data.train.bench import BenchGrid, _safe
+from rehearsal_data.train.stats import Summary, bootstrap_ci, summarize
+
+__all__ = ["budget_table", "load_results", "plot_curves", "write_report"]
+
+
+def load_results(sweep: Path) -> list[dict[str, Any]]:
+    """The rows of ``results.csv`` with numbers parsed."""
+    path = sweep / "results.csv"
+    if not path.is_file():
+        return []
+    rows = []
+    with open(path, newline="") as fh:
+        for r in csv.DictReader(fh):
+            rows.append(
+                {
+                    "env": r["env"],
+                    "config": r["config"],
+                    "seed": int(r["seed"]),
+                    "real_steps": int(float(r["real_steps"])),
+                    "sim_steps": int(float(r["sim_steps"] or 0)),
+                    "eval_return": float(r["eval_return"]),
+                    "eval_velocity": float(r["eval_velocity"]) if r.get("eval_velocity") else None,
+                }
+            )
+    return rows
+
+
+def _curves(
+    rows: list[dict[str, Any]],
+) -> dict[tuple[str, str, int], list[tuple[int, float, float | None]]]:
+    curves: dict[tuple[str, str, int], list[tuple[int, float, float | None]]] = defaultdict(list)
+    for r in rows:
+        curves[(r["env"], r["config"], r["seed"])].append(
+            (r["real_steps"], r["eval_return"], r["eval_velocity"])
+        )
+    for points in curves.values():
+        points.sort()
+    return curves
+
+
+def _reached(runs: dict[tuple[str, str, int], int], key: tuple[str, str, int], budget: int) -> bool:
+    return runs.get(key, 0) >= budget
+
+
+def budget_table(
+    grid: BenchGrid,
+    rows: list[dict[str, Any]],
+    final_steps: dict[tuple[str, str, int], int] | None = None,
+) -> list[dict[str, Any]]:
+    """One row per (env, config, budget): the across-seed summary of the return there.
+
+    Args:
+        grid: the sweep's grid (envs, configs, budgets, plateaus).
+        rows: :func:`load_results` rows.
+        final_steps: real steps each run has spent (a run counts at B only once it has
+            spent B); default: the largest evaluated real step of each run.
+    """
+    curves = _curves(rows)
+    reached = final_steps or {k: pts[-1][0] for k, pts in curves.items()}
+    table = []
+    for env in grid.envs:
+        budgets = sorted({b for b in grid.budgets if b <= env.real_budget} | {env.real_budget})
+        for config in grid.configs:
+            for budget in budgets:
+                values, velocities = [], []
+                for seed in grid.seeds:
+                    key = (env.env_id, config, seed)
+                    if key not in curves or not _reached(reached, key, budget):
+                        continue
+                    before = [p for p in curves[key] if p[0] <= budget]
+                    if not before:
+                        continue
+                    values.append(before[-1][1])
+                    if before[-1][2] is not None:
+                        velocities.append(before[-1][2])
+                s = summarize(values, threshold=env.plateau)
+                table.append(
+                    {
+                        "env": env.env_id,
+                        "config": config,
+                        "budget": budget,
+                        "summary": s,
+                        "velocity": float(np.mean(velocities)) if velocities else None,
+                        "values": values,
+                    }
+                )
+    return table
+
+
+def _fmt(x: float) -> str:
+    return "–" if np.isnan(x) else f"{x:.0f}"
+
+
+def _cell(s: Summary) -> tuple[str, str]:
+    if s.n == 0:
+        return "–", "–"
+    return (
+        f"{_fmt(s.mean)} [{_fmt(s.mean_low)}, {_fmt(s.mean_high)}]",
+        f"{_fmt(s.iqm)} [{_fmt(s.iqm_low)}, {_fmt(s.iqm_high)}]",
+    )
+
+
+def table_markdown(table: list[dict[str, Any]]) -> str:
+    """The budget table as Markdown (one table per env)."""
+    out: list[str] = []
+    by_env: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for row in table:
+        by_env[row["env"]].append(row)
+    for env, rows in by_env.items():
+        has_plateau = any(r["summary"].share_above is not None for r in rows)
+        has_velocity = any(r["velocity"] is not None for r in rows)
+        head = ["config", "real steps", "seeds", "mean [95% CI]", "IQM [95% CI]", "per seed"]
+        if has_plateau:
+            head.append("share above plateau")
+        if has_velocity:
+            head.append("mean fwd velocity")
+        out += [f"### {env}", "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+        for r in rows:
+            s: Summary = r["summary"]
+            mean, iq = _cell(s)
+            cells = [
+                r["config"],
+                f"{r['budget']:,}",
+                str(s.n),
+                mean,
+                iq,
+                ", ".join(f"{v:.0f}" for v in r["values"]) or "–",
+            ]
+            if has_plateau:
+                cells.append("–" if s.share_above is None or s.n == 0 else f"{s.share_above:.0%}")
+            if has_velocity:
+                cells.append("–" if r["velocity"] is None else f"{r['velocity']:.2f}")
+            out.append("| " + " | ".join(cells) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+def plot_curves(grid: BenchGrid, rows: list[dict[str, Any]], folder: Path) -> list[Path]:
+    """One PNG per env: return against real steps, mean over seeds with a 95% CI band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves = _curves(rows)
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for env in grid.envs:
+        fig, ax = plt.subplots(figsize=(7, 4.2))
+        xs = np.linspace(0, env.real_budget, 41)
+        for config in grid.configs:
+            seeds = [
+                curves[(env.env_id, config, s)]
+                for s in grid.seeds
+                if (env.env_id, config, s) in curves
+            ]
+            if not seeds:
+                continue
+            # Each seed's curve as a step function: its last evaluation at or before x.
+            grid_vals = np.full((len(seeds), xs.size), np.nan)
+            for i, pts in enumerate(seeds):
+                steps = np.array([p[0] for p in pts])
+                vals = np.array([p[1] for p in pts])
+                idx = np.searchsorted(steps, xs, side="right") - 1
+                ok = (idx >= 0) & (xs <= steps[-1])
+                grid_vals[i, ok] = vals[idx[ok]]
+            mean = np.nanmean(grid_vals, axis=0) if np.isfinite(grid_vals).any() else grid_vals[0]
+            lows, highs = [], []
+            for col in grid_vals.T:
+                lo, hi = bootstrap_ci(col[np.isfinite(col)], resamples=2000)
+                lows.append(lo)
+                highs.append(hi)
+            line = ax.plot(xs, mean, label=f"{config} ({len(seeds)} seeds)")[0]
+            ax.fill_between(xs, lows, highs, color=line.get_color(), alpha=0.2)
+        if env.plateau is not None:
+            ax.axhline(
+                env.plateau,
+                color="grey",
+                linestyle="--",
+                linewidth=1,
+                label=f"plateau {env.plateau:g}",
+            )
+        ax.set_xlabel("real steps")
+        ax.set_ylabel("evaluation return (deterministic)")
+        ax.set_title(f"{grid.name}: {env.env_id}")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        path = folder / f"{_safe(env.env_id)}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def write_report(grid: BenchGrid, sweep: Path) -> dict[str, Any]:
+    """Write ``report.md`` and ``plots/`` in the sweep folder; return the table as JSON-ready dicts."""
+    rows = load_results(sweep)
+    final_steps: dict[tuple[str, str, int], int] = {}
+    runs_csv = sweep / "runs.csv"
+    if runs_csv.is_file():
+        with open(runs_csv, newline="") as fh:
+            for r in csv.DictReader(fh):
+                if r["status"] == "done" and r["real_steps"]:
+                    final_steps[(r["env"], r["config"], int(r["seed"]))] = int(r["real_steps"])
+    curves = _curves(rows)
+    for key, pts in curves.items():
+        final_steps.setdefault(key, pts[-1][0])
+    table = budget_table(grid, rows, final_steps)
+    plots = plot_curves(grid, rows, sweep / "plots") if rows else []
+    md = [f"# Sweep {grid.name}", "", f"Runs folder: `{sweep}`.", "", table_markdown(table)]
+    md += [f"![{p.stem}](plots/{p.name})" for p in plots]
+    (sweep / "report.md").write_text("\n".join(md) + "\n")
+    return {
+        "table": [
+            {
+                "env": r["env"],
+                "config": r["config"],
+                "budget": r["budget"],
+                **r["summary"].to_dict(),
+                "velocity": r["velocity"],
+                "values": r["values"],
+            }
+            for r in table
+        ],
+        "plots": [str(p) for p in plots],
+        "report": str(sweep / "report.md"),
+    }

@@ -1,0 +1,146 @@
+from __future__ import annotations
+
+import csv
+import re
+from pathlib import Path
+
+import pytest
+
+from rehearsal_data.errors import InputError
+from rehearsal_data.train.bench import flags_to_args, load_grid, plan_jobs
+from rehearsal_data.train.report import budget_table, load_results, table_markdown, write_report
+
+GRID = """
+name = "tiny"
+seeds = [0, 1, 2]
+budgets = [100, 200]
+
+[envs."Pendulum-v1"]
+real_budget = 300
+initial_steps = 200
+plateau = -500
+
+[compile]
+cells = 8
+
+[configs.real]
+schedule = "real-only"
+
+[configs.rehearse]
+schedule = "real:100,sim:400"
+sim_horizon = 20
+bc_init = true
+"""
+
+
+def _grid(tmp_path: Path, text: str = GRID) -> Path:
+    path = tmp_path / "grid.toml"
+    path.write_text(text)
+    return path
+
+
+def test_load_and_plan(tmp_path: Path) -> None:
+    grid = load_grid(_grid(tmp_path))
+    assert grid.name == "tiny" and grid.seeds == (0, 1, 2)
+    assert grid.envs[0].real_budget == 300 and grid.envs[0].plateau == -500
+    jobs = plan_jobs(grid)
+    assert len(jobs) == 6
+    # Seed-major: both configs at seed 0 come first.
+    assert [(j.config, j.seed) for j in jobs[:2]] == [("real", 0), ("rehearse", 0)]
+    assert jobs[0].real_only and not jobs[1].real_only
+    assert jobs[1].folder(tmp_path) == tmp_path / "runs" / "Pendulum-v1" / "rehearse" / "seed0"
+
+
+def test_flags_map_one_to_one() -> None:
+    assert flags_to_args(
+        {"sim_horizon": 20, "bc_init": True, "normalize": False, "hp": ["a=1", "b=2"]}
+    ) == [
+        "--sim-horizon",
+        "20",
+        "--bc-init",
+        "--no-normalize",
+        "--hp",
+        "a=1",
+        "--hp",
+        "b=2",
+    ]
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("seeds = [0]\n[configs.a]\n", "missing 'envs'"),
+        (
+            'seeds = []\n[envs."X-v0"]\nreal_budget = 5\n[configs.a]\n',
+            "'seeds' must be a non-empty list",
+        ),
+        (
+            'seeds = [0]\n[envs."X-v0"]\nreal_budget = "many"\n[configs.a]\n',
+            "'real_budget' must be int",
+        ),
+        (
+            'seeds = [0]\n[envs."X-v0"]\nreal_budget = 5\n[configs.a]\nseed = 3\n',
+            "'seed' is set by the bench",
+        ),
+        ("seeds = [0\n", "not valid TOML"),
+    ],
+)
+def test_bad_grids(tmp_path: Path, text: str, message: str) -> None:
+    with pytest.raises(InputError, match=re.escape(message)):
+        load_grid(_grid(tmp_path, text))
+
+
+def test_missing_grid(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="no such grid file"):
+        load_grid(tmp_path / "nope.toml")
+
+
+def _fake_results(sweep: Path) -> None:
+    rows = []
+    for config, base in (("real", -1200.0), ("rehearse", -800.0)):
+        for seed in range(3):
+            for step in (100, 200, 300):
+                if config == "rehearse" and seed == 2 and step == 300:
+                    continue  # a run that has not finished
+                rows.append(
+                    {
+                        "env": "Pendulum-v1",
+                        "config": config,
+                        "seed": seed,
+                        "phase": step // 100,
+                        "real_steps": step,
+                        "sim_steps": 4 * step,
+                        "eval_return": base + step + seed,
+                        "eval_std": 1.0,
+                        "eval_velocity": "",
+                        "wall_seconds": 1.0,
+                    }
+                )
+    with open(sweep / "results.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def test_budget_table_takes_last_eval_before_each_budget(tmp_path: Path) -> None:
+    grid = load_grid(_grid(tmp_path))
+    _fake_results(tmp_path)
+    table = budget_table(grid, load_results(tmp_path))
+    by = {(r["config"], r["budget"]): r for r in table}
+    assert by[("real", 100)]["values"] == [-1100.0, -1099.0, -1098.0]
+    # The unfinished seed is left out of the 300 row, not counted as its 200 value.
+    assert by[("rehearse", 300)]["values"] == [-500.0, -499.0]
+    assert by[("rehearse", 300)]["summary"].n == 2
+    assert by[("rehearse", 300)]["summary"].share_above == 0.5  # -499 > -500, -500 is not
+    assert by[("real", 200)]["summary"].share_above == 0.0
+    md = table_markdown(table)
+    assert "| rehearse | 300 | 2 |" in md and "share above plateau" in md
+
+
+def test_write_report_makes_markdown_and_plots(tmp_path: Path) -> None:
+    grid = load_grid(_grid(tmp_path))
+    _fake_results(tmp_path)
+    report = write_report(grid, tmp_path)
+    assert Path(report["plots"][0]).stat().st_size > 1000
+    assert "# Sweep tiny" in (tmp_path / "report.md").read_text()
+    assert len(report["table"]) == 2 * 3
