@@ -1,0 +1,154 @@
+"""Build, save and load the stable-baselines3 model a run trains.
+
+The algorithms are SB3's, unchanged. The one thing this module adds is that the
+learning-rate and clip-range schedules read the run's :class:`~.callbacks.RealProgress`
+instead of SB3's ``progress_remaining``: SB3 recomputes that from each ``learn`` call's
+own total, and a run calls ``learn`` once per phase. A hyperparameter given as
+``"lin_3e-4"`` (rl-zoo3's notation) decays linearly to 0 over the real budget; a number
+stays constant.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+from stable_baselines3 import A2C, PPO, SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.utils import FloatSchedule
+from stable_baselines3.common.vec_env import VecEnv
+
+from rehearsal_data.errors import InputError
+from rehearsal_data.train.callbacks import RealProgress
+
+__all__ = ["ALGO_CLASSES", "BudgetSchedule", "build_model", "load_model", "resolve_policy_kwargs"]
+
+ALGO_CLASSES: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C, "sac": SAC}
+_ACTIVATIONS = {
+    "relu": torch.nn.ReLU,
+    "tanh": torch.nn.Tanh,
+    "elu": torch.nn.ELU,
+    "leaky_relu": torch.nn.LeakyReLU,
+}
+#: Hyperparameters that SB3 turns into schedules of progress.
+_SCHEDULED = ("learning_rate", "clip_range", "clip_range_vf")
+
+
+class BudgetSchedule:
+    """A value as a function of the real budget spent; ignores SB3's per-call progress.
+
+    Args:
+        start: the value at the start of the run.
+        linear: decay linearly to 0 at the end of the real budget.
+        progress: the run's real-budget counter.
+    """
+
+    def __init__(self, start: float, linear: bool, progress: RealProgress) -> None:
+        self.start = start
+        self.linear = linear
+        self.progress = progress
+
+    def __call__(self, _progress_remaining: float) -> float:
+        return self.start * self.progress.remaining if self.linear else self.start
+
+    def __repr__(self) -> str:
+        return f"BudgetSchedule({'lin_' if self.linear else ''}{self.start})"
+
+
+def _schedule(name: str, value: Any, progress: RealProgress) -> BudgetSchedule:
+    if isinstance(value, str) and value.startswith("lin_"):
+        try:
+            return BudgetSchedule(float(value[4:]), True, progress)
+        except ValueError:
+            pass
+    elif isinstance(value, int | float) and not isinstance(value, bool):
+        return BudgetSchedule(float(value), False, progress)
+    raise InputError(f"--hp {name}: expected a number or 'lin_<number>', got {value!r}")
+
+
+def resolve_policy_kwargs(policy_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Turn JSON policy kwargs into SB3's (``activation_fn`` by name → the torch class).
+
+    Raises:
+        InputError: an unknown activation name.
+    """
+    out = dict(policy_kwargs)
+    if isinstance(out.get("activation_fn"), str):
+        name = out["activation_fn"].lower()
+        if name not in _ACTIVATIONS:
+            raise InputError(
+                f"policy_kwargs activation_fn: expected one of {sorted(_ACTIVATIONS)}, got {name!r}"
+            )
+        out["activation_fn"] = _ACTIVATIONS[name]
+    return out
+
+
+def _schedules(algo: str, hyperparams: dict[str, Any], progress: RealProgress) -> dict[str, Any]:
+    cls = ALGO_CLASSES[algo]
+    out: dict[str, Any] = {}
+    for name in _SCHEDULED:
+        if name in hyperparams and hyperparams[name] is not None:
+            out[name] = _schedule(name, hyperparams[name], progress)
+        elif name == "learning_rate" or (name == "clip_range" and algo == "ppo"):
+            out[name] = BudgetSchedule(_default(cls, name), False, progress)
+    return out
+
+
+def _default(cls: type[BaseAlgorithm], name: str) -> float:
+    import inspect
+
+    return float(inspect.signature(cls.__init__).parameters[name].default)
+
+
+def build_model(
+    algo: str,
+    env: VecEnv,
+    hyperparams: dict[str, Any],
+    policy_kwargs: dict[str, Any],
+    progress: RealProgress,
+    seed: int,
+    device: str = "cpu",
+) -> BaseAlgorithm:
+    """A fresh SB3 model on ``env`` whose schedules follow the real budget.
+
+    Raises:
+        InputError: an unknown algorithm or a hyperparameter SB3 refuses.
+    """
+    if algo not in ALGO_CLASSES:
+        raise InputError(f"--algo: expected one of {sorted(ALGO_CLASSES)}, got {algo!r}")
+    cls = ALGO_CLASSES[algo]
+    kwargs = {k: v for k, v in hyperparams.items() if k not in _SCHEDULED}
+    kwargs.update(_schedules(algo, hyperparams, progress))
+    try:
+        return cls(
+            "MlpPolicy",
+            env,
+            policy_kwargs=resolve_policy_kwargs(policy_kwargs) or None,
+            seed=seed,
+            device=device,
+            verbose=0,
+            **kwargs,
+        )
+    except TypeError as exc:
+        raise InputError(f"--hp: {algo.upper()} refused the hyperparameters: {exc}") from None
+    except (ValueError, AssertionError) as exc:
+        raise InputError(
+            f"--hp / --n-envs: {algo.upper()} refused the configuration: {exc}"
+        ) from None
+
+
+def load_model(
+    algo: str, path: Path, hyperparams: dict[str, Any], progress: RealProgress, device: str = "cpu"
+) -> BaseAlgorithm:
+    """Load a checkpointed model and rebind its schedules to ``progress``."""
+    cls = ALGO_CLASSES[algo]
+    model = cls.load(path, device=device)
+    # The saved schedules were bound to the killed process's counter; rebind them.
+    for name, sched in _schedules(algo, hyperparams, progress).items():
+        if name == "learning_rate":
+            model.learning_rate = sched
+            model.lr_schedule = FloatSchedule(sched)
+        else:
+            setattr(model, name, FloatSchedule(sched))
+    return model

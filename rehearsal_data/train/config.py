@@ -1,0 +1,235 @@
+"""The trainer's configuration: one frozen dataclass, written whole into the run folder.
+
+Every field maps 1:1 onto a flag of ``rehearsal train`` (``real_budget`` ↔ ``--real-budget``,
+``sim_options["horizon"]`` ↔ ``--sim-horizon``, ...). A preset (:mod:`.presets`) fills in
+the algorithm's hyperparameters and a schedule; explicit flags win over the preset. The
+resolved config is what ``config.json`` records, so a run can be traced and resumed from
+its folder alone.
+
+Example::
+
+    cfg = TrainConfig(env_id="Pendulum-v1", sim="runs/sim", out="runs/r1",
+                      real_budget=10_000, schedule="real:2048,sim:8192")
+    cfg.validate()
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rehearsal_data.errors import InputError
+
+__all__ = [
+    "ALGORITHMS",
+    "NORMALIZER_UPDATES",
+    "SIM_OPTION_FIELDS",
+    "TrainConfig",
+]
+
+#: Algorithms from stable-baselines3; SAC is for real-only baselines (off-policy).
+ALGORITHMS = ("ppo", "a2c", "sac")
+#: Which env's steps update the shared normalizer's running statistics.
+NORMALIZER_UPDATES = ("real", "both")
+#: Fields of :class:`rehearsal_data.sim.options.SimEnvConfig` the CLI exposes as
+#: ``--sim-<name>`` (``start_states`` is filled by the trainer, never by a flag).
+SIM_OPTION_FIELDS = (
+    "lookup",
+    "k",
+    "start",
+    "recent_n",
+    "horizon",
+    "time_limit",
+    "pessimism",
+    "penalty_coef",
+    "halt_threshold",
+    "halt_reward",
+)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on.
+
+    Attributes:
+        env_id: the real Gymnasium env (``--env``).
+        out: the run folder (``--out``).
+        sim: the starting artifact (``--sim``); None only for a real-only schedule.
+        algo: ``"ppo"`` (default), ``"a2c"`` or ``"sac"`` (real-only).
+        real_budget: real transitions to spend, exactly (``--real-budget``).
+        schedule: the schedule spec (:func:`.schedules.parse_schedule`).
+        dataset: the store that receives every real transition; None: the artifact's
+            source dataset, or ``OUT/real-data`` without an artifact.
+        seed: seeds the algorithm, the envs' resets and the simulator.
+        n_envs: parallel envs, the same number for the real and the simulated env (an
+            SB3 model's rollout buffer is sized by it).
+        hyperparams: keyword arguments of the SB3 algorithm (after the preset and
+            ``--hp KEY=VALUE``); ``learning_rate`` and ``clip_range`` may be
+            ``"lin_<x>"`` for a linear decay over the real budget.
+        policy_kwargs: the policy's ``policy_kwargs`` (``activation_fn`` by name).
+        normalize: one observation/reward normalizer shared by real and simulated envs.
+        normalize_reward: also scale rewards (SB3 VecNormalize's ``norm_reward``).
+        normalizer_update: ``"real"``: only real steps update its statistics (the
+            simulator's visiting distribution is biased by the policy); ``"both"``.
+        normalizer_init: start its statistics from the artifact's transitions, so a run
+            that rehearses first sees normalized inputs from step one.
+        sim_options: :class:`~rehearsal_data.sim.options.SimEnvConfig` fields, see
+            :data:`SIM_OPTION_FIELDS`.
+        recompile: recompile the simulator after every real phase (warm-started).
+        eval_episodes: deterministic episodes per evaluation on a separate real env.
+        eval_every: evaluate when at least this many real steps passed since the last
+            evaluation (0: after every cycle); the end of the run is always evaluated.
+        sim_eval_episodes: deterministic episodes in the simulator per evaluation, for the
+            sim-vs-real gap (0: skip).
+        well_covered: a visited cell counts as well covered with at least this many
+            distinct stored actions (capped at ``n`` for a Discrete(n) action space).
+        bc_init: behaviour-clone the policy (and fit the critic) on the dataset first.
+        bc_top: keep only this fraction of the best-returning episodes for BC.
+        bc_epochs: passes over the BC data.
+        preset: the preset name the config started from (recorded, not re-applied).
+        device: torch device.
+    """
+
+    env_id: str
+    out: str
+    sim: str | None = None
+    algo: str = "ppo"
+    real_budget: int = 100_000
+    schedule: str = "real:2048,sim:8192"
+    dataset: str | None = None
+    seed: int = 0
+    n_envs: int = 1
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    normalize: bool = True
+    normalize_reward: bool = True
+    normalizer_update: str = "real"
+    normalizer_init: bool = True
+    sim_options: dict[str, Any] = field(default_factory=dict)
+    recompile: bool = True
+    eval_episodes: int = 10
+    eval_every: int = 0
+    sim_eval_episodes: int = 5
+    well_covered: int = 4
+    bc_init: bool = False
+    bc_top: float = 1.0
+    bc_epochs: int = 10
+    preset: str | None = None
+    device: str = "cpu"
+
+    def validate(self) -> TrainConfig:
+        """Check every field; return self.
+
+        Raises:
+            InputError: naming the flag, what was expected and what came.
+        """
+        from rehearsal_data.train.schedules import parse_schedule
+
+        if self.algo not in ALGORITHMS:
+            raise InputError(f"--algo: expected one of {list(ALGORITHMS)}, got {self.algo!r}")
+        _int_at_least("--real-budget", self.real_budget, 1)
+        _int_at_least("--n-envs", self.n_envs, 1)
+        _int_at_least("--eval-episodes", self.eval_episodes, 0)
+        _int_at_least("--eval-every", self.eval_every, 0)
+        _int_at_least("--sim-eval-episodes", self.sim_eval_episodes, 0)
+        _int_at_least("--well-covered", self.well_covered, 1)
+        _int_at_least("--bc-epochs", self.bc_epochs, 1)
+        if not (isinstance(self.bc_top, int | float) and 0.0 < self.bc_top <= 1.0):
+            raise InputError(f"--bc-top: expected a fraction in (0, 1], got {self.bc_top!r}")
+        if self.normalizer_update not in NORMALIZER_UPDATES:
+            raise InputError(
+                f"--normalizer-update: expected one of {list(NORMALIZER_UPDATES)}, got {self.normalizer_update!r}"
+            )
+        schedule = parse_schedule(self.schedule)
+        if schedule.uses_sim and self.sim is None:
+            raise InputError(
+                f"--sim: schedule {self.schedule!r} rehearses in a simulator, so --sim ARTIFACT is required"
+            )
+        if schedule.uses_sim and self.algo == "sac":
+            raise InputError(
+                f"--algo sac: SAC is for real-only baselines (--schedule real-only), got --schedule {self.schedule!r}"
+            )
+        for steps in schedule.real_phase_lengths():
+            if steps % self.n_envs:
+                raise InputError(
+                    f"--schedule: real phases of {steps} steps must be a multiple of --n-envs {self.n_envs}, "
+                    "so that the budget is spent exactly"
+                )
+        if self.real_budget % self.n_envs:
+            raise InputError(
+                f"--real-budget: expected a multiple of --n-envs {self.n_envs} (each vector step makes "
+                f"{self.n_envs} real transitions), got {self.real_budget}"
+            )
+        unknown = sorted(set(self.sim_options) - set(SIM_OPTION_FIELDS))
+        if unknown:
+            raise InputError(f"sim options {unknown} unknown; valid: {list(SIM_OPTION_FIELDS)}")
+        if self.sim_options:
+            from rehearsal_data.sim.options import SimEnvConfig
+
+            start = self.sim_options.get("start")
+            # "states" gets its start states from the trainer; check the rest with a placeholder.
+            probe = dict(self.sim_options)
+            if start == "states":
+                probe["start"] = "any"
+            SimEnvConfig(**probe)
+        if self.bc_init and self.sim is None and self.dataset is None:
+            raise InputError("--bc-init: needs past data, give --sim ARTIFACT or --dataset PATH")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as plain JSON types."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """Rebuild a config written by :meth:`to_dict` (unknown keys are refused).
+
+        Raises:
+            InputError: a key that is not a field of this version's config.
+        """
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise InputError(
+                f"config.json: unknown fields {unknown} (written by another version of rehearsal?)"
+            )
+        return cls(**data)
+
+    def save(self, path: Path) -> None:
+        """Write the config as indented JSON (atomically)."""
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n")
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> TrainConfig:
+        """Read ``config.json`` from a run folder.
+
+        Raises:
+            InputError: a missing or unreadable file.
+        """
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise InputError(
+                f"{path}: no such file; is this a run folder made by `rehearsal train`?"
+            ) from None
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        return cls.from_dict(data)
+
+
+def _int_at_least(flag: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise InputError(f"{flag}: expected an integer >= {minimum}, got {value!r}")
+
+
+def finite_or_none(value: float | None) -> float | None:
+    """NaN → None, so metrics stay valid JSON."""
+    if value is None or not math.isfinite(value):
+        return None
+    return float(value)

@@ -1,0 +1,178 @@
+"""The envs a run trains on, as SB3 VecEnvs sharing one normalizer.
+
+- the real env: ``n_envs`` copies of ``gym.make(env_id)``, each wrapped by the data
+  wing's :class:`~rehearsal_data.data.recorder.Recorder` writing into one
+  :class:`~rehearsal_data.data.journal.EpisodeWriter`, in a ``DummyVecEnv`` (no
+  subprocesses: the machines this runs on have few cores and the recorder's journal is
+  per process), then ``VecMonitor`` (episode returns) and the shared normalizer;
+- the simulator: the batched :class:`~rehearsal_data.sim.sb3_vec.SB3VecEnv` (one index
+  query per batch), ``VecMonitor``, the shared normalizer.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env import (
+    DummyVecEnv,
+    VecEnv,
+    VecEnvWrapper,
+    VecMonitor,
+    VecNormalize,
+)
+
+from rehearsal_data.data.journal import EpisodeWriter
+from rehearsal_data.data.recorder import Recorder
+from rehearsal_data.data.spaces import describe_space, spaces_match
+from rehearsal_data.errors import InputError
+from rehearsal_data.sim.coverage import cell_coverage
+from rehearsal_data.sim.options import SimEnvConfig
+from rehearsal_data.sim.sb3_vec import SB3VecEnv
+from rehearsal_data.train.normalize import SharedNormalizer
+
+__all__ = ["RealEnvs", "SimEnvs", "check_env_spaces", "make_gym_env"]
+
+
+def make_gym_env(env_id: str) -> gym.Env[Any, Any]:
+    """``gym.make(env_id)``, with an unknown id reported as bad input.
+
+    Raises:
+        InputError: the id is not registered.
+    """
+    try:
+        return gym.make(env_id)
+    except gym.error.Error as exc:
+        raise InputError(f"--env {env_id!r}: {exc}") from None
+
+
+def check_env_spaces(
+    what: str, observation_space: Any, action_space: Any, env: gym.Env[Any, Any], env_id: str
+) -> None:
+    """Refuse data or an artifact made for other spaces than the env's.
+
+    Raises:
+        InputError: naming ``what``, both spaces and the env.
+    """
+    for kind, theirs, ours in (
+        ("observation", observation_space, env.observation_space),
+        ("action", action_space, env.action_space),
+    ):
+        if not spaces_match(theirs, ours):
+            raise InputError(
+                f"{what}: its {kind} space {describe_space(theirs)} does not match --env {env_id}'s "
+                f"{describe_space(ours)}"
+            )
+
+
+class RealEnvs:
+    """The recorded real env for one real phase.
+
+    Args:
+        env_id: the Gymnasium id.
+        n_envs: copies.
+        writer: the phase's episode writer.
+        normalizer: the run's shared normalizer (None: no normalization).
+        seed: copy ``i`` first resets with ``seed + i``.
+    """
+
+    def __init__(
+        self,
+        env_id: str,
+        n_envs: int,
+        writer: EpisodeWriter,
+        normalizer: SharedNormalizer | None,
+        seed: int,
+    ) -> None:
+        self.recorders: list[Recorder] = []
+
+        def make(i: int) -> Any:
+            def build() -> gym.Env[Any, Any]:
+                recorder = Recorder(make_gym_env(env_id), writer)
+                self.recorders.append(recorder)
+                return recorder
+
+            return build
+
+        base = DummyVecEnv([make(i) for i in range(n_envs)])
+        base.seed(seed)
+        monitored = VecMonitor(base)
+        self.venv: VecEnv = (
+            monitored if normalizer is None else normalizer.wrap(monitored, update=True)
+        )
+
+    def flush(self) -> int:
+        """Record every episode in progress, cut here as truncated; returns transitions written."""
+        return sum(r.flush_partial() for r in self.recorders)
+
+    @property
+    def recorded_steps(self) -> int:
+        """Transitions made durable by this phase's recorders."""
+        return sum(r.recorded_steps for r in self.recorders)
+
+    def close(self) -> None:
+        """Close the envs (after :meth:`flush`, nothing is pending)."""
+        self.venv.close()
+
+
+class _SpacesAs(VecEnvWrapper):
+    """Present the real env's space objects (the artifact's may differ only in dtype)."""
+
+    def __init__(self, venv: VecEnv, observation_space: Any, action_space: Any) -> None:
+        super().__init__(venv, observation_space=observation_space, action_space=action_space)
+
+    def reset(self) -> Any:
+        return self.venv.reset()
+
+    def step_wait(self) -> Any:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        return obs.astype(self.observation_space.dtype, copy=False), rewards, dones, infos
+
+
+class SimEnvs:
+    """The batched simulator over one artifact.
+
+    Args:
+        artifact: a loaded artifact.
+        n_envs: simulated episodes stepped as one batch.
+        config: the simulator's options.
+        normalizer: the run's shared normalizer.
+        update: whether simulated steps update the normalizer's statistics.
+        seed: seeds the simulator's first reset.
+        real_spaces: ``(observation_space, action_space)`` of the real env, presented to SB3.
+        well_covered: distinct actions a cell needs to count as well covered.
+    """
+
+    def __init__(
+        self,
+        artifact: Any,
+        n_envs: int,
+        config: SimEnvConfig,
+        normalizer: SharedNormalizer | None,
+        update: bool,
+        seed: int,
+        real_spaces: tuple[Any, Any],
+        well_covered: int,
+    ) -> None:
+        self.sim = SB3VecEnv.from_artifact(artifact, num_envs=n_envs, config=config)
+        self.sim.seed(seed)
+        tables = self.sim.venv.tables
+        need = well_covered
+        if tables.discrete:
+            need = min(need, int(tables.action_space.n))
+        #: (n_cells,) bool: a cell with at least ``need`` distinct stored actions.
+        self.covered: np.ndarray = cell_coverage(tables).distinct_actions >= need
+        wrapped: VecEnv = _SpacesAs(self.sim, *real_spaces)
+        monitored = VecMonitor(wrapped)
+        self.venv: VecEnv | VecNormalize = (
+            monitored if normalizer is None else normalizer.wrap(monitored, update=update)
+        )
+
+    @property
+    def halts(self) -> int:
+        """HALT terminations so far."""
+        return int(getattr(self.sim.venv, "halt_count", 0))
+
+    def close(self) -> None:
+        self.venv.close()

@@ -1,0 +1,254 @@
+"""The run folder: config, checkpoints, metrics, TensorBoard logs, the learning curve.
+
+Layout of ``RUN_DIR``::
+
+    config.json              the resolved TrainConfig
+    state.json               pointer to the last checkpoint (written atomically, last)
+    checkpoints/phase-0007/  model.zip (SB3's format), normalizer.json, state.json
+    artifacts/0003/          the simulators compiled during the run (parent chain)
+    metrics.csv              one row per phase (evaluation columns filled after a cycle)
+    tb/                      TensorBoard logs through SB3's logger
+    learning_curve.png       evaluation return against real steps
+    real-data/               the dataset receiving real transitions, when none was given
+
+A checkpoint directory is complete before ``state.json`` points at it, so a kill at any
+moment leaves the previous checkpoint usable. Only the last two are kept.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rehearsal_data.errors import InputError
+
+__all__ = ["METRIC_COLUMNS", "RunFolder", "RunState"]
+
+METRIC_COLUMNS = (
+    "phase",
+    "kind",
+    "phase_steps",
+    "real_steps",
+    "sim_steps",
+    "eval_steps",
+    "artifact_id",
+    "dataset_version",
+    "train_return",
+    "eval_return",
+    "eval_std",
+    "eval_velocity",
+    "sim_eval_return",
+    "sim_real_gap",
+    "well_covered_share",
+    "visited_covered_share",
+    "mean_action_distance",
+    "halts",
+    "schedule_reason",
+    "wall_seconds",
+)
+
+
+@dataclass
+class RunState:
+    """The counters and pointers a checkpoint holds (JSON).
+
+    Attributes:
+        run_id: the run's id, written into the source of every version it records.
+        phases_done: phases completed (the next phase's index).
+        real_steps: real transitions recorded by this run (committed to the dataset).
+        sim_steps: simulated steps trained on.
+        eval_steps: real steps spent evaluating (not counted in the budget).
+        sim_eval_steps: simulated steps spent evaluating.
+        initial_artifact_id: the artifact the run started from (None: real-only).
+        artifact_id: the artifact in use (the last one compiled).
+        artifact_path: where that artifact lives.
+        artifacts_compiled: how many artifacts the run compiled.
+        dataset: the dataset receiving real transitions.
+        dataset_version: its version after the last real phase.
+        schedule_state: the schedule's :meth:`state_dict`.
+        last_feedback: the last phase's feedback (for the adaptive schedule).
+        last_eval_real_steps: real steps at the last evaluation.
+        last_eval: the last evaluation's figures.
+        last_real_tag: the source tag of the last real phase's rows (simulated starts
+            from the states it visited use it).
+        wall_seconds: training time so far, across resumes.
+    """
+
+    run_id: str
+    phases_done: int = 0
+    real_steps: int = 0
+    sim_steps: int = 0
+    eval_steps: int = 0
+    sim_eval_steps: int = 0
+    initial_artifact_id: str | None = None
+    artifact_id: str | None = None
+    artifact_path: str | None = None
+    artifacts_compiled: int = 0
+    dataset: str | None = None
+    dataset_version: int | None = None
+    schedule_state: dict[str, Any] = field(default_factory=dict)
+    last_feedback: dict[str, Any] | None = None
+    last_eval_real_steps: int | None = None
+    last_eval: dict[str, Any] | None = None
+    last_real_tag: str | None = None
+    wall_seconds: float = 0.0
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunState:
+        return cls(**data)
+
+
+class RunFolder:
+    """Paths and durable writes of one run folder.
+
+    Args:
+        path: ``RUN_DIR``.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+
+    config_path = property(lambda self: self.path / "config.json")
+    state_path = property(lambda self: self.path / "state.json")
+    checkpoints = property(lambda self: self.path / "checkpoints")
+    artifacts = property(lambda self: self.path / "artifacts")
+    metrics_path = property(lambda self: self.path / "metrics.csv")
+    tensorboard = property(lambda self: self.path / "tb")
+    curve_path = property(lambda self: self.path / "learning_curve.png")
+    default_dataset = property(lambda self: self.path / "real-data")
+
+    def is_run(self) -> bool:
+        """Whether the folder already holds a run."""
+        return self.config_path.exists()
+
+    def create(self) -> None:
+        """Make the folder for a new run.
+
+        Raises:
+            InputError: the folder already holds a run (resume it or choose another).
+        """
+        if self.is_run():
+            raise InputError(
+                f"--out {self.path}: already holds a run; pass --resume to continue it or choose a new --out"
+            )
+        if self.path.exists() and any(self.path.iterdir()):
+            raise InputError(f"--out {self.path}: exists and is not empty; choose a new folder")
+        for d in (self.path, self.checkpoints, self.artifacts):
+            d.mkdir(parents=True, exist_ok=True)
+
+    def artifact_dir(self, number: int) -> Path:
+        """Where the run's ``number``-th compiled artifact goes."""
+        return self.artifacts / f"{number:04d}"
+
+    # -- checkpoints ------------------------------------------------------------------------
+
+    def write_checkpoint(self, state: RunState, save_model: Any, save_normalizer: Any) -> Path:
+        """Write a complete checkpoint, then point ``state.json`` at it.
+
+        Args:
+            state: the counters after the phase.
+            save_model: ``callable(path)`` writing the model zip.
+            save_normalizer: ``callable(path)`` writing the normalizer JSON.
+        """
+        directory = self.checkpoints / f"phase-{state.phases_done:04d}"
+        tmp = directory.with_name(directory.name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        save_model(tmp / "model.zip")
+        save_normalizer(tmp / "normalizer.json")
+        (tmp / "state.json").write_text(json.dumps(asdict(state), indent=2) + "\n")
+        shutil.rmtree(directory, ignore_errors=True)
+        tmp.rename(directory)
+        pointer = {"checkpoint": directory.name, **asdict(state)}
+        tmp_pointer = self.state_path.with_suffix(".tmp")
+        tmp_pointer.write_text(json.dumps(pointer, indent=2) + "\n")
+        tmp_pointer.replace(self.state_path)
+        self._prune(keep=2)
+        return directory
+
+    def _prune(self, keep: int) -> None:
+        done = sorted(p for p in self.checkpoints.glob("phase-*") if not p.name.endswith(".tmp"))
+        for old in done[:-keep]:
+            shutil.rmtree(old, ignore_errors=True)
+
+    def last_checkpoint(self) -> tuple[RunState, Path] | None:
+        """The last complete checkpoint's state and directory, or None before the first."""
+        if not self.state_path.exists():
+            return None
+        pointer = json.loads(self.state_path.read_text())
+        directory = self.checkpoints / pointer.pop("checkpoint")
+        if not (directory / "model.zip").exists():
+            raise InputError(f"{self.state_path}: points at {directory}, which has no model.zip")
+        return RunState.from_dict(pointer), directory
+
+    # -- metrics ----------------------------------------------------------------------------
+
+    def append_metrics(self, row: dict[str, Any]) -> None:
+        """Add one row to ``metrics.csv`` (header on first write)."""
+        new = not self.metrics_path.exists()
+        with self.metrics_path.open("a", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=METRIC_COLUMNS, extrasaction="ignore")
+            if new:
+                writer.writeheader()
+            writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in METRIC_COLUMNS})
+
+    def truncate_metrics(self, phases_done: int) -> None:
+        """Drop rows of phases after the checkpoint (a resumed run writes them again)."""
+        if not self.metrics_path.exists():
+            return
+        with self.metrics_path.open(newline="") as fh:
+            rows = [r for r in csv.DictReader(fh) if int(r["phase"]) < phases_done]
+        self.metrics_path.unlink()
+        for r in rows:
+            self.append_metrics(r)
+
+    def read_metrics(self) -> list[dict[str, str]]:
+        """The rows of ``metrics.csv`` (strings, as written)."""
+        if not self.metrics_path.exists():
+            return []
+        with self.metrics_path.open(newline="") as fh:
+            return list(csv.DictReader(fh))
+
+    def plot_learning_curve(self, title: str) -> Path | None:
+        """Draw evaluation return (and the simulator's) against real steps; None without evaluations."""
+        rows = [r for r in self.read_metrics() if r.get("eval_return")]
+        if not rows:
+            return None
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        real = [int(r["real_steps"]) for r in rows]
+        ret = [float(r["eval_return"]) for r in rows]
+        std = [float(r["eval_std"] or 0.0) for r in rows]
+        fig, ax = plt.subplots(figsize=(7, 4))
+        ax.plot(real, ret, marker="o", label="real env (deterministic eval)")
+        ax.fill_between(
+            real,
+            [m - s for m, s in zip(ret, std, strict=True)],
+            [m + s for m, s in zip(ret, std, strict=True)],
+            alpha=0.2,
+        )
+        sim = [
+            (int(r["real_steps"]), float(r["sim_eval_return"]))
+            for r in rows
+            if r.get("sim_eval_return")
+        ]
+        if sim:
+            ax.plot(
+                *zip(*sim, strict=True), marker="x", linestyle="--", label="simulator (same policy)"
+            )
+        ax.set_xlabel("real steps")
+        ax.set_ylabel("episode return")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(self.curve_path, dpi=100)
+        plt.close(fig)
+        return self.curve_path

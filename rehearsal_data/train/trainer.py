@@ -1,0 +1,508 @@
+"""The training loop: rehearse in the simulator, act for real, record, recompile.
+
+One SB3 model is trained across phases by composition only: ``model.set_env(env)`` then
+``model.learn(n, reset_num_timesteps=False, callback=...)``. A phase is exactly ``n``
+steps (:class:`~.callbacks.PhaseBudget`).
+
+- A **real** phase runs the real env wrapped by the recorder; every transition goes into
+  the dataset through one episode writer (durable per episode, one dataset version per
+  phase, the run as its source). The phase's episode still running at its end is
+  recorded truncated. Real steps count toward the budget once recorded.
+- After a real phase the simulator is **recompiled** from the dataset's new version,
+  warm-started from the current artifact (its parent); the next rehearsal uses it.
+- A **sim** phase trains in the batched simulator. Simulated steps never touch the budget.
+- Before each real phase (a cycle's end) and at the end, the policy is **evaluated**
+  deterministically on a separate, unrecorded real env (and in the simulator, for the
+  sim-vs-real gap).
+- After every phase a **checkpoint** is written. ``resume`` restarts from it; real
+  episodes recorded after it (the killed phase's finished episodes, committed by the
+  store's journal recovery) count toward that phase, so the budget is never exceeded and
+  no transition is recorded twice.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from rehearsal_data.data.store import TransitionStore
+from rehearsal_data.errors import InputError, RehearsalError
+from rehearsal_data.train.algorithms import build_model, load_model
+from rehearsal_data.train.bc import behaviour_clone
+from rehearsal_data.train.callbacks import PhaseBudget, PhaseStats, RealProgress
+from rehearsal_data.train.config import TrainConfig
+from rehearsal_data.train.envs import RealEnvs, SimEnvs, check_env_spaces, make_gym_env
+from rehearsal_data.train.evaluate import EvalResult, evaluate_policy
+from rehearsal_data.train.normalize import SharedNormalizer
+from rehearsal_data.train.run import RunFolder, RunState
+from rehearsal_data.train.schedules import Phase, PhaseFeedback, parse_schedule
+from rehearsal_data.train.simulator import Simulator
+
+__all__ = ["Trainer", "train"]
+
+Log = Callable[[str], None]
+
+
+def train(
+    config: TrainConfig,
+    resume: bool = False,
+    on_real_steps: Callable[[int], None] | None = None,
+    log: Log | None = None,
+) -> dict[str, Any]:
+    """Run (or resume) a training run; returns the summary (``rehearsal train --json``)."""
+    return Trainer(config, resume=resume, on_real_steps=on_real_steps, log=log).run()
+
+
+class Trainer:
+    """One training run, from a config or from the run folder's last checkpoint.
+
+    Args:
+        config: the run's config. With ``resume``, only ``config.out`` is read: the rest
+            comes from the run folder's ``config.json``.
+        resume: continue the run in ``config.out`` from its last checkpoint.
+        on_real_steps: called with the number of new real transitions (progress bars).
+        log: called with one line per event (stderr in the CLI).
+    """
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        resume: bool = False,
+        on_real_steps: Callable[[int], None] | None = None,
+        log: Log | None = None,
+    ) -> None:
+        self.folder = RunFolder(Path(config.out))
+        self.resume = resume
+        self.config = TrainConfig.load(self.folder.config_path) if resume else config
+        self.config.validate()
+        self.on_real_steps = on_real_steps
+        self.log = log or (lambda _msg: None)
+
+    # ------------------------------------------------------------------ set-up
+
+    def _setup(self) -> None:
+        cfg = self.config
+        probe = make_gym_env(cfg.env_id)
+        self.real_spaces = (probe.observation_space, probe.action_space)
+        self.schedule = parse_schedule(cfg.schedule)
+        self.progress = RealProgress(cfg.real_budget)
+        checkpoint = self._open_checkpoint() if self.resume else None
+        if checkpoint is None:
+            self.folder.create()
+            cfg.save(self.folder.config_path)
+        state = checkpoint[0] if checkpoint else None
+        artifact_path = state.artifact_path if state else cfg.sim
+        self.sim = Simulator.open(artifact_path, cfg, self.folder) if artifact_path else None
+        if self.sim is not None:
+            check_env_spaces(f"--sim {artifact_path}", *self.sim.spaces, probe, cfg.env_id)
+        dataset = Path(state.dataset) if state and state.dataset else self._default_dataset()
+        self.store = TransitionStore.open_or_create(dataset, *self.real_spaces, env_id=cfg.env_id)
+        check_env_spaces(
+            f"--dataset {dataset}",
+            self.store.observation_space,
+            self.store.action_space,
+            probe,
+            cfg.env_id,
+        )
+        probe.close()
+        self.normalizer = (
+            SharedNormalizer(
+                self.real_spaces[0].shape,
+                float(cfg.hyperparams.get("gamma", 0.99)),
+                norm_reward=cfg.normalize_reward,
+            )
+            if cfg.normalize
+            else None
+        )
+        if checkpoint is None:
+            self.state = RunState(
+                run_id=uuid.uuid4().hex[:12],
+                initial_artifact_id=self.sim.artifact_id if self.sim else None,
+                artifact_id=self.sim.artifact_id if self.sim else None,
+                artifact_path=str(self.sim.path) if self.sim else None,
+                dataset=str(dataset),
+                dataset_version=self.store.version,
+            )
+            self._fresh_model()
+            self.carry = 0
+            self.feedback: PhaseFeedback | None = None
+            self._checkpoint()
+        else:
+            self.state, directory = checkpoint
+            self._resume_model(directory)
+        self.model.set_logger(configure(str(self.folder.tensorboard / "sb3"), ["tensorboard"]))
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.tb = SummaryWriter(str(self.folder.tensorboard / "rehearsal"))
+        self.policy_changed = True
+
+    def _default_dataset(self) -> Path:
+        if self.config.dataset:
+            return Path(self.config.dataset)
+        if self.sim is not None and self.sim.dataset_path is not None:
+            return self.sim.dataset_path
+        return self.folder.default_dataset
+
+    def _open_checkpoint(self) -> tuple[RunState, Path] | None:
+        if not self.folder.is_run():
+            raise InputError(f"--resume: {self.folder.path} holds no run (no config.json)")
+        checkpoint = self.folder.last_checkpoint()
+        if checkpoint is None:
+            raise InputError(
+                f"--resume: {self.folder.path} has no checkpoint yet; start the run again with a new --out"
+            )
+        return checkpoint
+
+    def _placeholder_env(self) -> DummyVecEnv:
+        # SB3 needs an env to build a model; this one is never stepped.
+        return DummyVecEnv([lambda: make_gym_env(self.config.env_id)] * self.config.n_envs)
+
+    def _fresh_model(self) -> None:
+        cfg = self.config
+        if self.normalizer is not None and cfg.normalizer_init and self.sim is not None:
+            self.normalizer.init_from_data(*self.sim.normalizer_data())
+        self.model = build_model(
+            cfg.algo,
+            self._placeholder_env(),
+            cfg.hyperparams,
+            cfg.policy_kwargs,
+            self.progress,
+            cfg.seed,
+            cfg.device,
+        )
+        self.bc_report = None
+        if cfg.bc_init:
+            data = self.store.read_numpy(columns=["obs", "action", "reward", "episode_id", "step"])
+            report = behaviour_clone(
+                self.model, data, self.normalizer, cfg.bc_top, cfg.bc_epochs, seed=cfg.seed
+            )
+            self.bc_report = report.to_dict()
+            self.log(
+                f"bc-init: {report.transitions} transitions from {report.episodes} episodes, actor loss "
+                f"{report.actor_loss_start:.4g} -> {report.actor_loss_end:.4g}"
+            )
+
+    def _resume_model(self, directory: Path) -> None:
+        cfg = self.config
+        if self.normalizer is not None:
+            self.normalizer.load(directory / "normalizer.json")
+        self.model = load_model(
+            cfg.algo, directory / "model.zip", cfg.hyperparams, self.progress, cfg.device
+        )
+        self.schedule.load_state_dict(self.state.schedule_state)
+        self.feedback = (
+            PhaseFeedback(
+                Phase(**self.state.last_feedback.pop("phase")), **self.state.last_feedback
+            )
+            if self.state.last_feedback
+            else None
+        )
+        self.bc_report = None
+        self.store.recover()
+        recorded = self._recorded_by_run()
+        self.carry = recorded - self.state.real_steps
+        if self.carry < 0:
+            raise RehearsalError(
+                f"{self.store.path}: holds {recorded} transitions of run {self.state.run_id}, "
+                f"fewer than its checkpoint's {self.state.real_steps}"
+            )
+        self.progress.real_steps = recorded
+        self.folder.truncate_metrics(self.state.phases_done)
+        self.log(
+            f"resumed {self.folder.path} after phase {self.state.phases_done}: "
+            f"{recorded} real steps recorded ({self.carry} after the checkpoint)"
+        )
+
+    def _recorded_by_run(self) -> int:
+        self.store = TransitionStore.open(self.store.path)
+        return sum(
+            v.added_transitions
+            for v in self.store.history()
+            if v.source.get("run") == self.state.run_id
+        )
+
+    # ------------------------------------------------------------------ the loop
+
+    def run(self) -> dict[str, Any]:
+        """Train until the real budget is spent (and the rehearsal after it is done)."""
+        self._setup()
+        cfg, state = self.config, self.state
+        started = time.monotonic()
+        wall_before = state.wall_seconds
+        last_eval: EvalResult | None = None
+        if state.phases_done == 0 and state.last_eval is None and cfg.eval_episodes:
+            last_eval = self._evaluate()
+        while True:
+            phase = self.schedule.next_phase(self.feedback)
+            if phase.kind == "real":
+                if state.real_steps >= cfg.real_budget:
+                    break
+                if self._eval_due():
+                    last_eval = self._evaluate()
+                steps = min(phase.steps, cfg.real_budget - state.real_steps)
+                stats = self._real_phase(steps)
+                self._after_real_phase()
+            else:
+                if self.carry:
+                    raise RehearsalError(
+                        f"resume: {self.carry} real steps were recorded after the checkpoint, "
+                        f"but the schedule's next phase is simulated"
+                    )
+                steps = phase.steps
+                stats = self._sim_phase(steps)
+            self.policy_changed = True
+            ran = Phase(phase.kind, steps)
+            self.feedback = PhaseFeedback(
+                ran, stats.mean_return, stats.well_covered_share, stats.mean_action_distance
+            )
+            state.phases_done += 1
+            state.schedule_state = self.schedule.state_dict()
+            state.last_feedback = asdict(self.feedback)
+            state.wall_seconds = wall_before + time.monotonic() - started
+            self._record_phase(ran, stats)
+            self._checkpoint()
+        if cfg.eval_episodes and (self.policy_changed or last_eval is None):
+            last_eval = self._evaluate()
+        state.wall_seconds = wall_before + time.monotonic() - started
+        self._checkpoint()
+        self.tb.close()
+        self.folder.plot_learning_curve(
+            f"{cfg.env_id}: {cfg.algo.upper()}, schedule {cfg.schedule}"
+        )
+        return self._summary(last_eval)
+
+    def _eval_due(self) -> bool:
+        cfg, state = self.config, self.state
+        if not cfg.eval_episodes or not self.policy_changed:
+            return False
+        last = state.last_eval_real_steps
+        return last is None or state.real_steps - last >= cfg.eval_every
+
+    # ------------------------------------------------------------------ phases
+
+    def _source(self) -> dict[str, Any]:
+        cfg, state = self.config, self.state
+        return {
+            "kind": "train",
+            "run": state.run_id,
+            "phase": state.phases_done,
+            "env_id": cfg.env_id,
+            "algo": cfg.algo,
+            "seed": cfg.seed,
+            "tag": f"train:{state.run_id}:{state.phases_done}",
+        }
+
+    def _real_phase(self, steps: int) -> PhaseStats:
+        """Run ``steps`` recorded real steps (fewer if a killed run recorded some already)."""
+        cfg, state = self.config, self.state
+        remaining = steps - self.carry
+        stats = PhaseStats()
+        self.log(
+            f"phase {state.phases_done}: real, {remaining} steps"
+            + (f" ({self.carry} recorded before the restart)" if self.carry else "")
+        )
+        if remaining > 0:
+            base = state.real_steps + self.carry
+
+            def on_steps(n: int) -> None:
+                self.progress.real_steps += n
+                if self.on_real_steps is not None:
+                    self.on_real_steps(n)
+
+            self.progress.real_steps = base
+            with self.store.writer(self._source()) as writer:
+                envs = RealEnvs(
+                    cfg.env_id,
+                    cfg.n_envs,
+                    writer,
+                    self.normalizer,
+                    seed=cfg.seed * 100_003 + state.phases_done * cfg.n_envs,
+                )
+                try:
+                    self.model.set_env(envs.venv)
+                    self.model.learn(
+                        remaining,
+                        reset_num_timesteps=False,
+                        callback=[PhaseBudget(remaining, on_steps), stats],
+                    )
+                finally:
+                    envs.flush()  # the episode cut by the phase's end is real data too
+                    envs.close()
+                recorded = envs.recorded_steps
+            if recorded != remaining:
+                raise RehearsalError(
+                    f"real phase {state.phases_done}: recorded {recorded} transitions, "
+                    f"expected {remaining}"
+                )
+        total = self._recorded_by_run()
+        if total != state.real_steps + steps:
+            raise RehearsalError(
+                f"{self.store.path}: run {state.run_id} has {total} recorded transitions, "
+                f"expected {state.real_steps + steps}"
+            )
+        state.real_steps = total
+        state.dataset_version = self.store.version
+        self.progress.real_steps = total
+        self.carry = 0
+        return stats
+
+    def _after_real_phase(self) -> None:
+        if self.sim is None:
+            return
+        phase_tag = f"train:{self.state.run_id}:{self.state.phases_done}"
+        if self.config.recompile:
+            out = self.folder.artifact_dir(self.state.artifacts_compiled + 1)
+            seconds = self.sim.recompile(self.store, out)
+            self.state.artifacts_compiled += 1
+            self.state.artifact_id = self.sim.artifact_id
+            self.state.artifact_path = str(self.sim.path)
+            self.log(
+                f"recompiled the simulator in {seconds:.1f} s: {self.sim.artifact_id} "
+                f"({self.sim.transitions} transitions)"
+            )
+        self.state.last_real_tag = phase_tag
+        self.sim.set_last_real_tag(self.store, phase_tag)
+
+    def _sim_phase(self, steps: int) -> PhaseStats:
+        cfg = self.config
+        if self.sim is None:
+            raise RehearsalError("a simulated phase needs an artifact (--sim)")
+        envs: SimEnvs = self.sim.envs(
+            self.normalizer, self.real_spaces, seed=cfg.seed * 100_003 + self.state.phases_done
+        )
+        stats = PhaseStats(covered=envs.covered)
+        halts_before = envs.halts
+        self.log(f"phase {self.state.phases_done}: sim, {steps} steps on {self.sim.artifact_id}")
+        self.model.set_env(envs.venv)
+        self.model.learn(steps, reset_num_timesteps=False, callback=[PhaseBudget(steps), stats])
+        stats.halts = envs.halts - halts_before
+        self.state.sim_steps += steps
+        return stats
+
+    # ------------------------------------------------------------------ measuring
+
+    def _evaluate(self) -> EvalResult:
+        cfg, state = self.config, self.state
+        seed = cfg.seed * 100_003 + 77_777
+        res = evaluate_policy(
+            self.model, lambda: make_gym_env(cfg.env_id), self.normalizer, cfg.eval_episodes, seed
+        )
+        state.eval_steps += res.steps
+        sim_res = None
+        if self.sim is not None and cfg.sim_eval_episodes:
+            sim_res = evaluate_policy(
+                self.model, self.sim.eval_env, self.normalizer, cfg.sim_eval_episodes, seed
+            )
+            state.sim_eval_steps += sim_res.steps
+        state.last_eval_real_steps = state.real_steps
+        state.last_eval = res.to_dict()
+        self.policy_changed = False
+        row = {
+            "phase": state.phases_done,
+            "kind": "eval",
+            "real_steps": state.real_steps,
+            "sim_steps": state.sim_steps,
+            "eval_steps": state.eval_steps,
+            "artifact_id": state.artifact_id,
+            "dataset_version": state.dataset_version,
+            "eval_return": res.mean_return,
+            "eval_std": res.std_return,
+            "eval_velocity": res.mean_velocity,
+            "sim_eval_return": sim_res.mean_return if sim_res else None,
+            "sim_real_gap": sim_res.mean_return - res.mean_return if sim_res else None,
+            "wall_seconds": round(state.wall_seconds, 1),
+        }
+        self.folder.append_metrics(row)
+        self._tb(row)
+        velocity = f", velocity {res.mean_velocity:.3f}" if res.mean_velocity is not None else ""
+        gap = f", in the sim {sim_res.mean_return:.1f}" if sim_res else ""
+        self.log(
+            f"eval at {state.real_steps} real steps: return {res.mean_return:.1f} ± {res.std_return:.1f}"
+            f"{velocity}{gap}"
+        )
+        return res
+
+    def _record_phase(self, phase: Phase, stats: PhaseStats) -> None:
+        state = self.state
+        reason = getattr(self.schedule, "reason", None)
+        row = {
+            "phase": state.phases_done - 1,
+            "kind": phase.kind,
+            "phase_steps": phase.steps,
+            "real_steps": state.real_steps,
+            "sim_steps": state.sim_steps,
+            "eval_steps": state.eval_steps,
+            "artifact_id": state.artifact_id,
+            "dataset_version": state.dataset_version,
+            "train_return": stats.mean_return,
+            "well_covered_share": stats.well_covered_share,
+            "visited_covered_share": stats.visited_covered_share,
+            "mean_action_distance": stats.mean_action_distance,
+            "halts": stats.halts if phase.kind == "sim" else None,
+            "schedule_reason": reason,
+            "wall_seconds": round(state.wall_seconds, 1),
+        }
+        self.folder.append_metrics(row)
+        self._tb({f"{phase.kind}_{k}" if k in ("train_return",) else k: v for k, v in row.items()})
+
+    def _tb(self, row: dict[str, Any]) -> None:
+        step = int(row["real_steps"])
+        for key, value in row.items():
+            if (
+                key in ("phase", "real_steps")
+                or not isinstance(value, int | float)
+                or isinstance(value, bool)
+            ):
+                continue
+            if np.isfinite(value):
+                self.tb.add_scalar(f"rehearsal/{key}", value, step)
+        self.tb.flush()
+
+    # ------------------------------------------------------------------ checkpoints, summary
+
+    def _checkpoint(self) -> None:
+        def save_normalizer(path: Path) -> None:
+            if self.normalizer is not None:
+                self.normalizer.save(path)
+            else:
+                path.write_text("null\n")
+
+        self.folder.write_checkpoint(self.state, self.model.save, save_normalizer)
+
+    def _summary(self, last_eval: EvalResult | None) -> dict[str, Any]:
+        state = self.state
+        ev = (
+            last_eval.to_dict()
+            if last_eval
+            else (state.last_eval or {"mean_return": None, "std_return": None, "episodes": 0})
+        )
+        return {
+            "run_dir": str(self.folder.path),
+            "run_id": state.run_id,
+            "real_steps": state.real_steps,
+            "sim_steps": state.sim_steps,
+            "eval_steps": state.eval_steps,
+            "sim_eval_steps": state.sim_eval_steps,
+            "initial_artifact_id": state.initial_artifact_id,
+            "artifact_id": state.artifact_id,
+            "artifact_path": state.artifact_path,
+            "artifacts_compiled": state.artifacts_compiled,
+            "dataset": state.dataset,
+            "dataset_version": state.dataset_version,
+            "phases": state.phases_done,
+            "eval": ev,
+            "bc_init": self.bc_report,
+            "wall_seconds": round(state.wall_seconds, 1),
+            "learning_curve": str(self.folder.curve_path)
+            if self.folder.curve_path.exists()
+            else None,
+            "metrics": str(self.folder.metrics_path),
+        }
