@@ -1,9 +1,114 @@
-"""Commands of this group (being written)."""
+"""``rehearsal ingest``: bring transitions into a dataset (one call to ``sources.ingest``)."""
 
 from __future__ import annotations
 
+import sys
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
+
 import typer
+
+from cli._common import emit_json, handle_errors, progress
+from rehearsal_data.data.sources import IngestOptions, ingest
+from rehearsal_data.data.sources.files import parse_mapping
+from rehearsal_data.data.sources.gym import DEFAULT_STEPS
+
+__all__ = ["register"]
+
+
+class Algo(StrEnum):
+    """The stable-baselines3 classes a saved model can be."""
+
+    ppo = "ppo"
+    a2c = "a2c"
+    sac = "sac"
+    td3 = "td3"
+    dqn = "dqn"
+
+
+@handle_errors
+def ingest_command(
+    source: Annotated[
+        str,
+        typer.Argument(
+            help="gym:ENV_ID (collect on a real env), minari:DATASET_ID (a local Minari "
+            "dataset), or a .parquet/.csv file or folder.",
+            show_default=False,
+        ),
+    ],
+    dataset: Annotated[
+        Path,
+        typer.Option(
+            "--dataset", "-d", help="Dataset folder; created on first ingest.", show_default=False
+        ),
+    ],
+    steps: Annotated[
+        int | None,
+        typer.Option(help="gym: record exactly N transitions (the default, with N=1000)."),
+    ] = None,
+    episodes: Annotated[int | None, typer.Option(help="gym: record N whole episodes.")] = None,
+    policy: Annotated[
+        str, typer.Option(help="gym: 'random' or a saved stable-baselines3 model (.zip).")
+    ] = "random",
+    algo: Annotated[
+        Algo | None, typer.Option(help="gym: the model's SB3 class (default: read from the zip).")
+    ] = None,
+    deterministic: Annotated[
+        bool,
+        typer.Option("--deterministic", help="gym: act with the model's deterministic action."),
+    ] = False,
+    seed: Annotated[
+        int | None, typer.Option(help="gym: seed of the first reset and the policy.")
+    ] = None,
+    env: Annotated[
+        str | None,
+        typer.Option("--env", help="files: the Gymnasium env whose spaces the data must fit."),
+    ] = None,
+    mapping: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--map",
+            help="files: COLUMN=FIELD (also 'a,b,c=obs' or 's*=obs' for numbered columns); repeatable.",
+        ),
+    ] = None,
+    keep_info: Annotated[
+        bool, typer.Option("--keep-info", help="gym, minari, files: keep each step's info as JSON.")
+    ] = False,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
+) -> None:
+    """Ingest a source into a versioned dataset: one new version, or nothing on bad input."""
+    options = IngestOptions(
+        steps=steps,
+        episodes=episodes,
+        policy=policy,
+        algo=algo.value if algo is not None else None,
+        deterministic=deterministic,
+        seed=seed,
+        env_id=env,
+        mapping=parse_mapping(mapping or []),
+        keep_info=keep_info,
+    )
+    # gym advances once per step (or per episode); readers advance by rows, total unknown.
+    total = None
+    if source.startswith("gym:"):
+        total = episodes if episodes is not None else (steps or DEFAULT_STEPS)
+    with progress(f"ingest {source}", total) as advance:
+        result = ingest(source, dataset, options, advance)
+    for note in result.notes:
+        print(f"note: {note}", file=sys.stderr)
+    if json_output:
+        emit_json(result.to_json())
+        return
+    print(
+        f"{result.dataset}: version {result.version} "
+        f"(+{result.added_transitions} transitions, +{result.added_episodes} episodes); "
+        f"{result.transitions} transitions, {result.episodes} episodes in all"
+    )
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to the main app."""
+    """Add ``ingest`` to the main app."""
+    app.command("ingest")(ingest_command)

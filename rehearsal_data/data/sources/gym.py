@@ -1,0 +1,257 @@
+"""Collect transitions on a real Gymnasium env, run by a random policy or a saved SB3 model.
+
+Every finished episode goes through the :class:`~rehearsal_data.data.recorder.Recorder`
+into the store's episode writer, which makes it durable at once; so a crash loses at
+most the episode in progress. The whole collection becomes one new version.
+
+Budget: ``steps=N`` records exactly N transitions — the episode the budget cuts ends
+with ``truncated=True`` — and ``episodes=N`` records N whole episodes. Seeding:
+``reset(seed=seed)`` on the first episode only (later resets continue the env's RNG, as
+Gymnasium intends), ``action_space.seed(seed)`` for the random policy, and torch's RNG
+for a model's stochastic actions.
+
+A model acts stochastically by default (``deterministic=False``): the simulator built
+from the data needs several distinct actions per state, and a deterministic policy
+revisits the same ones. Pass ``deterministic=True`` to record the policy's mode.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from rehearsal_data.data.sources.base import Advance, IngestOptions, IngestResult, no_progress
+from rehearsal_data.data.spaces import check_supported, describe_space, spaces_match
+from rehearsal_data.errors import InputError
+
+__all__ = [
+    "ALGOS",
+    "DEFAULT_STEPS",
+    "StepBudget",
+    "collect",
+    "detect_algo",
+    "load_policy",
+    "make_env",
+]
+
+#: Steps recorded when neither ``steps`` nor ``episodes`` is given.
+DEFAULT_STEPS = 1000
+#: The stable-baselines3 classes a saved model may be.
+ALGOS = ("ppo", "a2c", "sac", "td3", "dqn")
+
+Policy = Callable[[np.ndarray], Any]
+
+
+def make_env(env_id: str, flag: str = "gym:") -> gym.Env[Any, Any]:
+    """``gym.make(env_id)``, with an unknown id or unsupported spaces as :class:`InputError`."""
+    if not env_id:
+        raise InputError(f"{flag}: the env id is empty; expected e.g. gym:Pendulum-v1")
+    try:
+        env = gym.make(env_id)
+    except (gym.error.Error, ImportError) as exc:
+        raise InputError(
+            f"{flag}{env_id}: unknown or unavailable env id ({' '.join(str(exc).split())})"
+        ) from None
+    try:
+        check_supported(env.observation_space, env.action_space)
+    except InputError as exc:
+        env.close()
+        raise InputError(f"{flag}{env_id}: {exc}") from None
+    return env
+
+
+class StepBudget(gym.Wrapper[Any, Any, Any, Any]):
+    """Ends the episode as truncated when a global step budget runs out.
+
+    Sits under the recorder, so the recorder sees the cut episode end like any other.
+    """
+
+    def __init__(self, env: gym.Env[Any, Any], steps: int) -> None:
+        super().__init__(env)
+        self.remaining = steps
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.remaining -= 1
+        if self.remaining <= 0 and not terminated:
+            truncated = True
+        return obs, reward, terminated, truncated, info
+
+
+def detect_algo(path: Path) -> str:
+    """Which SB3 class saved ``path``, read from the zip's JSON ``data`` (nothing is unpickled).
+
+    SAC, TD3 and DQN have their own policy modules; PPO and A2C share one, and PPO's
+    record has ``clip_range``.
+
+    Raises:
+        InputError: if the file is not an SB3 model zip.
+    """
+    try:
+        with zipfile.ZipFile(path) as zf:
+            data = json.loads(zf.read("data"))
+    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, OSError):
+        raise InputError(f"--policy {str(path)!r}: not a stable-baselines3 model zip") from None
+    module = str(data.get("policy_class", {}).get("__module__", ""))
+    for algo in ("sac", "td3", "dqn"):
+        if f".{algo}." in module:
+            return algo
+    if module.startswith("stable_baselines3.common"):
+        return "ppo" if "clip_range" in data else "a2c"
+    raise InputError(
+        f"--policy {str(path)!r}: cannot tell the algorithm from policy class module {module!r}; "
+        f"pass --algo ({'|'.join(ALGOS)})"
+    )
+
+
+def load_policy(
+    policy: str, env: gym.Env[Any, Any], algo: str | None, deterministic: bool, seed: int | None
+) -> tuple[Policy, dict[str, Any]]:
+    """The action function for ``policy`` and its description for the version's source.
+
+    Args:
+        policy: ``"random"`` or the path of a saved SB3 model (.zip).
+        env: the env the policy acts in (its spaces must match the model's).
+        algo: the SB3 class, or None to detect it.
+        deterministic: use the model's deterministic action.
+        seed: seeds the action space (random) or torch (model).
+
+    Raises:
+        InputError: missing file, unknown algo, or a model made for other spaces.
+    """
+    if policy == "random":
+        env.action_space.seed(seed)
+        return (lambda obs: env.action_space.sample()), {"policy": "random"}
+    path = Path(policy)
+    if not path.is_file():
+        raise InputError(
+            f"--policy {policy!r}: no such model file (expected 'random' or an SB3 .zip)"
+        )
+    if algo is not None and algo.lower() not in ALGOS:
+        raise InputError(f"--algo {algo!r}: expected one of {', '.join(ALGOS)}")
+    name = algo.lower() if algo else detect_algo(path)
+    import stable_baselines3 as sb3
+    from stable_baselines3.common.utils import set_random_seed
+
+    cls = getattr(sb3, name.upper())
+    try:
+        model = cls.load(path, device="cpu")
+    except Exception as exc:  # SB3 raises many kinds on a foreign or broken zip
+        raise InputError(
+            f"--policy {policy!r}: cannot load as {name.upper()} ({type(exc).__name__}: {exc})"
+        ) from None
+    for what, mine, theirs in (
+        ("observation", env.observation_space, model.observation_space),
+        ("action", env.action_space, model.action_space),
+    ):
+        if not spaces_match(mine, theirs):
+            raise InputError(
+                f"--policy {policy!r}: the model's {what} space {describe_space(theirs)} "
+                f"does not match the env's {describe_space(mine)}"
+            )
+    if seed is not None:
+        set_random_seed(seed)
+
+    def act(obs: np.ndarray) -> Any:
+        action, _ = model.predict(obs, deterministic=deterministic)
+        return action
+
+    return act, {"policy": str(path), "algo": name, "deterministic": deterministic}
+
+
+def collect(
+    env_id: str, dataset: Path, options: IngestOptions, advance: Advance = no_progress
+) -> IngestResult:
+    """Run the policy on ``env_id`` and record every transition into ``dataset``.
+
+    Args:
+        env_id: a registered Gymnasium id, e.g. ``"Hopper-v5"``.
+        dataset: the dataset folder; created with the env's spaces and id on first ingest.
+        options: ``steps`` or ``episodes`` (neither: :data:`DEFAULT_STEPS` steps), ``policy``,
+            ``algo``, ``deterministic``, ``seed``, ``keep_info``.
+        advance: progress callback: one per step with ``steps``, one per episode with ``episodes``.
+
+    Raises:
+        InputError: bad budget, unknown env id, bad policy, spaces that do not match the
+            existing dataset — all found before any step is taken.
+    """
+    from rehearsal_data.data.recorder import Recorder
+    from rehearsal_data.data.store import TransitionStore
+
+    steps, episodes = options.steps, options.episodes
+    if steps is not None and episodes is not None:
+        raise InputError("--steps and --episodes: give one of them, not both")
+    if steps is None and episodes is None:
+        steps = DEFAULT_STEPS
+    for flag, value in (("--steps", steps), ("--episodes", episodes)):
+        if value is not None and value < 1:
+            raise InputError(f"{flag} must be at least 1, got {value}")
+
+    env = make_env(env_id)
+    try:
+        act, policy_info = load_policy(
+            options.policy, env, options.algo, options.deterministic, options.seed
+        )
+        if TransitionStore.exists(dataset):
+            store = TransitionStore.open(dataset)
+            store.check_spaces(env.observation_space, env.action_space, what=f"env {env_id}")
+        else:
+            store = TransitionStore.create(
+                dataset, env.observation_space, env.action_space, env_id=env_id
+            )
+        source = {
+            "kind": "gym",
+            "env_id": env_id,
+            **policy_info,
+            "seed": options.seed,
+            **({"steps": steps} if steps is not None else {"episodes": episodes}),
+        }
+        inner: gym.Env[Any, Any] = StepBudget(env, steps) if steps is not None else env
+        with store.writer(source=source, keep_info=options.keep_info) as writer:
+            recorder = Recorder(inner, writer, keep_info=options.keep_info)
+            _run(recorder, act, steps, episodes, options.seed, advance)
+    finally:
+        env.close()
+    store = TransitionStore.open(dataset)
+    transitions, n_episodes = store.count()
+    return IngestResult(
+        dataset=str(dataset),
+        version=store.version,
+        added_transitions=writer.recorded_transitions,
+        added_episodes=writer.recorded_episodes,
+        transitions=transitions,
+        episodes=n_episodes,
+    )
+
+
+def _run(
+    env: gym.Env[Any, Any],
+    act: Policy,
+    steps: int | None,
+    episodes: int | None,
+    seed: int | None,
+    advance: Advance,
+) -> None:
+    """The plain rollout loop; the recorder under ``env`` sees every transition."""
+    obs, _ = env.reset(seed=seed)
+    taken = finished = 0
+    while True:
+        obs, _, terminated, truncated, _ = env.step(act(obs))
+        taken += 1
+        if steps is not None:
+            advance(1)
+        if terminated or truncated:
+            finished += 1
+            if episodes is not None:
+                advance(1)
+            if (steps is not None and taken >= steps) or (
+                episodes is not None and finished >= episodes
+            ):
+                return
+            obs, _ = env.reset()

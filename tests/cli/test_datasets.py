@@ -1,0 +1,150 @@
+"""``rehearsal datasets show``: the JSON contract, versions, return statistics, refusals."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from rehearsal_data.data.store import TransitionStore
+
+runner = CliRunner()
+FIELDS = {
+    "dataset",
+    "version",
+    "transitions",
+    "episodes",
+    "env_id",
+    "observation_space",
+    "action_space",
+    "versions",
+}
+
+
+def run(*args: object):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def write_log(path: Path) -> dict:
+    """Three episodes with known returns 3, 30 and (unfinished, so not counted) 300."""
+    n = 9
+    log = {
+        "episode_id": np.repeat([0, 1, 2], 3),
+        "step": np.tile(np.arange(3), 3),
+        "obs": [[float(i), 0.0] for i in range(n)],
+        "action": [[0.5 * (i % 3)] for i in range(n)],
+        "reward": np.repeat([1.0, 10.0, 100.0], 3),
+        "next_obs": [[float(i + 1), 0.0] for i in range(n)],
+        "terminated": np.array([0, 0, 1, 0, 0, 0, 0, 0, 0], bool),
+        "truncated": np.array([0, 0, 0, 0, 0, 1, 0, 0, 0], bool),
+    }
+    pq.write_table(pa.table(log), path)
+    return log
+
+
+@pytest.fixture
+def dataset(tmp_path: Path) -> Path:
+    """Version 1 from a file (spaces inferred), version 2 the same file again."""
+    file = tmp_path / "log.parquet"
+    write_log(file)
+    for _ in range(2):
+        assert run("ingest", file, "--dataset", tmp_path / "ds").exit_code == 0
+    return tmp_path / "ds"
+
+
+def test_json_fields_and_values(dataset: Path) -> None:
+    result = run("datasets", "show", dataset, "--json")
+    assert result.exit_code == 0, result.stderr
+    out = json.loads(result.stdout)
+    assert set(out) >= FIELDS
+    assert (out["dataset"], out["version"], out["transitions"], out["episodes"]) == (
+        str(dataset),
+        2,
+        18,
+        6,
+    )
+    assert out["env_id"] is None and out["spaces_inferred"] is True
+    assert out["observation_space"]["type"] == "Box" and out["observation_space"]["shape"] == [2]
+    assert out["action_space"] == {
+        "type": "Box",
+        "shape": [1],
+        "dtype": "float64",
+        "low": [0.0],
+        "high": [1.0],
+    }
+    assert [v["version"] for v in out["versions"]] == [0, 1, 2]
+    for entry in out["versions"]:
+        assert {"version", "added_transitions", "source", "time"} <= set(entry)
+    assert out["versions"][1]["added_transitions"] == 9
+    assert out["versions"][1]["source"]["kind"] == "file"
+    assert out["versions"][1]["source"]["spaces"] == "inferred"
+    # Only the complete episodes count: returns 3 and 30, twice.
+    assert out["returns"] == {
+        "complete_episodes": 4,
+        "mean": 16.5,
+        "std": 13.5,
+        "min": 3.0,
+        "max": 30.0,
+    }
+
+
+def test_at_version(dataset: Path) -> None:
+    out = json.loads(run("datasets", "show", f"{dataset}@1", "--json").stdout)
+    assert (out["version"], out["latest_version"], out["transitions"], out["episodes"]) == (
+        1,
+        2,
+        9,
+        3,
+    )
+    assert [v["version"] for v in out["versions"]] == [0, 1]
+    empty = json.loads(run("datasets", "show", f"{dataset}@0", "--json").stdout)
+    assert (
+        empty["transitions"],
+        empty["returns"]["complete_episodes"],
+        empty["returns"]["mean"],
+    ) == (0, 0, None)
+
+
+def test_returns_match_a_gym_collection(tmp_path: Path) -> None:
+    run("ingest", "gym:CartPole-v1", "--dataset", tmp_path / "ds", "--episodes", "4", "--seed", "0")
+    out = json.loads(run("datasets", "show", tmp_path / "ds", "--json").stdout)
+    got = TransitionStore.open(tmp_path / "ds").read_numpy(columns=["episode_id", "reward"])
+    returns = np.bincount(got["episode_id"], weights=got["reward"])
+    assert out["env_id"] == "CartPole-v1" and out["action_space"] == {
+        "type": "Discrete",
+        "n": 2,
+        "start": 0,
+    }
+    assert out["returns"]["mean"] == pytest.approx(returns.mean())
+    assert out["returns"]["max"] == pytest.approx(returns.max())
+
+
+def test_readable_table(dataset: Path) -> None:
+    result = run("datasets", "show", dataset)
+    assert result.exit_code == 0, result.stderr
+    text = result.stdout
+    assert "Box(2,) float64 [-inf, inf] (inferred from the data)" in text
+    assert "16.50 ± 13.50 (min 3.00, max 30.00) over 4 complete episodes" in text
+    assert "file:" in text and "spaces=inferred" in text
+    assert "2 (latest)" in text
+
+
+@pytest.mark.parametrize(
+    ("ref", "message"),
+    [
+        ("{ds}@7", "unknown version 7; versions are 0..2"),
+        ("{ds}@latest", "the version after '@' must be a whole number, got 'latest'"),
+        ("{tmp}/nothing", "no dataset there"),
+    ],
+)
+def test_refusals(dataset: Path, tmp_path: Path, ref: str, message: str) -> None:
+    result = run("datasets", "show", ref.format(ds=dataset, tmp=tmp_path), "--json")
+    assert result.exit_code == 2
+    assert result.stdout == "" and result.stderr.count("\n") == 1
+    assert message in result.stderr

@@ -1,0 +1,271 @@
+"""``rehearsal ingest`` through the CLI: every source, the JSON contract, every bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from rehearsal_data.data.store import TransitionStore
+
+runner = CliRunner()
+JSON_FIELDS = {
+    "dataset",
+    "version",
+    "added_transitions",
+    "added_episodes",
+    "transitions",
+    "episodes",
+}
+
+
+def run(*args: str):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def pendulum_log(n: int = 12, seed: int = 0) -> dict:
+    """A Pendulum-shaped log (obs in the env's bounds, actions in [-2, 2]), two episodes."""
+    rng = np.random.default_rng(seed)
+    theta = rng.uniform(-np.pi, np.pi, n + 1)
+    obs = np.stack([np.cos(theta), np.sin(theta), rng.uniform(-8, 8, n + 1)], axis=1)
+    half = n // 2
+    return {
+        "episode_id": np.repeat([0, 1], [half, n - half]),
+        "step": np.r_[np.arange(half), np.arange(n - half)],
+        "obs": obs[:-1],
+        "action": rng.uniform(-2, 2, (n, 1)),
+        "reward": rng.normal(size=n),
+        "next_obs": obs[1:],
+        "terminated": np.zeros(n, bool),
+        "truncated": np.r_[np.zeros(half - 1, bool), True, np.zeros(n - half - 1, bool), True],
+    }
+
+
+def write(log: dict, path: Path) -> Path:
+    pq.write_table(pa.table({k: list(v) if np.ndim(v) == 2 else v for k, v in log.items()}), path)
+    return path
+
+
+@pytest.fixture
+def dataset(tmp_path: Path) -> Path:
+    """A Pendulum-v1 dataset at version 1."""
+    path = tmp_path / "ds"
+    result = run("ingest", "gym:Pendulum-v1", "--dataset", path, "--steps", "20", "--seed", "0")
+    assert result.exit_code == 0, result.stderr
+    return path
+
+
+def test_gym_json_fields(tmp_path: Path) -> None:
+    result = run(
+        "ingest",
+        "gym:CartPole-v1",
+        "--dataset",
+        tmp_path / "ds",
+        "--episodes",
+        "2",
+        "--seed",
+        "0",
+        "--json",
+    )
+    assert result.exit_code == 0, result.stderr
+    out = json.loads(result.stdout)  # exactly one JSON object on stdout
+    assert set(out) == JSON_FIELDS
+    assert (out["version"], out["added_episodes"], out["episodes"]) == (1, 2, 2)
+    assert (
+        out["transitions"]
+        == out["added_transitions"]
+        == TransitionStore.open(tmp_path / "ds").count()[0]
+    )
+
+
+def test_gym_default_budget_is_1000_steps(tmp_path: Path) -> None:
+    result = run("ingest", "gym:Pendulum-v1", "--dataset", tmp_path / "ds", "--json")
+    assert json.loads(result.stdout)["added_transitions"] == 1000
+
+
+def test_gym_appends_a_version(dataset: Path) -> None:
+    result = run("ingest", "gym:Pendulum-v1", "--dataset", dataset, "--steps", "7", "--json")
+    out = json.loads(result.stdout)
+    assert (out["version"], out["added_transitions"], out["transitions"]) == (2, 7, 27)
+
+
+def test_gym_human_output(tmp_path: Path) -> None:
+    result = run("ingest", "gym:Pendulum-v1", "--dataset", tmp_path / "ds", "--steps", "5")
+    assert result.exit_code == 0
+    assert "version 1 (+5 transitions, +1 episodes)" in result.stdout
+
+
+def test_model_policy(tmp_path: Path) -> None:
+    from stable_baselines3 import PPO
+
+    PPO("MlpPolicy", "Pendulum-v1", seed=0, device="cpu").save(tmp_path / "model.zip")
+    result = run(
+        "ingest", "gym:Pendulum-v1", "--dataset", tmp_path / "ds", "--steps", "10",
+        "--policy", tmp_path / "model.zip", "--algo", "ppo", "--deterministic", "--json",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    source = TransitionStore.open(tmp_path / "ds").history()[-1].source
+    assert (source["algo"], source["deterministic"]) == ("ppo", True)
+
+
+def test_file_source(tmp_path: Path) -> None:
+    file = write(pendulum_log(), tmp_path / "log.parquet")
+    result = run("ingest", file, "--dataset", tmp_path / "ds", "--env", "Pendulum-v1", "--json")
+    assert result.exit_code == 0, result.stderr
+    out = json.loads(result.stdout)
+    assert (out["added_transitions"], out["added_episodes"]) == (12, 2)
+    assert TransitionStore.open(tmp_path / "ds").env_id == "Pendulum-v1"
+
+
+def test_file_source_with_mapping_notes_ignored_columns(tmp_path: Path) -> None:
+    log = pendulum_log()
+    log["r"] = log.pop("reward")
+    log["operator"] = np.zeros(12)
+    file = write(log, tmp_path / "log.parquet")
+    result = run("ingest", file, "--dataset", tmp_path / "ds", "--map", "r=reward", "--json")
+    assert result.exit_code == 0, result.stderr
+    assert "note: log.parquet: ignored columns operator" in result.stderr
+    assert json.loads(result.stdout)["added_transitions"] == 12
+
+
+def test_minari_source(tmp_path: Path) -> None:
+    minari = pytest.importorskip("minari")
+    import gymnasium as gym
+
+    env = minari.DataCollector(gym.make("Pendulum-v1", max_episode_steps=6))
+    env.reset(seed=0)
+    for _ in range(2):
+        env.reset()
+        while not any(env.step(env.action_space.sample())[2:4]):
+            pass
+    with pytest.warns(UserWarning):
+        env.create_dataset(dataset_id="test/pend-v0", algorithm_name="random")
+    result = run("ingest", "minari:test/pend-v0", "--dataset", tmp_path / "ds", "--json")
+    assert result.exit_code == 0, result.stderr
+    assert json.loads(result.stdout)["added_transitions"] == 12
+
+
+# -- bad input: exit 2, one line naming the flag/file/field, the dataset as before ----------
+
+
+def assert_refused(result, message: str) -> None:
+    assert result.exit_code == 2, (result.stdout, result.stderr)
+    assert result.stdout == ""
+    assert result.stderr.startswith("error: ") and result.stderr.count("\n") == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    assert message in result.stderr, result.stderr
+
+
+def bad_log(change) -> dict:
+    log = pendulum_log()
+    change(log)
+    return log
+
+
+BAD_FILES = {
+    "nan": (bad_log(lambda g: g["obs"].__setitem__((3, 0), np.nan)), "field 'obs' must be finite"),
+    "inf": (bad_log(lambda g: g["reward"].__setitem__(5, np.inf)), "field 'reward' must be finite, got inf at row 5"),
+    "wrong shape": (bad_log(lambda g: g.update(obs=g["obs"][:, :2], next_obs=g["next_obs"][:, :2])),
+                    "column 'obs' must have width 3, got 2"),
+    "wrong dtype": (bad_log(lambda g: g.update(step=g["step"] + 0.5)), "column 'step' for 'step' must hold integers"),
+    "action outside the Box": (bad_log(lambda g: g["action"].__setitem__((4, 0), 2.5)),
+                               "column 'action' row 4 is [2.5], outside the space's bounds"),
+    "gap in steps": (bad_log(lambda g: g["step"].__setitem__(2, 9)), "episode 0 must have steps 0, 1, 2, … without gaps or repeats, expected step 2, got 3"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", list(BAD_FILES))
+def test_bad_file_into_existing_dataset(dataset: Path, tmp_path: Path, case: str) -> None:
+    log, message = BAD_FILES[case]
+    file = write(log, tmp_path / "bad.parquet")
+    assert_refused(run("ingest", file, "--dataset", dataset), message)
+    assert TransitionStore.open(dataset).version == 1
+
+
+@pytest.mark.parametrize("case", list(BAD_FILES))
+def test_bad_file_leaves_no_new_dataset(tmp_path: Path, case: str) -> None:
+    log, message = BAD_FILES[case]
+    file = write(log, tmp_path / "bad.parquet")
+    result = run("ingest", file, "--dataset", tmp_path / "new", "--env", "Pendulum-v1")
+    assert_refused(result, message)
+    assert not (tmp_path / "new").exists()
+
+
+def test_discrete_action_out_of_range(tmp_path: Path) -> None:
+    log = pendulum_log()
+    log.update(obs=np.zeros((12, 4)), next_obs=np.zeros((12, 4)), action=np.full(12, 3))
+    file = write(log, tmp_path / "bad.parquet")
+    result = run("ingest", file, "--dataset", tmp_path / "ds", "--env", "CartPole-v1")
+    assert_refused(result, "column 'action' row 0 is 3, not a valid action of Discrete(2)")
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["gym:NoSuchEnv-v0"], "gym:NoSuchEnv-v0: unknown or unavailable env id"),
+        (
+            ["gym:Pendulum-v1", "--steps", "3", "--episodes", "3"],
+            "--steps and --episodes: give one of them, not both",
+        ),
+        (["gym:Pendulum-v1", "--steps", "0"], "--steps must be at least 1, got 0"),
+        (["gym:Pendulum-v1", "--episodes", "-1"], "--episodes must be at least 1, got -1"),
+        (
+            ["gym:Pendulum-v1", "--policy", "missing.zip"],
+            "--policy 'missing.zip': no such model file",
+        ),
+        (
+            ["gym:Pendulum-v1", "--map", "a=obs"],
+            "--map applies only to a .parquet/.csv file or folder sources",
+        ),
+        (["missing.parquet"], "source file 'missing.parquet' does not exist"),
+        (["notes.txt"], "expected a .parquet or .csv file, got suffix '.txt'"),
+        (["empty_folder"], "source folder 'empty_folder' holds no .parquet or .csv files"),
+        (["empty.parquet"], "holds no rows (an empty source)"),
+        (
+            ["log.parquet", "--env", "NoSuchEnv-v0"],
+            "--env NoSuchEnv-v0: unknown or unavailable env id",
+        ),
+        (["log.parquet", "--seed", "3"], "--seed applies only to gym:ENV_ID sources"),
+        (["log.parquet", "--map", "obs"], "--map expects COLUMN=FIELD, got 'obs'"),
+        (["log.parquet", "--map", "x=state"], "unknown field 'state'"),
+        (["log.parquet", "--map", "x=obs"], "--map x=obs names missing column(s) ['x']"),
+        (["log.parquet", "--keep-info"], "no column for field 'info'"),
+        (["minari:test/absent-v0"], "minari dataset 'test/absent-v0' not found under"),
+        (
+            ["hub:some/thing"],
+            "unknown scheme 'hub:'; expected gym:ENV_ID, minari:DATASET_ID, or a .parquet/.csv",
+        ),
+    ],
+)
+def test_bad_usage(tmp_path: Path, args: list[str], message: str) -> None:
+    (tmp_path / "notes.txt").write_text("x")
+    (tmp_path / "empty_folder").mkdir()
+    write(pendulum_log(), tmp_path / "log.parquet")
+    pq.write_table(pa.table({"episode_id": pa.array([], pa.int64())}), tmp_path / "empty.parquet")
+    assert_refused(run("ingest", *args, "--dataset", tmp_path / "ds"), message)
+    assert not (tmp_path / "ds").exists()
+
+
+def test_spaces_that_do_not_match_on_append(dataset: Path, tmp_path: Path) -> None:
+    result = run("ingest", "gym:CartPole-v1", "--dataset", dataset, "--steps", "5")
+    assert_refused(result, "env CartPole-v1 has observation space Box(4,)")
+    log = pendulum_log()
+    log.update(obs=np.zeros((12, 4)), next_obs=np.zeros((12, 4)), action=np.zeros(12, int))
+    file = write(log, tmp_path / "cartpole.parquet")
+    assert_refused(
+        run("ingest", file, "--dataset", dataset, "--env", "CartPole-v1"), "the dataset has Box(3,)"
+    )
+    assert TransitionStore.open(dataset).version == 1
+
+
+def test_dataset_path_that_is_not_a_dataset(tmp_path: Path) -> None:
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "file.txt").write_text("x")
+    result = run("ingest", "gym:Pendulum-v1", "--dataset", tmp_path / "busy", "--steps", "3")
+    assert_refused(result, "exists and is not empty")
