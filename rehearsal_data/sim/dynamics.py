@@ -1,0 +1,293 @@
+"""The simulator's transition rule, batched: shared by the env, the vector env and fidelity.
+
+State of one simulated episode: the current cell, the current (real, stored) observation
+and the step count. :meth:`SimDynamics.step` takes a batch of those plus a batch of
+actions and answers with one stored transition per row of the batch:
+
+- Box actions, ``lookup="action"`` (the paper's): among the rows of the current cell, the
+  one whose scaled action is nearest (L2) to the scaled proposed action — one query to
+  the artifact's FAISS action index for the whole batch.
+- ``lookup="joint"``: nearest in joint (scaled observation, scaled action) space within
+  the cell, computed over the concatenated rows of all the batch's cells at once.
+- ``k > 1``: one of the ``k`` nearest, drawn with a uniform number per episode.
+- Discrete actions: the rows of the cell with that action, one drawn with the uniform; a
+  cell that never saw the action falls back to the nearest stored action value (ties
+  drawn the same way) and says so (``fallback``).
+
+Randomness enters only through the ``uniforms`` the caller passes (one per episode per
+random choice, drawn from that episode's own generator), so a vector env and single envs
+seeded alike make the same choices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rehearsal_data.errors import InputError
+from rehearsal_data.sim.options import SimEnvConfig
+from rehearsal_data.sim.tables import SimTables
+from rehearsal_data.sim.uncertainty import Uncertainty
+
+__all__ = ["END_REASONS", "SimDynamics", "StepBatch"]
+
+#: Why an episode ended, by code (index): "" means it goes on.
+END_REASONS = ("", "terminated", "halted", "dead_end", "horizon", "time_limit")
+_TERMINATED, _HALTED, _DEAD_END, _HORIZON, _TIME_LIMIT = 1, 2, 3, 4, 5
+
+
+@dataclass(frozen=True)
+class StepBatch:
+    """What one batched step answers; every array has the batch as first axis.
+
+    Attributes:
+        rows: (n,) int64 rows of the artifact's table taken.
+        next_obs: (n, obs_dim) float64 the rows' stored next observations.
+        next_cells: (n,) int64 their cells.
+        reward: (n,) float64 reward handed out (stored reward, minus the penalty or the
+            HALT reward).
+        terminated: (n,) bool stored termination or HALT.
+        truncated: (n,) bool dead end, horizon or time limit.
+        end_reason: (n,) int8 codes into :data:`END_REASONS`.
+        action_distance: (n,) float64 scaled L2 distance between the proposed and the
+            stored action.
+        uncertainty: (n,) float64 the uncertainty signal u(s, a).
+        penalty: (n,) float64 what was subtracted from the stored reward.
+        fallback: (n,) bool a Discrete action the cell never saw (nearest used instead).
+        steps: (n,) int64 the episodes' step counts after this step.
+    """
+
+    rows: np.ndarray
+    next_obs: np.ndarray
+    next_cells: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    end_reason: np.ndarray
+    action_distance: np.ndarray
+    uncertainty: np.ndarray
+    penalty: np.ndarray
+    fallback: np.ndarray
+    steps: np.ndarray
+
+
+class SimDynamics:
+    """The batched transition rule over one artifact's tables and one config.
+
+    Args:
+        tables: the artifact's arrays (:class:`~rehearsal_data.sim.tables.SimTables`).
+        config: the env's options.
+
+    Raises:
+        InputError: when the config cannot be served by this artifact (no episode starts,
+            no start state in a covered cell, ...).
+    """
+
+    def __init__(self, tables: SimTables, config: SimEnvConfig) -> None:
+        self.tables = tables
+        self.config = config
+        self.uncertainty = Uncertainty(tables, config.uncertainty_weights)
+        self.discrete = tables.discrete
+        #: Whether each step consumes one uniform per episode.
+        self.random_steps = self.discrete or config.k > 1
+        self.halt_reward = (
+            float(tables.reward.min()) if config.halt_reward is None else float(config.halt_reward)
+        )
+        if config.time_limit == "artifact":
+            self.time_limit = tables.max_episode_steps
+        else:
+            self.time_limit = config.time_limit
+        self._start_rows, self._start_obs, self._start_cells = self._start_candidates()
+
+    # ------------------------------------------------------------------ starts
+    def _start_candidates(self) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+        t, cfg = self.tables, self.config
+        if cfg.start == "states":
+            states = np.asarray(cfg.start_states, dtype=np.float64)
+            if states.shape[1] != t.obs_dim:
+                raise InputError(
+                    f"option start_states: expected observations of dimension {t.obs_dim}, got {states.shape[1]}"
+                )
+            cells = t.assign_cells(states)
+            covered = t.counts[cells] > 0
+            if not covered.any():
+                raise InputError(
+                    f"option start_states: none of the {len(states)} states falls in a cell with stored transitions"
+                )
+            return None, states[covered], cells[covered]
+        if cfg.start == "episode_starts":
+            rows = np.flatnonzero(t.step == 0)
+            if rows.size == 0:
+                raise InputError(
+                    'option start="episode_starts": the artifact holds no episode start (step 0)'
+                )
+        elif cfg.start == "any":
+            rows = np.arange(t.n_rows)
+        else:  # "recent": the latest episodes' rows, dataset order = (episode_id, step)
+            order = np.lexsort((t.step, t.episode_id))
+            rows = np.sort(order[-cfg.recent_n :])
+        return rows, t.obs[rows], t.cell[rows]
+
+    @property
+    def n_starts(self) -> int:
+        """How many start candidates the start distribution draws from."""
+        return len(self._start_cells)
+
+    def start(self, uniforms: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Draw start states, one per uniform.
+
+        Args:
+            uniforms: (n,) float64 in [0, 1).
+
+        Returns:
+            rows (n,) int64 (-1 for a start from ``start_states``), observations
+            (n, obs_dim) float64, cells (n,) int64.
+        """
+        pick = np.minimum((uniforms * self.n_starts).astype(np.int64), self.n_starts - 1)
+        rows = (
+            np.full(len(pick), -1, dtype=np.int64)
+            if self._start_rows is None
+            else self._start_rows[pick]
+        )
+        return rows, self._start_obs[pick], self._start_cells[pick]
+
+    # ------------------------------------------------------------------ lookup
+    def lookup(
+        self, cells: np.ndarray, obs: np.ndarray, actions: np.ndarray, uniforms: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The stored transition each (cell, observation, action) leads to.
+
+        Args:
+            cells: (n,) int64 current cells (each with stored transitions).
+            obs: (n, obs_dim) float64 current observations (used by ``lookup="joint"``).
+            actions: (n, act_dim) float64 for Box, (n,) int64 for Discrete.
+            uniforms: (n,) float64 in [0, 1), used by Discrete and ``k > 1``.
+
+        Returns:
+            rows (n,) int64, action distances (n,) float64 (scaled L2), fallback (n,) bool.
+        """
+        t, cfg = self.tables, self.config
+        if self.discrete:
+            query = np.asarray(actions, dtype=np.float64).reshape(-1, 1)
+        else:
+            query = np.asarray(actions, dtype=np.float64).reshape(len(cells), t.act_dim)
+        scaled = t.scale_action(query)
+        fallback = np.zeros(len(cells), dtype=bool)
+        if not self.discrete and cfg.lookup == "action":
+            found, _ = t.search(cells, scaled, cfg.k)
+            if cfg.k == 1:
+                rows = found[:, 0].astype(np.int64)
+            else:
+                valid = (found >= 0).sum(axis=1)
+                pick = np.minimum((uniforms * valid).astype(np.int64), valid - 1)
+                rows = found[np.arange(len(cells)), pick].astype(np.int64)
+        else:
+            rows, fallback = self._segment_lookup(cells, obs, query, scaled, uniforms)
+        distance = np.linalg.norm(t.scaled_action[rows] - scaled, axis=1)
+        return rows, distance, fallback
+
+    def _segment_lookup(
+        self,
+        cells: np.ndarray,
+        obs: np.ndarray,
+        query: np.ndarray,
+        scaled: np.ndarray,
+        uniforms: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        # All rows of all the batch's cells laid end to end, one segment per query, so
+        # the whole batch is a few numpy passes instead of a Python loop.
+        t, cfg = self.tables, self.config
+        lens = t.counts[cells]
+        ends = np.cumsum(lens)
+        seg_start = ends - lens
+        seg = np.repeat(np.arange(len(cells)), lens)
+        flat = (
+            np.arange(ends[-1])
+            - np.repeat(seg_start, lens)
+            + np.repeat(t.cell_offsets[cells], lens)
+        )
+        if self.discrete:
+            d2 = (t.action[flat, 0] - query[seg, 0]) ** 2
+        else:
+            d2 = ((t.scaled_action[flat] - scaled[seg]) ** 2).sum(axis=1)
+            if cfg.joint_obs_weight > 0:
+                qo = t.scale_obs(obs)
+                d2 = d2 + cfg.joint_obs_weight * ((t.scaled_obs[flat] - qo[seg]) ** 2).sum(axis=1)
+        order = np.lexsort((flat, d2, seg))  # by query, then distance, then row: deterministic ties
+        sorted_d2 = d2[order]
+        best = sorted_d2[seg_start]
+        if self.discrete:
+            # Candidates: every row tied with the best (the same action, or the nearest one).
+            ties = np.add.reduceat((sorted_d2 == best[seg]).astype(np.int64), seg_start)
+            fallback = best > 0
+        else:
+            ties = np.minimum(lens, cfg.k)
+            fallback = np.zeros(len(cells), dtype=bool)
+        pick = np.minimum((uniforms * ties).astype(np.int64), ties - 1)
+        return flat[order[seg_start + pick]], fallback
+
+    # ------------------------------------------------------------------ step
+    def step(
+        self,
+        cells: np.ndarray,
+        obs: np.ndarray,
+        steps: np.ndarray,
+        actions: np.ndarray,
+        uniforms: np.ndarray,
+    ) -> StepBatch:
+        """One simulated step for a batch of episodes.
+
+        Args:
+            cells: (n,) int64 current cells.
+            obs: (n, obs_dim) float64 current observations.
+            steps: (n,) int64 steps taken so far in each episode.
+            actions: (n, act_dim) float64 (Box) or (n,) int64 (Discrete).
+            uniforms: (n,) float64 in [0, 1) (ignored unless :attr:`random_steps`).
+
+        Returns:
+            The batch's :class:`StepBatch`.
+        """
+        t, cfg = self.tables, self.config
+        rows, distance, fallback = self.lookup(cells, obs, actions, uniforms)
+        u = self.uncertainty(cells, distance)
+        reward = t.reward[rows].astype(np.float64)
+        penalty = np.zeros_like(reward)
+        if cfg.pessimism == "penalty":
+            penalty = cfg.penalty_coef * u
+            reward = reward - penalty
+        halted = (
+            (u > cfg.halt_threshold) if cfg.pessimism == "halt" else np.zeros(len(rows), dtype=bool)
+        )
+        stored_terminal = t.terminated[rows]
+        next_cells = t.next_cell[rows]
+        dead_end = t.dead_end[rows]
+        new_steps = steps + 1
+
+        # First reason wins: HALT distrusts the stored row altogether, a stored
+        # termination is real, a dead end cannot go on, then the two step limits.
+        reason = np.zeros(len(rows), dtype=np.int8)
+        if self.time_limit is not None:
+            reason[new_steps >= self.time_limit] = _TIME_LIMIT
+        if cfg.horizon is not None:
+            reason[new_steps >= cfg.horizon] = _HORIZON
+        reason[dead_end] = _DEAD_END
+        reason[stored_terminal] = _TERMINATED
+        reason[halted] = _HALTED
+        reward[halted] = self.halt_reward
+        terminated = (reason == _TERMINATED) | (reason == _HALTED)
+        truncated = reason >= _DEAD_END
+        return StepBatch(
+            rows=rows,
+            next_obs=t.next_obs[rows],
+            next_cells=next_cells,
+            reward=reward,
+            terminated=terminated,
+            truncated=truncated,
+            end_reason=reason,
+            action_distance=distance,
+            uncertainty=u,
+            penalty=penalty,
+            fallback=fallback,
+            steps=new_steps,
+        )

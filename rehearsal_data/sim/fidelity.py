@@ -1,0 +1,289 @@
+"""How faithful is the simulator? Its error on held-out real transitions.
+
+Every figure stands beside the same figure for a trivial baseline, so it means something:
+
+- one-step next-observation error (scaled L2) — baseline "the next observation is this
+  observation";
+- reward error (mean absolute) — baseline "the reward is the stored mean reward";
+- termination agreement (share of steps where the simulator's ``terminated`` equals the
+  real one) — baseline "always the stored majority";
+- nearest-action distance (scaled L2 from the held-out action to the stored action the
+  lookup used) — baseline "the mean distance to the cell's stored actions" (what a lookup
+  that ignored the action would get);
+- open-loop divergence: each held-out episode's actions replayed from its real start, the
+  scaled distance between simulated and real observations after ``h`` steps, and the
+  error of the ``h``-step return — baselines "the observation stays at the start" and
+  "``h`` × the mean reward". An episode the simulator ends early (terminated, dead end)
+  keeps its last observation.
+
+Held-out transitions whose observation falls in a cell with no stored transition cannot be
+simulated; they are counted (``uncovered``) and left out of the one-step figures.
+
+Example::
+
+    report = evaluate_fidelity(tables, store.read_numpy(version))
+    report["one_step"]["next_obs_error"]   # {"sim": 0.21, "baseline": 0.35, ...}
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rehearsal_data.errors import InputError
+from rehearsal_data.sim.dynamics import SimDynamics
+from rehearsal_data.sim.options import SimEnvConfig
+from rehearsal_data.sim.tables import SimTables
+
+__all__ = ["DEFAULT_HORIZONS", "HOLDOUT_COLUMNS", "evaluate_fidelity", "fidelity_from_store"]
+
+DEFAULT_HORIZONS = (1, 5, 10, 25, 50, 100, 250, 1000)
+HOLDOUT_COLUMNS = ("episode_id", "step", "obs", "action", "reward", "next_obs", "terminated")
+_CHUNK = 4096  # queries per batch for the cell-mean baseline (bounds memory on big cells)
+
+
+def fidelity_from_store(
+    tables: SimTables,
+    holdout_ref: str | Path,
+    horizon: int = 100,
+    config: SimEnvConfig | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Open ``PATH[@VERSION]``, check its spaces against the artifact's, evaluate.
+
+    Raises:
+        InputError: a missing/unknown dataset or version, spaces that differ, no data.
+    """
+    from rehearsal_data.data.store import TransitionStore, parse_ref
+
+    path, version = parse_ref(str(holdout_ref))
+    store = TransitionStore.open(path)
+    # The store's own check names both spaces: "<dataset>: the artifact has ... space X,
+    # the dataset has Y".
+    store.check_spaces(
+        tables.observation_space, tables.action_space, what=f"artifact {tables.artifact_id[:12]}"
+    )
+    version = store.resolve(version)
+    data = store.read_numpy(version, columns=list(HOLDOUT_COLUMNS))
+    report = evaluate_fidelity(tables, data, horizon=horizon, config=config, seed=seed)
+    report["holdout"] = {"path": str(path), "version": version, **report["holdout"]}
+    return report
+
+
+def evaluate_fidelity(
+    tables: SimTables,
+    holdout: dict[str, np.ndarray],
+    horizon: int = 100,
+    horizons: Sequence[int] = DEFAULT_HORIZONS,
+    config: SimEnvConfig | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Fidelity figures of the simulator on held-out real transitions.
+
+    Args:
+        tables: the artifact's tables.
+        holdout: columns ``episode_id, step, obs (n, obs_dim), action (n, act_dim),
+            reward, next_obs, terminated`` as numpy arrays.
+        horizon: the longest open-loop horizon; the reported horizons are those of
+            ``horizons`` up to it (and ``horizon`` itself).
+        horizons: candidate open-loop horizons.
+        config: the lookup options (``lookup``, ``k``); start, limits and pessimism are
+            not used. Default: the paper's lookup.
+        seed: seeds the draws among tied Discrete transitions or ``k`` nearest.
+
+    Returns:
+        ``{"artifact_id", "holdout": {...}, "one_step": {...}, "open_loop": {...}}``.
+
+    Raises:
+        InputError: an empty holdout or a non-positive horizon.
+    """
+    n = len(holdout["reward"])
+    if n == 0:
+        raise InputError("--holdout: the held-out dataset holds no transitions")
+    if horizon < 1:
+        raise InputError(f"--horizon: expected an integer >= 1, got {horizon}")
+    base = config or SimEnvConfig()
+    cfg = SimEnvConfig(
+        lookup=base.lookup, k=base.k, joint_obs_weight=base.joint_obs_weight, time_limit=None
+    )
+    dyn = SimDynamics(tables, cfg)
+    rng = np.random.default_rng(seed)
+    obs = np.asarray(holdout["obs"], dtype=np.float64).reshape(n, -1)
+    action = np.asarray(holdout["action"], dtype=np.float64).reshape(n, -1)
+    if obs.shape[1] != tables.obs_dim or action.shape[1] != tables.act_dim:
+        raise InputError(
+            f"--holdout: expected obs/action widths {tables.obs_dim}/{tables.act_dim}, got {obs.shape[1]}/{action.shape[1]}"
+        )
+    episodes = np.unique(holdout["episode_id"]).size
+    report: dict[str, Any] = {
+        "artifact_id": tables.artifact_id,
+        "holdout": {"transitions": int(n), "episodes": int(episodes)},
+    }
+    report["one_step"] = _one_step(tables, dyn, holdout, obs, action, rng)
+    report["open_loop"] = _open_loop(tables, dyn, holdout, obs, action, horizon, horizons, rng)
+    return report
+
+
+def _pair(sim: np.ndarray, baseline: np.ndarray, baseline_name: str) -> dict[str, Any]:
+    if sim.size == 0:
+        return {"sim": None, "baseline": None, "baseline_name": baseline_name}
+    return {
+        "sim": float(np.mean(sim)),
+        "baseline": float(np.mean(baseline)),
+        "sim_median": float(np.median(sim)),
+        "baseline_median": float(np.median(baseline)),
+        "baseline_name": baseline_name,
+    }
+
+
+def _actions_for(tables: SimTables, action: np.ndarray) -> np.ndarray:
+    return action[:, 0].astype(np.int64) if tables.discrete else action
+
+
+def _one_step(
+    tables: SimTables,
+    dyn: SimDynamics,
+    h: dict[str, np.ndarray],
+    obs: np.ndarray,
+    action: np.ndarray,
+    rng: np.random.Generator,
+) -> dict[str, Any]:
+    cells = tables.assign_cells(obs)
+    covered = tables.counts[cells] > 0
+    idx = np.flatnonzero(covered)
+    out: dict[str, Any] = {
+        "transitions": int(idx.size),
+        "uncovered": int((~covered).sum()),
+        "covered_share": float(covered.mean()),
+    }
+    if idx.size == 0:
+        return out
+    rows, distance, fallback = dyn.lookup(
+        cells[idx], obs[idx], _actions_for(tables, action[idx]), rng.random(idx.size)
+    )
+    true_next = tables.scale_obs(
+        np.asarray(h["next_obs"], dtype=np.float64).reshape(len(obs), -1)[idx]
+    )
+    sim_err = np.linalg.norm(tables.scale_obs(tables.next_obs[rows]) - true_next, axis=1)
+    stay_err = np.linalg.norm(tables.scale_obs(obs[idx]) - true_next, axis=1)
+    reward = np.asarray(h["reward"], dtype=np.float64)[idx]
+    term = np.asarray(h["terminated"], dtype=bool)[idx]
+    majority = bool(tables.terminated.mean() > 0.5)
+    out["next_obs_error"] = _pair(sim_err, stay_err, "next obs = this obs")
+    out["reward_mae"] = _pair(
+        np.abs(tables.reward[rows] - reward), np.abs(tables.reward.mean() - reward), "mean reward"
+    )
+    out["termination_agreement"] = _pair(
+        (tables.terminated[rows] == term).astype(np.float64),
+        (term == majority).astype(np.float64),
+        "majority",
+    )
+    out["action_distance"] = _pair(
+        distance,
+        _mean_cell_distance(tables, cells[idx], tables.scale_action(action[idx])),
+        "mean over the cell's actions",
+    )
+    out["discrete_fallbacks"] = int(fallback.sum())
+    return out
+
+
+def _mean_cell_distance(tables: SimTables, cells: np.ndarray, scaled: np.ndarray) -> np.ndarray:
+    """(m,) mean scaled distance from each query action to every stored action of its cell."""
+    out = np.empty(len(cells))
+    for lo in range(0, len(cells), _CHUNK):
+        c, q = cells[lo : lo + _CHUNK], scaled[lo : lo + _CHUNK]
+        lens = tables.counts[c]
+        ends = np.cumsum(lens)
+        seg = np.repeat(np.arange(len(c)), lens)
+        flat = (
+            np.arange(ends[-1])
+            - np.repeat(ends - lens, lens)
+            + np.repeat(tables.cell_offsets[c], lens)
+        )
+        d = np.linalg.norm(tables.scaled_action[flat] - q[seg], axis=1)
+        out[lo : lo + _CHUNK] = np.bincount(seg, weights=d, minlength=len(c)) / lens
+    return out
+
+
+def _open_loop(
+    tables: SimTables,
+    dyn: SimDynamics,
+    h: dict[str, np.ndarray],
+    obs: np.ndarray,
+    action: np.ndarray,
+    horizon: int,
+    horizons: Sequence[int],
+    rng: np.random.Generator,
+) -> dict[str, Any]:
+    order = np.lexsort((np.asarray(h["step"]), np.asarray(h["episode_id"])))
+    ep = np.asarray(h["episode_id"])[order]
+    starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
+    lengths = np.diff(np.r_[starts, len(ep)])
+    real_next = tables.scale_obs(
+        np.asarray(h["next_obs"], dtype=np.float64).reshape(len(obs), -1)[order]
+    )
+    reward = np.asarray(h["reward"], dtype=np.float64)[order]
+    acts = _actions_for(tables, action[order])
+    start_obs = obs[order][starts]
+    cells = tables.assign_cells(start_obs)
+    alive = tables.counts[cells] > 0
+    report: dict[str, Any] = {
+        "episodes": len(starts),
+        "uncovered_starts": int((~alive).sum()),
+        "horizons": [],
+    }
+    wanted = sorted({x for x in horizons if x <= horizon} | {horizon})
+    sim_episodes = np.flatnonzero(alive)
+    if sim_episodes.size == 0:
+        return report
+    scaled_start = tables.scale_obs(start_obs[sim_episodes])
+    cur_cells, cur_obs = cells[sim_episodes], start_obs[sim_episodes].copy()
+    sim_scaled = scaled_start.copy()
+    running = np.ones(len(sim_episodes), dtype=bool)
+    sim_return = np.zeros(len(sim_episodes))
+    real_return = np.zeros(len(sim_episodes))
+    ep_start, ep_len = starts[sim_episodes], lengths[sim_episodes]
+    mean_reward = float(tables.reward.mean())
+    for t in range(1, wanted[-1] + 1):
+        has_step = ep_len >= t  # the real episode is still going at step t
+        if not has_step.any():
+            break
+        real_rows = ep_start[has_step] + t - 1
+        real_return[has_step] += reward[real_rows]
+        step_now = np.flatnonzero(running & has_step)
+        if step_now.size:
+            b = dyn.step(
+                cur_cells[step_now],
+                cur_obs[step_now],
+                np.zeros(step_now.size, dtype=np.int64),
+                acts[ep_start[step_now] + t - 1],
+                rng.random(step_now.size),
+            )
+            cur_cells[step_now], cur_obs[step_now] = b.next_cells, b.next_obs
+            sim_scaled[step_now] = tables.scale_obs(b.next_obs)
+            sim_return[step_now] += b.reward
+            running[step_now] = ~(b.terminated | b.truncated)
+        if t in wanted:
+            sel = np.flatnonzero(has_step)
+            target = real_next[ep_start[sel] + t - 1]
+            report["horizons"].append(
+                {
+                    "h": t,
+                    "episodes": int(sel.size),
+                    "sim_running": float(running[sel].mean()),
+                    "obs_error": _pair(
+                        np.linalg.norm(sim_scaled[sel] - target, axis=1),
+                        np.linalg.norm(scaled_start[sel] - target, axis=1),
+                        "obs stays at the start",
+                    ),
+                    "return_error": _pair(
+                        np.abs(sim_return[sel] - real_return[sel]),
+                        np.abs(t * mean_reward - real_return[sel]),
+                        "h x mean reward",
+                    ),
+                }
+            )
+    return report

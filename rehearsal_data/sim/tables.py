@@ -1,0 +1,209 @@
+"""The arrays the simulator reads from an artifact, with the few it derives from them.
+
+:class:`SimTables` is the one place that knows the artifact's Python interface
+(``docs/architecture.md``, "sim → env: the artifact"); the env, the vector env, coverage
+and fidelity read only this. Rows are the artifact's transitions sorted by the cell of
+``obs``: rows of cell ``c`` are ``cell_offsets[c]:cell_offsets[c + 1]``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from rehearsal_data.errors import InputError
+
+__all__ = ["SimTables", "load_tables", "tables_of"]
+
+SearchFn = Callable[[np.ndarray, np.ndarray, int], tuple[np.ndarray, np.ndarray]]
+ArrayFn = Callable[[np.ndarray], np.ndarray]
+
+
+class SimTables:
+    """An artifact's transition table as numpy arrays, plus scaling, cells and the index.
+
+    Args:
+        obs: (n, obs_dim) float64 observations, sorted by cell.
+        action: (n, act_dim) float64 actions (a Discrete action is one column).
+        reward: (n,) float64.
+        next_obs: (n, obs_dim) float64.
+        terminated: (n,) bool.
+        episode_id: (n,) int64.
+        step: (n,) int64 step within the episode (0 = episode start).
+        cell: (n,) int64 cell of ``obs`` (non-decreasing).
+        next_cell: (n,) int64 cell of ``next_obs``.
+        cell_offsets: (n_cells + 1,) int64.
+        scale_obs: (m, obs_dim) raw → scaled observations.
+        scale_action: (m, act_dim) raw → scaled actions.
+        assign_cells: (m, obs_dim) raw observations → (m,) int64 cells.
+        search: ``(cells (m,), scaled_actions (m, act_dim), k) -> (rows (m, k), distances)``,
+            the nearest stored actions within each cell, rows -1 where a cell has fewer.
+        observation_space, action_space: the spaces the artifact was compiled for.
+        max_episode_steps: the source env's episode limit, or None.
+        artifact_id: the artifact's id.
+        coverage: the artifact's per-cell coverage arrays
+            (:data:`~rehearsal_data.sim.artifact.COVERAGE_FIELDS`), or None to compute them.
+    """
+
+    def __init__(
+        self,
+        *,
+        obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        next_obs: np.ndarray,
+        terminated: np.ndarray,
+        episode_id: np.ndarray,
+        step: np.ndarray,
+        cell: np.ndarray,
+        next_cell: np.ndarray,
+        cell_offsets: np.ndarray,
+        scale_obs: ArrayFn,
+        scale_action: ArrayFn,
+        assign_cells: ArrayFn,
+        search: SearchFn,
+        observation_space: spaces.Space[Any],
+        action_space: spaces.Space[Any],
+        max_episode_steps: int | None = None,
+        artifact_id: str = "",
+        coverage: dict[str, np.ndarray] | None = None,
+    ) -> None:
+        if not isinstance(observation_space, spaces.Box):
+            raise InputError(
+                f"simulator: expected a Box observation space, got {observation_space!r}"
+            )
+        if not isinstance(action_space, spaces.Box | spaces.Discrete):
+            raise InputError(
+                f"simulator: expected a Box or Discrete action space, got {action_space!r}"
+            )
+        n = len(reward)
+        if n == 0:
+            raise InputError("simulator: the artifact holds no transitions")
+        self.obs = np.asarray(obs, dtype=np.float64).reshape(n, -1)
+        self.action = np.asarray(action, dtype=np.float64).reshape(n, -1)
+        self.reward = np.asarray(reward, dtype=np.float64)
+        self.next_obs = np.asarray(next_obs, dtype=np.float64).reshape(n, -1)
+        self.terminated = np.asarray(terminated, dtype=bool)
+        self.episode_id = np.asarray(episode_id, dtype=np.int64)
+        self.step = np.asarray(step, dtype=np.int64)
+        self.cell = np.asarray(cell, dtype=np.int64)
+        self.next_cell = np.asarray(next_cell, dtype=np.int64)
+        self.cell_offsets = np.asarray(cell_offsets, dtype=np.int64)
+        self.observation_space = observation_space
+        self.action_space = action_space
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        self.artifact_id = artifact_id
+        self.coverage = coverage
+        self._scale_obs, self._scale_action = scale_obs, scale_action
+        self._assign_cells, self._search = assign_cells, search
+
+        self.n_rows = n
+        self.n_cells = len(self.cell_offsets) - 1
+        self.obs_dim = self.obs.shape[1]
+        self.act_dim = self.action.shape[1]
+        self.discrete = isinstance(action_space, spaces.Discrete)
+        #: (n_cells,) int64 stored transitions per cell.
+        self.counts = np.diff(self.cell_offsets)
+        if self.counts.sum() != n or np.any(self.counts < 0):
+            raise InputError(
+                f"simulator: cell_offsets cover {int(self.counts.sum())} rows, the table holds {n}"
+            )
+        valid_next = (self.next_cell >= 0) & (self.next_cell < self.n_cells)
+        #: (n,) bool the row leads into a cell with no outgoing transitions.
+        self.dead_end = ~valid_next | (
+            self.counts[np.clip(self.next_cell, 0, self.n_cells - 1)] == 0
+        )
+        #: (n, act_dim) float64 and (n, obs_dim) float64 scaled actions and observations.
+        self.scaled_action = self.scale_action(self.action)
+        self.scaled_obs = self.scale_obs(self.obs)
+
+    def scale_obs(self, obs: np.ndarray) -> np.ndarray:
+        """(m, obs_dim) raw → (m, obs_dim) float64 scaled observations."""
+        return np.asarray(self._scale_obs(np.asarray(obs, dtype=np.float64)), dtype=np.float64)
+
+    def scale_action(self, action: np.ndarray) -> np.ndarray:
+        """(m, act_dim) raw → (m, act_dim) float64 scaled actions."""
+        return np.asarray(
+            self._scale_action(np.asarray(action, dtype=np.float64)), dtype=np.float64
+        )
+
+    def assign_cells(self, obs: np.ndarray) -> np.ndarray:
+        """(m, obs_dim) raw observations → (m,) int64 cells."""
+        return np.asarray(self._assign_cells(np.asarray(obs, dtype=np.float64)), dtype=np.int64)
+
+    def search(
+        self, cells: np.ndarray, scaled_actions: np.ndarray, k: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The ``k`` nearest stored actions in each query's cell (rows -1 past the cell's size)."""
+        rows, dist = self._search(np.asarray(cells, dtype=np.int64), scaled_actions, k)
+        return np.asarray(rows, dtype=np.int64).reshape(len(cells), k), np.asarray(dist).reshape(
+            len(cells), k
+        )
+
+    @classmethod
+    def from_artifact(cls, artifact: Any) -> SimTables:
+        """Read the tables of a loaded :class:`~rehearsal_data.sim.artifact.SimArtifact`."""
+        return cls(**_artifact_arrays(artifact))
+
+
+def load_tables(artifact: Any) -> tuple[SimTables, Any]:
+    """Tables from an artifact, a path to one, or tables already built.
+
+    Returns:
+        (tables, the loaded artifact or None when tables were passed).
+
+    Raises:
+        InputError: not an artifact (the artifact loader's own message for a bad path).
+    """
+    if isinstance(artifact, SimTables):
+        return artifact, None
+    if isinstance(artifact, str | Path):
+        from rehearsal_data.sim.artifact import SimArtifact
+
+        artifact = SimArtifact.load(Path(artifact))
+    if artifact is None:
+        raise InputError("option artifact: required (a SimArtifact or the path to one), got None")
+    return tables_of(artifact), artifact
+
+
+def tables_of(artifact: Any) -> SimTables:
+    """Cached tables of an artifact object (built once, shared by every env made from it)."""
+    cached = getattr(artifact, "_rehearsal_sim_tables", None)
+    if isinstance(cached, SimTables):
+        return cached
+    tables = SimTables.from_artifact(artifact)
+    with contextlib.suppress(AttributeError):  # a slotted artifact: no cache, still correct
+        artifact._rehearsal_sim_tables = tables
+    return tables
+
+
+def _artifact_arrays(artifact: Any) -> dict[str, Any]:
+    names = (
+        "obs",
+        "action",
+        "reward",
+        "next_obs",
+        "terminated",
+        "episode_id",
+        "step",
+        "cell",
+        "next_cell",
+        "cell_offsets",
+    )
+    return {
+        **{name: getattr(artifact, name) for name in names},
+        "scale_obs": artifact.scale_obs,
+        "scale_action": artifact.scale_action,
+        "assign_cells": artifact.assign_cells,
+        "search": artifact.search,
+        "observation_space": artifact.observation_space,
+        "action_space": artifact.action_space,
+        "max_episode_steps": artifact.max_episode_steps,
+        "artifact_id": artifact.artifact_id,
+        "coverage": getattr(artifact, "coverage", None),
+    }

@@ -1,0 +1,81 @@
+"""The uncertainty signal u(s, a): how little the simulator knows about one step.
+
+Pessimism in model-based RL (MOPO's reward penalty, MOReL's HALT state) needs a number
+that grows where the data is thin. This simulator knows three such things about a step
+taken in cell ``c`` with proposed action ``a`` that the lookup answered with stored
+action ``a_i``:
+
+- how far the stored action is from the proposed one, ``d = |scale(a) - scale(a_i)|``;
+- how wide the cell is: its radius ``R_c`` (the largest distance of its scaled
+  observations from their mean), since one cell stands for every state within it;
+- how few distinct actions the cell holds, ``n_c`` (one action means the policy's choice
+  does not matter there).
+
+Each is normalized so that ~1 means "as large as the data's own spread"::
+
+    u = (w_a · d / D_a  +  w_r · R_c / D_o  +  w_n · 1 / n_c) / (w_a + w_r + w_n)
+
+where ``D_a`` is the root-mean-square distance of the stored scaled actions from their
+mean and ``D_o`` the same for the stored scaled observations (both ≈ sqrt(dim) under
+standardization; 1 when the data has no spread). With the default weights (1, 1, 1),
+u is 0 only for an exact action match in a point-sized cell with many actions; a cell
+holding a single action contributes 1/3 on its own.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rehearsal_data.sim.coverage import cell_coverage
+from rehearsal_data.sim.tables import SimTables
+
+__all__ = ["Uncertainty"]
+
+
+def _spread(x: np.ndarray) -> float:
+    spread = float(np.sqrt(((x - x.mean(axis=0)) ** 2).sum(axis=1).mean()))
+    return spread if spread > 0 else 1.0
+
+
+class Uncertainty:
+    """u(s, a) for batches of steps (formula in the module docstring).
+
+    Args:
+        tables: the artifact's tables.
+        weights: (w_a, w_r, w_n) weights of action distance, cell radius and few actions.
+
+    Attributes:
+        action_scale: D_a. obs_scale: D_o.
+        cell_term: (n_cells,) float64 the action-independent part per cell,
+            ``(w_r · R_c / D_o + w_n / n_c) / Σw`` (NaN for an empty cell).
+    """
+
+    def __init__(
+        self, tables: SimTables, weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    ) -> None:
+        w_a, w_r, w_n = (float(w) for w in weights)
+        total = w_a + w_r + w_n
+        cov = cell_coverage(tables)
+        self.weights = (w_a, w_r, w_n)
+        self.action_scale = _spread(tables.scaled_action)
+        self.obs_scale = _spread(tables.scaled_obs)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            few = np.where(
+                cov.distinct_actions > 0, 1.0 / np.maximum(cov.distinct_actions, 1), np.nan
+            )
+            self.cell_term = (w_r * cov.radius / self.obs_scale + w_n * few) / total
+        self._action_coef = w_a / (total * self.action_scale)
+
+    def __call__(self, cells: np.ndarray, action_distance: np.ndarray) -> np.ndarray:
+        """u for a batch.
+
+        Args:
+            cells: (n,) int64 cells the steps were taken in.
+            action_distance: (n,) float64 scaled distance of the stored action used.
+
+        Returns:
+            (n,) float64 uncertainty.
+        """
+        return self.cell_term[cells] + self._action_coef * np.asarray(
+            action_distance, dtype=np.float64
+        )
