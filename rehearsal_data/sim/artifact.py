@@ -1,0 +1,376 @@
+"""The compiled simulator on disk: a versioned, checksummed directory, no pickle.
+
+Layout (every file but the manifest is listed in it with its sha256)::
+
+    manifest.json          format, format_version, artifact_id, package_version, dataset,
+                           config, spaces, env_id, max_episode_steps, parent, counts, files
+    transitions/*.npy      one array per column, rows sorted by the cell of ``obs``
+    cell_offsets.npy       (n_cells + 1,) int64
+    scaling.json           per-dimension mean and scale of observations and actions
+    discretizer.json/.npz  the fitted discretizer (parameters as JSON, arrays as .npy members)
+    index.faiss            the action index (``faiss.write_index``)
+    coverage.npz           per-cell coverage arrays
+
+The artifact id is the sha256 of the dataset fingerprint, the compile config, the
+parent's id and the format version, so the same inputs give the same id (and, since
+every step is seeded, the same files).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from rehearsal_data.data.spaces import space_from_dict
+from rehearsal_data.errors import InputError
+from rehearsal_data.sim.action_index import ActionIndex
+from rehearsal_data.sim.discretizers import Discretizer, distinct_per_cell, read_npz, write_npz
+from rehearsal_data.sim.scaling import Scaler
+
+__all__ = [
+    "COVERAGE_FIELDS",
+    "FORMAT",
+    "FORMAT_VERSION",
+    "TRANSITION_COLUMNS",
+    "SimArtifact",
+    "artifact_id_for",
+    "cell_coverage",
+    "read_manifest",
+    "sha256_file",
+    "write_artifact",
+]
+
+#: The ``format`` field every artifact's manifest carries.
+FORMAT = "rehearsal.sim"
+#: The newest format this code writes and reads; bumped on any incompatible change.
+FORMAT_VERSION = 1
+#: Transition columns, in ``transitions/<name>.npy``, with their dtypes.
+TRANSITION_COLUMNS: dict[str, str] = {
+    "obs": "float32",
+    "action": "float32",
+    "reward": "float64",
+    "next_obs": "float32",
+    "terminated": "bool",
+    "truncated": "bool",
+    "episode_id": "int64",
+    "step": "int64",
+    "cell": "int64",
+    "next_cell": "int64",
+}
+#: Per-cell coverage arrays in ``coverage.npz``, each (n_cells,).
+COVERAGE_FIELDS = (
+    "transitions",  # int64 rows whose obs lies in the cell
+    "distinct_actions",  # int64 distinct stored actions (exact match)
+    "terminals",  # int64 rows that terminated
+    "truncations",  # int64 rows the source env truncated
+    "dead_ends",  # int64 non-terminal rows leading into a cell with no transitions
+    "mean_reward",  # float64 (NaN for an empty cell)
+    "radius",  # float64 largest scaled-obs distance from the cell's mean (NaN if empty)
+)
+
+
+def sha256_file(path: Path, chunk: int = 1 << 22) -> str:
+    """Hex sha256 of a file, read in chunks."""
+    digest = hashlib.sha256()
+    with path.open("rb") as f:
+        while block := f.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def artifact_id_for(dataset_fingerprint: str, config: dict[str, Any], parent_id: str | None) -> str:
+    """The artifact id: sha256 of the inputs that determine the artifact's content."""
+    payload = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "dataset_fingerprint": dataset_fingerprint,
+        "config": config,
+        "parent": parent_id,
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+class SimArtifact:
+    """A loaded simulator artifact. Make one with :meth:`load` (or the compiler).
+
+    Attributes:
+        path: the artifact directory.
+        manifest: the parsed ``manifest.json``.
+        artifact_id: its id (hex sha256). parent_id: the parent's id or None.
+        observation_space, action_space: the spaces it was compiled for.
+        env_id: the source env's id or None. max_episode_steps: its episode limit or None.
+        obs: (n, obs_dim) float32, sorted by cell of ``obs``. action: (n, act_dim) float32
+            (a Discrete action is one column holding the integer). reward: (n,) float64.
+            next_obs: (n, obs_dim) float32. terminated, truncated: (n,) bool.
+            episode_id, step: (n,) int64. cell, next_cell: (n,) int64.
+        cell_offsets: (n_cells + 1,) int64; rows of cell c are
+            ``cell_offsets[c]:cell_offsets[c + 1]``.
+        scaler: the :class:`~rehearsal_data.sim.scaling.Scaler` (observations and actions).
+        discretizer: the fitted :class:`~rehearsal_data.sim.discretizers.Discretizer`
+            (it maps *scaled* observations to cells; :meth:`assign_cells` maps raw ones).
+        action_index: the :class:`~rehearsal_data.sim.action_index.ActionIndex`.
+        coverage: dict of per-cell arrays, see :data:`COVERAGE_FIELDS`.
+    """
+
+    def __init__(self, path: Path, manifest: dict[str, Any]) -> None:
+        self.path = path
+        self.manifest = manifest
+        self.artifact_id: str = manifest["artifact_id"]
+        self.parent_id: str | None = manifest.get("parent")
+        self.env_id: str | None = manifest.get("env_id")
+        self.max_episode_steps: int | None = manifest.get("max_episode_steps")
+        self.observation_space: spaces.Space[Any] = space_from_dict(
+            manifest["spaces"]["observation"]
+        )
+        self.action_space: spaces.Space[Any] = space_from_dict(manifest["spaces"]["action"])
+        for name in TRANSITION_COLUMNS:
+            setattr(self, name, _load_npy(path / "transitions" / f"{name}.npy"))
+        self.cell_offsets: np.ndarray = _load_npy(path / "cell_offsets.npy")
+        self.scaler = Scaler.from_dict(_load_json(path / "scaling.json"))
+        self.discretizer = Discretizer.load(path, "discretizer")
+        self.action_index = ActionIndex.load(path / "index.faiss")
+        self.coverage: dict[str, np.ndarray] = read_npz(path / "coverage.npz")
+        self._check_consistent()
+
+    # The transition arrays are set in __init__ by name; these annotations document them.
+    obs: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    next_obs: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    episode_id: np.ndarray
+    step: np.ndarray
+    cell: np.ndarray
+    next_cell: np.ndarray
+
+    @classmethod
+    def load(cls, path: str | Path) -> SimArtifact:
+        """Open an artifact directory, verifying its format and every file's sha256.
+
+        Raises:
+            InputError: not an artifact, a foreign or newer format (both versions named),
+                a missing or corrupt file (named).
+        """
+        path = Path(path)
+        manifest = read_manifest(path)
+        for name, expected in sorted(manifest["files"].items()):
+            file = path / name
+            if not file.is_file():
+                raise InputError(f"artifact {path}: file {name} listed in manifest.json is missing")
+            if sha256_file(file) != expected:
+                raise InputError(
+                    f"artifact {path}: {name} is corrupt (sha256 differs from manifest.json); "
+                    "recompile with rehearsal compile-sim"
+                )
+        return cls(path, manifest)
+
+    @property
+    def n_cells(self) -> int:
+        """The number of cells."""
+        return len(self.cell_offsets) - 1
+
+    @property
+    def n_transitions(self) -> int:
+        """The number of stored transitions (rows)."""
+        return len(self.reward)
+
+    def scale_obs(self, obs: np.ndarray) -> np.ndarray:
+        """(m, obs_dim) raw observations → (m, obs_dim) float32 scaled."""
+        return self.scaler.transform_obs(obs)
+
+    def scale_action(self, action: np.ndarray) -> np.ndarray:
+        """(m, act_dim) raw actions → (m, act_dim) float32 scaled."""
+        return self.scaler.transform_action(action)
+
+    def assign_cells(self, obs: np.ndarray) -> np.ndarray:
+        """(m, obs_dim) raw observations → (m,) int64 cell ids."""
+        return self.discretizer.transform(self.scaler.transform_obs(obs))
+
+    def search(
+        self, cells: np.ndarray, scaled_actions: np.ndarray, k: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest stored actions within each cell; see :meth:`ActionIndex.search`."""
+        return self.action_index.search(cells, scaled_actions, k)
+
+    def _check_consistent(self) -> None:
+        n = len(self.reward)
+        bad = [name for name in TRANSITION_COLUMNS if len(getattr(self, name)) != n]
+        if bad or self.cell_offsets[-1] != n or self.action_index.ntotal != n:
+            raise InputError(f"artifact {self.path}: arrays disagree on the number of transitions")
+        if self.action_index.n_cells != self.n_cells or self.discretizer.n_cells_ != self.n_cells:
+            raise InputError(
+                f"artifact {self.path}: index, discretizer and cells disagree on n_cells"
+            )
+
+    def __repr__(self) -> str:
+        return (
+            f"SimArtifact({str(self.path)!r}, id={self.artifact_id[:12]}, cells={self.n_cells}, "
+            f"transitions={self.n_transitions})"
+        )
+
+
+def cell_coverage(
+    columns: dict[str, np.ndarray], cell_offsets: np.ndarray, scaler: Scaler, batch: int = 65_536
+) -> dict[str, np.ndarray]:
+    """The per-cell coverage arrays (:data:`COVERAGE_FIELDS`) of rows sorted by cell.
+
+    Args:
+        columns: ``obs`` (n, obs_dim), ``action`` (n, act_dim), ``reward``, ``terminated``,
+            ``truncated``, ``cell``, ``next_cell`` (n,), rows sorted by ``cell``.
+        cell_offsets: (n_cells + 1,) int64.
+        scaler: scales ``obs`` for the radius.
+
+    Returns:
+        dict of (n_cells,) arrays.
+    """
+    cell, next_cell = columns["cell"], columns["next_cell"]
+    n_cells = len(cell_offsets) - 1
+    counts = np.diff(cell_offsets).astype(np.int64)
+    leads_nowhere = (counts[next_cell] == 0) & ~columns["terminated"]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_reward = np.bincount(cell, weights=columns["reward"], minlength=n_cells) / counts
+    # Radius: the largest distance of a cell's scaled observations from their mean.
+    obs = columns["obs"]
+    sums = np.zeros((n_cells, obs.shape[1]))
+    for start in range(0, len(cell), batch):
+        scaled = scaler.transform_obs(obs[start : start + batch]).astype(np.float64)
+        c = cell[start : start + batch]
+        for j in range(scaled.shape[1]):
+            sums[:, j] += np.bincount(c, weights=scaled[:, j], minlength=n_cells)
+    centers = sums / np.maximum(counts, 1)[:, None]
+    dist = np.empty(len(cell))
+    for start in range(0, len(cell), batch):
+        scaled = scaler.transform_obs(obs[start : start + batch]).astype(np.float64)
+        dist[start : start + batch] = np.linalg.norm(
+            scaled - centers[cell[start : start + batch]], axis=1
+        )
+    radius = np.full(n_cells, np.nan)
+    occupied = counts > 0
+    if occupied.any():
+        # Rows are sorted by cell, so each occupied cell is one contiguous run.
+        radius[occupied] = np.maximum.reduceat(dist, cell_offsets[:-1][occupied])
+    return {
+        "transitions": counts,
+        "distinct_actions": distinct_per_cell(cell, columns["action"], n_cells),
+        "terminals": np.bincount(cell, weights=columns["terminated"], minlength=n_cells).astype(
+            np.int64
+        ),
+        "truncations": np.bincount(cell, weights=columns["truncated"], minlength=n_cells).astype(
+            np.int64
+        ),
+        "dead_ends": np.bincount(cell, weights=leads_nowhere, minlength=n_cells).astype(np.int64),
+        "mean_reward": mean_reward,
+        "radius": radius,
+    }
+
+
+def write_artifact(
+    directory: Path,
+    *,
+    manifest: dict[str, Any],
+    columns: dict[str, np.ndarray],
+    cell_offsets: np.ndarray,
+    scaler: Scaler,
+    discretizer: Discretizer,
+    action_index: ActionIndex,
+    coverage: dict[str, np.ndarray],
+) -> None:
+    """Write every file of an artifact into an empty ``directory``, the manifest last.
+
+    Args:
+        directory: an existing empty directory (the compiler writes into a temporary one
+            and renames it, so a crash never leaves a half artifact under the final name).
+        manifest: the manifest's fields except ``format``, ``format_version``,
+            ``package_version`` and ``files``, which are filled in here.
+        columns: every :data:`TRANSITION_COLUMNS` array, rows sorted by cell.
+        cell_offsets, scaler, discretizer, action_index, coverage: the other parts.
+    """
+    (directory / "transitions").mkdir()
+    written: list[Path] = []
+    for name, dtype in TRANSITION_COLUMNS.items():
+        file = directory / "transitions" / f"{name}.npy"
+        np.save(file, np.ascontiguousarray(columns[name], dtype=dtype), allow_pickle=False)
+        written.append(file)
+    np.save(
+        directory / "cell_offsets.npy", np.asarray(cell_offsets, dtype=np.int64), allow_pickle=False
+    )
+    written.append(directory / "cell_offsets.npy")
+    scaling = directory / "scaling.json"
+    scaling.write_text(json.dumps(scaler.to_dict(), indent=2, sort_keys=True) + "\n")
+    written.append(scaling)
+    written.extend(discretizer.save(directory, "discretizer"))
+    action_index.save(directory / "index.faiss")
+    written.append(directory / "index.faiss")
+    write_npz(directory / "coverage.npz", {k: coverage[k] for k in COVERAGE_FIELDS})
+    written.append(directory / "coverage.npz")
+    full = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "package_version": _package_version(),
+        **manifest,
+        "files": {f.relative_to(directory).as_posix(): sha256_file(f) for f in sorted(written)},
+    }
+    (directory / "manifest.json").write_text(json.dumps(full, indent=2, sort_keys=True) + "\n")
+
+
+def read_manifest(path: Path) -> dict[str, Any]:
+    """Read and check an artifact's ``manifest.json`` (format and version), without the files.
+
+    Raises:
+        InputError: not an artifact, or a foreign or newer format.
+    """
+    manifest_path = path / "manifest.json"
+    if not manifest_path.is_file():
+        raise InputError(
+            f"{path}: not a simulator artifact (no manifest.json); make one with rehearsal compile-sim"
+        )
+    manifest = _load_json(manifest_path)
+    fmt, version = manifest.get("format"), manifest.get("format_version")
+    if fmt != FORMAT:
+        raise InputError(
+            f"{manifest_path}: format is {fmt!r}, expected {FORMAT!r}; not a rehearsal simulator"
+        )
+    if not isinstance(version, int) or version < 1:
+        raise InputError(
+            f"{manifest_path}: format_version must be a positive integer, got {version!r}"
+        )
+    if version > FORMAT_VERSION:
+        raise InputError(
+            f"{manifest_path}: format_version {version} is newer than this rehearsal reads "
+            f"(format_version {FORMAT_VERSION}); upgrade rehearsal or recompile the artifact"
+        )
+    missing = [k for k in ("artifact_id", "spaces", "files") if k not in manifest]
+    if missing:
+        raise InputError(f"{manifest_path}: missing field(s) {', '.join(missing)}")
+    return manifest
+
+
+def _package_version() -> str:
+    try:
+        return version("rehearsal")
+    except PackageNotFoundError:  # a source tree that was not installed
+        return "0.0.0"
+
+
+def _load_json(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not readable JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+def _load_npy(path: Path) -> np.ndarray:
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a readable .npy array ({exc})") from None

@@ -1,0 +1,501 @@
+"""Store snapshot + config → simulator artifact.
+
+The steps (each seeded, so the same inputs give the same artifact):
+
+1. stream the dataset version in batches into float32 arrays (the store's float64
+   tables and pyarrow buffers are never held whole);
+2. fit the per-dimension scaling (exact, over all rows) and the discretizer (on a
+   seeded subsample of at most ``fit_sample`` rows, weighted so cell sizes count real
+   transitions) — or reuse both from a parent artifact (warm start);
+3. assign the cells of ``obs`` and ``next_obs`` in batches;
+4. sort the rows by cell (stable, so rows keep dataset order within a cell);
+5. build the action index and the per-cell coverage arrays, and write the artifact.
+
+Example::
+
+    from rehearsal_data.data.store import TransitionStore
+    from rehearsal_data.sim.compiler import CompileConfig, compile_sim
+
+    store = TransitionStore.open("data/hopper")
+    artifact = compile_sim(store, None, "runs/sim", CompileConfig(cells=2048))
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import tempfile
+import warnings
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from rehearsal_data.data.schema import REQUIRED_COLUMNS, columns_from_arrow
+from rehearsal_data.data.spaces import (
+    action_dim,
+    check_supported,
+    obs_dim,
+    space_to_dict,
+    spaces_match,
+)
+from rehearsal_data.errors import InputError
+from rehearsal_data.sim.action_index import ActionIndex
+from rehearsal_data.sim.artifact import (
+    TRANSITION_COLUMNS,
+    SimArtifact,
+    artifact_id_for,
+    cell_coverage,
+    read_manifest,
+    write_artifact,
+)
+from rehearsal_data.sim.discretizers import DISCRETIZERS, make_discretizer
+from rehearsal_data.sim.scaling import SCALING_METHODS, Scaler
+
+__all__ = ["CompileConfig", "compile_arrays", "compile_sim"]
+
+#: Rows per batch when streaming, scaling and assigning cells.
+BATCH_ROWS = 65_536
+Progress = Callable[[int], None]
+
+
+@dataclass(frozen=True)
+class CompileConfig:
+    """How to compile; ``rehearsal compile-sim``'s flags map 1:1 onto these fields.
+
+    Args:
+        discretizer: ``"kmeans"``, ``"grid"`` or ``"auto"`` (an auto-sized grid).
+        cells: number of cells, or ``"auto"`` (granularity chosen by the rule in
+            :mod:`rehearsal_data.sim.discretizers.auto`).
+        scaling: ``"standard"`` (per-dimension standardization) or ``"none"``.
+        seed: seed of every random choice (subsample, k-means).
+        min_transitions: the grid's smallest cell; the auto rule's target mean cell size.
+        max_cells: cap on the cells ``cells="auto"`` may pick (None: 4096 for k-means,
+            none for the grid).
+        fit_sample: the discretizer is fitted on at most this many rows.
+    """
+
+    discretizer: str = "kmeans"
+    cells: int | str = "auto"
+    scaling: str = "standard"
+    seed: int = 0
+    min_transitions: float = 10
+    max_cells: int | None = None
+    fit_sample: int = 1_000_000
+
+    def __post_init__(self) -> None:
+        if self.discretizer not in DISCRETIZERS:
+            raise InputError(
+                f"--discretizer must be one of {sorted(DISCRETIZERS)}, got {self.discretizer!r}"
+            )
+        if self.scaling not in SCALING_METHODS:
+            raise InputError(
+                f"--scaling must be one of {list(SCALING_METHODS)}, got {self.scaling!r}"
+            )
+        if self.cells != "auto":
+            cells = self.cells
+            if isinstance(cells, str) and cells.strip().isdigit():
+                cells = int(cells)
+            if isinstance(cells, bool) or not isinstance(cells, int) or cells < 1:
+                raise InputError(
+                    f"--cells must be a positive integer or 'auto', got {self.cells!r}"
+                )
+            object.__setattr__(self, "cells", cells)
+        if self.discretizer == "auto" and self.cells != "auto":
+            raise InputError(f"--discretizer auto picks the cells itself; got --cells {self.cells}")
+        if not self.min_transitions > 0:
+            raise InputError(f"--min-transitions must be positive, got {self.min_transitions}")
+        if self.max_cells is not None and self.max_cells < 1:
+            raise InputError(f"--max-cells must be a positive integer, got {self.max_cells}")
+        if self.fit_sample < 1:
+            raise InputError(f"--fit-sample must be a positive integer, got {self.fit_sample}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready fields."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> CompileConfig:
+        """Build from :meth:`to_dict`'s output (unknown keys are refused)."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise InputError(
+                f"compile config: unknown field(s) {unknown}; expected {sorted(known)}"
+            )
+        return cls(**data)
+
+
+@dataclass
+class _Source:
+    """What the compiler reads: a row count, a way to stream them, and their provenance."""
+
+    n: int
+    batches: Callable[[], Iterator[dict[str, np.ndarray]]]
+    observation_space: spaces.Space[Any]
+    action_space: spaces.Space[Any]
+    env_id: str | None
+    fingerprint: str
+    dataset: dict[str, Any]
+
+
+def compile_sim(
+    store: Any,
+    version: int | None,
+    out_dir: str | Path,
+    config: CompileConfig | None = None,
+    parent: SimArtifact | str | Path | None = None,
+    *,
+    batch_size: int = BATCH_ROWS,
+    progress: Progress | None = None,
+) -> SimArtifact:
+    """Compile a version of a :class:`~rehearsal_data.data.store.TransitionStore`.
+
+    Args:
+        store: the opened store.
+        version: the dataset version (None: latest).
+        out_dir: where the artifact goes: a new or empty directory, or one already holding
+            the very same artifact (then it is returned as is, nothing is rewritten).
+        config: how to compile (default :class:`CompileConfig()`).
+        parent: a parent artifact (or its path) to warm-start from: its scaling and
+            discretizer are reused, and its id is recorded.
+        batch_size: rows per streamed batch.
+        progress: called with the number of rows read, batch by batch.
+
+    Returns:
+        the loaded artifact.
+
+    Raises:
+        InputError: an empty dataset, more cells than transitions, spaces that differ
+            from the parent's, or an ``out_dir`` holding something else.
+    """
+    resolved = store.resolve(version)
+    n, _ = store.count(resolved)
+
+    widths = {
+        "obs": obs_dim(store.observation_space),
+        "next_obs": obs_dim(store.observation_space),
+        "action": action_dim(store.action_space),
+    }
+
+    def batches() -> Iterator[dict[str, np.ndarray]]:
+        for batch in store.scan(resolved, columns=list(REQUIRED_COLUMNS), batch_size=batch_size):
+            yield columns_from_arrow(batch, widths)
+
+    source = _Source(
+        n=int(n),
+        batches=batches,
+        observation_space=store.observation_space,
+        action_space=store.action_space,
+        env_id=store.env_id,
+        fingerprint=store.fingerprint(resolved),
+        dataset={"path": str(Path(store.path).resolve()), "version": int(resolved)},
+    )
+    return _compile(source, Path(out_dir), config or CompileConfig(), parent, progress)
+
+
+def compile_arrays(
+    columns: Mapping[str, np.ndarray],
+    out_dir: str | Path,
+    config: CompileConfig | None = None,
+    *,
+    observation_space: spaces.Space[Any],
+    action_space: spaces.Space[Any],
+    env_id: str | None = None,
+    dataset: Mapping[str, Any] | None = None,
+    parent: SimArtifact | str | Path | None = None,
+) -> SimArtifact:
+    """Compile transitions given as numpy arrays (no store needed; for tests and notebooks).
+
+    Args:
+        columns: ``obs`` (n, obs_dim), ``action`` (n, act_dim) (or (n,) for Discrete),
+            ``reward`` (n,), ``next_obs`` (n, obs_dim), ``terminated`` (n,), and optionally
+            ``truncated`` (n,), ``episode_id`` (n,), ``step`` (n,).
+        out_dir, config, parent: as for :func:`compile_sim`.
+        observation_space, action_space: the spaces of the data.
+        env_id: the source env's id, if any.
+        dataset: provenance to record (``path``, ``version``); default ``{"path": None,
+            "version": None}``. The fingerprint is the sha256 of the arrays.
+
+    Returns:
+        the loaded artifact.
+    """
+    check_supported(observation_space, action_space)
+    cols = _check_columns(columns, obs_dim(observation_space), action_dim(action_space))
+    digest = hashlib.sha256()
+    for name in sorted(cols):
+        digest.update(name.encode())
+        digest.update(np.ascontiguousarray(cols[name]).tobytes())
+    n = len(cols["reward"])
+
+    def batches() -> Iterator[dict[str, np.ndarray]]:
+        for start in range(0, n, BATCH_ROWS):
+            yield {k: v[start : start + BATCH_ROWS] for k, v in cols.items()}
+
+    source = _Source(
+        n=n,
+        batches=batches,
+        observation_space=observation_space,
+        action_space=action_space,
+        env_id=env_id,
+        fingerprint=f"arrays:{digest.hexdigest()}",
+        dataset=dict(dataset) if dataset is not None else {"path": None, "version": None},
+    )
+    return _compile(source, Path(out_dir), config or CompileConfig(), parent, None)
+
+
+def _compile(
+    source: _Source,
+    out_dir: Path,
+    config: CompileConfig,
+    parent: SimArtifact | str | Path | None,
+    progress: Progress | None,
+) -> SimArtifact:
+    check_supported(source.observation_space, source.action_space)
+    if isinstance(parent, str | Path):
+        parent = SimArtifact.load(parent)
+    if source.n == 0:
+        raise InputError(
+            f"dataset {source.dataset.get('path')} holds no transitions; ingest some first"
+        )
+    if isinstance(config.cells, int) and parent is None and config.cells > source.n:
+        raise InputError(
+            f"--cells {config.cells} exceeds the {source.n} transitions in the dataset; use fewer cells"
+        )
+    if parent is not None:
+        _check_parent(parent, source)
+        # Warm start inherits the parent's compile options: its scaling and discretizer
+        # are reused as they are, so the manifest must describe those, not the flags.
+        config = CompileConfig.from_dict(parent.manifest["config"])
+    artifact_id = artifact_id_for(
+        source.fingerprint, config.to_dict(), parent.artifact_id if parent else None
+    )
+    existing = _existing_artifact(out_dir, artifact_id)
+    if existing is not None:
+        return existing
+
+    # 1. stream the rows into float32 arrays.
+    cols = _read_all(source, progress)
+    discrete = isinstance(source.action_space, spaces.Discrete)
+    # 2. scaling and discretizer: fitted here, or the parent's.
+    if parent is not None:
+        scaler, discretizer = parent.scaler, parent.discretizer
+    else:
+        scaler = Scaler(method=config.scaling, discrete_actions=discrete)
+        for start in range(0, source.n, BATCH_ROWS):
+            stop = start + BATCH_ROWS
+            scaler.partial_fit(cols["obs"][start:stop], cols["action"][start:stop])
+        scaler.finish()
+        discretizer = _fit_discretizer(cols, scaler, config, source.n)
+    # 3. cells of obs and next_obs.
+    for name, target in (("obs", "cell"), ("next_obs", "next_cell")):
+        cols[target] = np.empty(source.n, dtype=np.int64)
+        for start in range(0, source.n, BATCH_ROWS):
+            stop = start + BATCH_ROWS
+            cols[target][start:stop] = discretizer.transform(
+                scaler.transform_obs(cols[name][start:stop])
+            )
+    # 4. sort by cell, one column at a time to bound the extra memory to one column.
+    order = np.argsort(cols["cell"], kind="stable")
+    for name in TRANSITION_COLUMNS:
+        cols[name] = cols[name][order]
+    del order
+    n_cells = int(discretizer.n_cells_)
+    counts = np.bincount(cols["cell"], minlength=n_cells)
+    cell_offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    empty = int(np.sum(counts == 0))
+    if empty:
+        warnings.warn(
+            f"{empty} of {n_cells} cells hold no transitions (entering one ends an episode as a "
+            "dead end); consider fewer cells",
+            stacklevel=2,
+        )
+    # 5. action index, coverage, files.
+    scaled_action = np.empty(cols["action"].shape, dtype=np.float32)
+    for start in range(0, source.n, BATCH_ROWS):
+        stop = start + BATCH_ROWS
+        scaled_action[start:stop] = scaler.transform_action(cols["action"][start:stop])
+    index = ActionIndex.build(scaled_action, cell_offsets)
+    del scaled_action
+    coverage = cell_coverage(cols, cell_offsets, scaler)
+    manifest = {
+        "artifact_id": artifact_id,
+        "dataset": source.dataset,
+        "dataset_fingerprint": source.fingerprint,
+        "config": config.to_dict(),
+        "discretizer": discretizer.kind,
+        "spaces": {
+            "observation": space_to_dict(source.observation_space),
+            "action": space_to_dict(source.action_space),
+        },
+        "env_id": source.env_id,
+        "max_episode_steps": _max_episode_steps(source.env_id),
+        "parent": parent.artifact_id if parent else None,
+        "cells": n_cells,
+        "transitions": source.n,
+        "empty_cells": empty,
+    }
+    with _atomic_directory(out_dir) as tmp:
+        write_artifact(
+            tmp,
+            manifest=manifest,
+            columns=cols,
+            cell_offsets=cell_offsets,
+            scaler=scaler,
+            discretizer=discretizer,
+            action_index=index,
+            coverage=coverage,
+        )
+    del cols, index
+    return SimArtifact.load(out_dir)
+
+
+def _fit_discretizer(
+    cols: dict[str, np.ndarray], scaler: Scaler, config: CompileConfig, n: int
+) -> Any:
+    discretizer = make_discretizer(
+        config.discretizer,
+        config.cells,
+        min_transitions=config.min_transitions,
+        max_cells=config.max_cells,
+        seed=config.seed,
+    )
+    if n > config.fit_sample:
+        rng = np.random.default_rng(config.seed)
+        rows = np.sort(rng.choice(n, size=config.fit_sample, replace=False))
+        weight = np.full(len(rows), n / len(rows))
+    else:
+        rows, weight = np.arange(n), None
+    x = scaler.transform_obs(cols["obs"][rows])
+    y = scaler.transform_action(cols["action"][rows])
+    return discretizer.fit(x, y, sample_weight=weight)
+
+
+def _read_all(source: _Source, progress: Progress | None) -> dict[str, np.ndarray]:
+    od, ad = obs_dim(source.observation_space), action_dim(source.action_space)
+    n = source.n
+    cols = {
+        "obs": np.empty((n, od), dtype=np.float32),
+        "action": np.empty((n, ad), dtype=np.float32),
+        "reward": np.empty(n, dtype=np.float64),
+        "next_obs": np.empty((n, od), dtype=np.float32),
+        "terminated": np.empty(n, dtype=bool),
+        "truncated": np.empty(n, dtype=bool),
+        "episode_id": np.empty(n, dtype=np.int64),
+        "step": np.empty(n, dtype=np.int64),
+    }
+    filled = 0
+    for batch in source.batches():
+        m = len(batch["reward"])
+        if filled + m > n:
+            raise InputError(
+                f"dataset {source.dataset.get('path')}: more rows than its count of {n}"
+            )
+        for name, arr in cols.items():
+            arr[filled : filled + m] = np.asarray(batch[name]).reshape(
+                arr[filled : filled + m].shape
+            )
+        filled += m
+        if progress is not None:
+            progress(m)
+    if filled != n:
+        raise InputError(
+            f"dataset {source.dataset.get('path')}: read {filled} rows, its count says {n}"
+        )
+    return cols
+
+
+def _check_columns(columns: Mapping[str, np.ndarray], od: int, ad: int) -> dict[str, np.ndarray]:
+    required = ("obs", "action", "reward", "next_obs", "terminated")
+    missing = [c for c in required if c not in columns]
+    if missing:
+        raise InputError(
+            f"transitions: missing column(s) {', '.join(missing)}; expected {', '.join(required)}"
+        )
+    n = len(np.asarray(columns["reward"]).reshape(-1))
+    shapes = {"obs": (n, od), "action": (n, ad), "next_obs": (n, od)}
+    cols: dict[str, np.ndarray] = {}
+    for name, shape in shapes.items():
+        arr = np.asarray(columns[name], dtype=np.float64)
+        arr = arr.reshape(n, -1) if arr.size == n * shape[1] else arr
+        if arr.shape != shape:
+            raise InputError(f"transitions: column {name} must have shape {shape}, got {arr.shape}")
+        cols[name] = arr
+    cols["reward"] = np.asarray(columns["reward"], dtype=np.float64).reshape(n)
+    for name in ("obs", "action", "next_obs", "reward"):
+        if not np.all(np.isfinite(cols[name])):
+            row = int(np.flatnonzero(~np.isfinite(cols[name]).reshape(n, -1).all(axis=1))[0])
+            raise InputError(f"transitions: column {name} holds NaN or inf (first at row {row})")
+    cols["terminated"] = np.asarray(columns["terminated"], dtype=bool).reshape(n)
+    cols["truncated"] = np.asarray(columns.get("truncated", np.zeros(n, bool)), dtype=bool).reshape(
+        n
+    )
+    cols["episode_id"] = np.asarray(columns.get("episode_id", np.zeros(n)), dtype=np.int64).reshape(
+        n
+    )
+    default_step = np.arange(n)
+    cols["step"] = np.asarray(columns.get("step", default_step), dtype=np.int64).reshape(n)
+    return cols
+
+
+def _check_parent(parent: SimArtifact, source: _Source) -> None:
+    for what, mine, theirs in (
+        ("observation", source.observation_space, parent.observation_space),
+        ("action", source.action_space, parent.action_space),
+    ):
+        if not spaces_match(mine, theirs):
+            raise InputError(
+                f"--parent {parent.path}: its {what} space {theirs} differs from the dataset's {mine}"
+            )
+
+
+def _existing_artifact(out_dir: Path, artifact_id: str) -> SimArtifact | None:
+    """The artifact already in ``out_dir`` if it is this one; None if ``out_dir`` is free."""
+    if not out_dir.exists():
+        return None
+    if not out_dir.is_dir():
+        raise InputError(f"--out {out_dir}: exists and is not a directory")
+    if not any(out_dir.iterdir()):
+        return None
+    try:
+        found = read_manifest(out_dir).get("artifact_id")
+    except InputError:
+        found = None
+    if found != artifact_id:
+        raise InputError(
+            f"--out {out_dir}: not empty and not this artifact (found id {str(found)[:12]}, compiling "
+            f"{artifact_id[:12]}); choose a new directory (rehearsal never rewrites data)"
+        )
+    return SimArtifact.load(out_dir)
+
+
+@contextmanager
+def _atomic_directory(out_dir: Path) -> Iterator[Path]:
+    """Yield a temporary sibling directory to write into, then rename it to ``out_dir``."""
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".tmp", dir=out_dir.parent))
+    try:
+        yield tmp
+        os.chmod(tmp, 0o755)  # mkdtemp makes it private; an artifact is meant to be shared
+        if out_dir.exists():
+            out_dir.rmdir()  # empty (checked before compiling); fails loudly otherwise
+        os.replace(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _max_episode_steps(env_id: str | None) -> int | None:
+    if not env_id:
+        return None
+    try:
+        spec = gym.spec(env_id)
+    except gym.error.Error:
+        return None
+    return None if spec.max_episode_steps is None else int(spec.max_episode_steps)
