@@ -1,9 +1,274 @@
-"""Commands of this group (being written)."""
+"""``rehearsal train``: rehearse in a simulator between short real sessions (one library call)."""
 
 from __future__ import annotations
 
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
 import typer
+
+from cli._common import emit_json, handle_errors, progress
+from rehearsal_data.errors import InputError
+
+__all__ = ["register"]
+
+_SIM = "Simulator options (recorded in config.json)"
+_ALGO = "Algorithm"
+_EVAL = "Evaluation"
+
+
+def _parse_hp(items: list[str] | None) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"--hp {item!r}: expected KEY=VALUE, e.g. --hp n_steps=512")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw  # a plain string such as lin_3e-4
+        out[key.strip()] = value
+    return out
+
+
+def _parse_time_limit(text: str | None) -> int | str | None:
+    if text is None:
+        return "artifact"
+    if text in ("artifact", "none"):
+        return None if text == "none" else "artifact"
+    try:
+        return int(text)
+    except ValueError:
+        raise InputError(
+            f"--sim-time-limit: expected 'artifact', 'none' or a number of steps, got {text!r}"
+        ) from None
+
+
+@handle_errors
+def train_command(
+    sim: Annotated[
+        str | None, typer.Option("--sim", help="The artifact to rehearse in (from compile-sim).")
+    ] = None,
+    env: Annotated[
+        str | None, typer.Option("--env", help="The real Gymnasium env id, e.g. Hopper-v5.")
+    ] = None,
+    algo: Annotated[
+        str | None,
+        typer.Option(help="ppo (default), a2c, or sac (real-only).", rich_help_panel=_ALGO),
+    ] = None,
+    real_budget: Annotated[
+        int | None, typer.Option(help="Real transitions to spend, exactly [default: 100000].")
+    ] = None,
+    schedule: Annotated[
+        str | None,
+        typer.Option(
+            help="real:2048,sim:8192 (default), real-only[:N], or adaptive[:key=value,...]."
+        ),
+    ] = None,
+    dataset: Annotated[
+        str | None,
+        typer.Option(help="Where real transitions are recorded [default: the artifact's dataset]."),
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="The run folder [default: runs/train-ENV-seedS].")
+    ] = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue the run in --out from its last checkpoint.")
+    ] = False,
+    seed: Annotated[int, typer.Option(help="Seeds the algorithm, the envs and the simulator.")] = 0,
+    preset: Annotated[
+        str | None,
+        typer.Option(
+            help="paper-a2c or zoo-ppo-hopper; explicit flags win.", rich_help_panel=_ALGO
+        ),
+    ] = None,
+    n_envs: Annotated[
+        int | None,
+        typer.Option(help="Parallel envs (real and sim) [default: 1].", rich_help_panel=_ALGO),
+    ] = None,
+    hp: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--hp",
+            help="SB3 hyperparameter KEY=VALUE (JSON value), repeatable.",
+            rich_help_panel=_ALGO,
+        ),
+    ] = None,
+    device: Annotated[str, typer.Option(help="torch device.", rich_help_panel=_ALGO)] = "cpu",
+    normalize: Annotated[
+        bool | None,
+        typer.Option(
+            "--normalize/--no-normalize", help="Shared obs/reward normalizer [default: on]."
+        ),
+    ] = None,
+    normalize_reward: Annotated[
+        bool | None, typer.Option("--normalize-reward/--no-normalize-reward")
+    ] = None,
+    normalizer_update: Annotated[str | None, typer.Option(help="real (default) or both.")] = None,
+    normalizer_init: Annotated[
+        bool | None,
+        typer.Option(
+            "--normalizer-init/--no-normalizer-init", help="Start stats from the artifact."
+        ),
+    ] = None,
+    sim_lookup: Annotated[
+        str | None, typer.Option(help="action (default) or joint.", rich_help_panel=_SIM)
+    ] = None,
+    sim_k: Annotated[
+        int | None, typer.Option(help="Draw among the k nearest.", rich_help_panel=_SIM)
+    ] = None,
+    sim_start: Annotated[
+        str | None,
+        typer.Option(
+            help="episode_starts (default), any, recent, states (last real phase).",
+            rich_help_panel=_SIM,
+        ),
+    ] = None,
+    sim_recent_n: Annotated[
+        int | None, typer.Option(help="States 'recent' draws from.", rich_help_panel=_SIM)
+    ] = None,
+    sim_horizon: Annotated[
+        int | None,
+        typer.Option(help="Truncate simulated episodes after H steps.", rich_help_panel=_SIM),
+    ] = None,
+    sim_time_limit: Annotated[
+        str | None, typer.Option(help="artifact (default), none, or N.", rich_help_panel=_SIM)
+    ] = None,
+    sim_pessimism: Annotated[
+        str | None, typer.Option(help="none (default), penalty, halt.", rich_help_panel=_SIM)
+    ] = None,
+    sim_penalty_coef: Annotated[
+        float | None, typer.Option(help="λ of the reward penalty.", rich_help_panel=_SIM)
+    ] = None,
+    sim_halt_threshold: Annotated[
+        float | None, typer.Option(help="HALT above this uncertainty.", rich_help_panel=_SIM)
+    ] = None,
+    sim_halt_reward: Annotated[
+        float | None, typer.Option(help="Reward of the HALT step.", rich_help_panel=_SIM)
+    ] = None,
+    recompile: Annotated[
+        bool | None,
+        typer.Option(
+            "--recompile/--no-recompile", help="Recompile after each real phase [default: on]."
+        ),
+    ] = None,
+    eval_episodes: Annotated[
+        int | None,
+        typer.Option(
+            help="Deterministic real episodes per evaluation [10].", rich_help_panel=_EVAL
+        ),
+    ] = None,
+    eval_every: Annotated[
+        int | None,
+        typer.Option(
+            help="Min real steps between evaluations (0: every cycle).", rich_help_panel=_EVAL
+        ),
+    ] = None,
+    sim_eval_episodes: Annotated[
+        int | None,
+        typer.Option(help="Simulated episodes per evaluation [5].", rich_help_panel=_EVAL),
+    ] = None,
+    well_covered: Annotated[
+        int | None,
+        typer.Option(help="Distinct actions a well-covered cell holds [4].", rich_help_panel=_EVAL),
+    ] = None,
+    bc_init: Annotated[
+        bool | None,
+        typer.Option("--bc-init/--no-bc-init", help="Behaviour-clone on the dataset first."),
+    ] = None,
+    bc_top: Annotated[
+        float | None, typer.Option(help="BC on the best-returning fraction of episodes.")
+    ] = None,
+    bc_epochs: Annotated[int | None, typer.Option(help="BC passes over the data [10].")] = None,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
+) -> None:
+    """Train a policy on --env, rehearsing in --sim between real phases; every real step is recorded."""
+    from rehearsal_data.train.config import TrainConfig
+    from rehearsal_data.train.presets import resolve_config
+    from rehearsal_data.train.trainer import Trainer
+
+    if resume:
+        if out is None:
+            raise InputError("--resume: give the run folder with --out RUN_DIR")
+        config = TrainConfig.load(out / "config.json")
+        print(
+            f"note: resuming {out}; its config.json is used, other flags are ignored",
+            file=sys.stderr,
+        )
+    else:
+        if env is None:
+            raise InputError("--env: required, e.g. --env Hopper-v5")
+        sim_options = {
+            "lookup": sim_lookup, "k": sim_k, "start": sim_start, "recent_n": sim_recent_n,
+            "horizon": sim_horizon, "pessimism": sim_pessimism, "penalty_coef": sim_penalty_coef,
+            "halt_threshold": sim_halt_threshold, "halt_reward": sim_halt_reward,
+        }  # fmt: skip
+        if sim_time_limit is not None:
+            sim_options["time_limit"] = _parse_time_limit(sim_time_limit)
+        config = resolve_config(
+            preset,
+            hp=_parse_hp(hp),
+            env_id=env, sim=sim, algo=algo, real_budget=real_budget, schedule=schedule, dataset=dataset,
+            out=str(out or Path("runs") / f"train-{env.replace('/', '_')}-seed{seed}"), seed=seed,
+            n_envs=n_envs, device=device, normalize=normalize, normalize_reward=normalize_reward,
+            normalizer_update=normalizer_update, normalizer_init=normalizer_init,
+            sim_options={k: v for k, v in sim_options.items() if v is not None} or None,
+            recompile=recompile, eval_episodes=eval_episodes, eval_every=eval_every,
+            sim_eval_episodes=sim_eval_episodes, well_covered=well_covered, bc_init=bc_init, bc_top=bc_top,
+            bc_epochs=bc_epochs,
+        )  # fmt: skip
+    trainer = Trainer(config, resume=resume, log=lambda line: print(line, file=sys.stderr))
+    with progress("real steps", config.real_budget) as advance:
+        trainer.on_real_steps = advance
+        summary = trainer.run()
+    if json_output:
+        emit_json(summary)
+        return
+    _print_summary(summary, config)
+
+
+def _print_summary(s: dict[str, Any], config: Any) -> None:
+    ev = s["eval"]
+    ret = (
+        "n/a"
+        if ev.get("mean_return") is None
+        else f"{ev['mean_return']:.1f} ± {ev['std_return']:.1f}"
+    )
+    velocity = (
+        f", mean forward velocity {ev['mean_velocity']:.3f}"
+        if ev.get("mean_velocity") is not None
+        else ""
+    )
+    lines = [
+        f"run {s['run_dir']}: {s['real_steps']} real steps (recorded), {s['sim_steps']} simulated steps, "
+        f"{s['eval_steps']} evaluation steps (not counted in the budget), {s['phases']} phases",
+        f"final evaluation on {config.env_id}: return {ret} over {ev.get('episodes', 0)} deterministic episodes{velocity}",
+        f"dataset    {s['dataset']} (now at version {s['dataset_version']})",
+    ]
+    if s["artifact_id"]:
+        lines.append(
+            f"simulator  {s['artifact_path']} ({s['artifacts_compiled']} recompiled; started from "
+            f"{s['initial_artifact_id'][:12]})"
+        )
+    lines += [
+        f"metrics    {s['metrics']}   learning curve {s['learning_curve']}",
+        f"tensorboard --logdir {Path(s['run_dir']) / 'tb'}",
+        "next:",
+        f"  rehearsal datasets show {s['dataset']}",
+    ]
+    if s["artifact_id"]:
+        lines.append(f"  rehearsal inspect {s['artifact_path']}")
+    lines.append(
+        f"  rehearsal train --env {config.env_id} --schedule real-only --real-budget {s['real_steps']} "
+        f"--out {s['run_dir']}-real-only   # the same budget without rehearsal"
+    )
+    print("\n".join(lines))
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to the main app."""
+    """Add ``train`` to the main app."""
+    app.command("train")(train_command)

@@ -20,7 +20,7 @@ from typing import Any
 
 from rehearsal_data.errors import InputError
 
-__all__ = ["PRESETS", "Preset", "get_preset"]
+__all__ = ["PRESETS", "Preset", "get_preset", "resolve_config"]
 
 
 @dataclass(frozen=True)
@@ -94,3 +94,34 @@ def get_preset(name: str) -> Preset:
         raise InputError(
             f"--preset: unknown preset {name!r}; valid presets: {sorted(PRESETS)}"
         ) from None
+
+
+def resolve_config(preset: str | None, hp: dict[str, Any] | None = None, **explicit: Any) -> Any:
+    """Build a :class:`~.config.TrainConfig` from a preset and explicit values (which win).
+
+    Args:
+        preset: a preset name or None.
+        hp: hyperparameters merged over the preset's (``--hp KEY=VALUE``).
+        **explicit: TrainConfig fields; a value of None means "not given".
+
+    Raises:
+        InputError: an unknown preset or field.
+    """
+    import dataclasses
+
+    from rehearsal_data.train.config import TrainConfig
+
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(explicit) - names)
+    if unknown:
+        raise InputError(f"unknown training options {unknown}; valid: {sorted(names)}")
+    values: dict[str, Any] = get_preset(preset).fields() if preset else {}
+    if preset:
+        values["preset"] = preset
+    given = {k: v for k, v in explicit.items() if v is not None}
+    if "algo" in given and preset and given["algo"] != values["algo"]:
+        # Another algorithm's hyperparameters would not fit: keep the preset's envs only.
+        values["hyperparams"], values["policy_kwargs"] = {}, {}
+    values.update(given)
+    values["hyperparams"] = {**values.get("hyperparams", {}), **(hp or {})}
+    return TrainConfig(**values)

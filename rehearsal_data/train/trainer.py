@@ -235,8 +235,13 @@ class Trainer:
         """Train until the real budget is spent (and the rehearsal after it is done)."""
         self._setup()
         cfg, state = self.config, self.state
+        if self.on_real_steps is not None and self.progress.real_steps:
+            self.on_real_steps(
+                self.progress.real_steps
+            )  # a resumed run's bar starts where it stopped
         started = time.monotonic()
         wall_before = state.wall_seconds
+        self._elapsed = lambda: wall_before + time.monotonic() - started
         last_eval: EvalResult | None = None
         if state.phases_done == 0 and state.last_eval is None and cfg.eval_episodes:
             last_eval = self._evaluate()
@@ -266,12 +271,12 @@ class Trainer:
             state.phases_done += 1
             state.schedule_state = self.schedule.state_dict()
             state.last_feedback = asdict(self.feedback)
-            state.wall_seconds = wall_before + time.monotonic() - started
+            state.wall_seconds = self._elapsed()
             self._record_phase(ran, stats)
             self._checkpoint()
         if cfg.eval_episodes and (self.policy_changed or last_eval is None):
             last_eval = self._evaluate()
-        state.wall_seconds = wall_before + time.monotonic() - started
+        state.wall_seconds = self._elapsed()
         self._checkpoint()
         self.tb.close()
         self.folder.plot_learning_curve(
@@ -418,7 +423,7 @@ class Trainer:
             "eval_velocity": res.mean_velocity,
             "sim_eval_return": sim_res.mean_return if sim_res else None,
             "sim_real_gap": sim_res.mean_return - res.mean_return if sim_res else None,
-            "wall_seconds": round(state.wall_seconds, 1),
+            "wall_seconds": round(self._elapsed(), 1),
         }
         self.folder.append_metrics(row)
         self._tb(row)
