@@ -64,7 +64,7 @@ def inspect_command(
         emit_json(report)
         return
     cov = report["coverage"]
-    table = Table(title=f"artifact {report['artifact_id']}", show_header=False)
+    table = Table(title=f"artifact {report['artifact_id'][:16]} ({artifact})", show_header=False)
     table.add_row("cells", str(report["cells"]))
     table.add_row("transitions", str(report["transitions"]))
     for m, share in cov["cells_with_at_least"].items():

@@ -11,7 +11,7 @@ import rehearsal_data  # noqa: F401  (registers rehearsal/Sim-v0)
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.env import RehearsalEnv
 from rehearsal_data.sim.options import SimEnvConfig
-from tests.sim.simenv_helpers import line_tables, walk
+from tests.sim.simenv_helpers import compiled, line_tables, walk
 
 
 @pytest.fixture
@@ -226,3 +226,72 @@ def test_horizon_truncates_before_the_time_limit(line) -> None:
     both.reset(seed=0)
     both.step(np.array([-1.0]))
     assert both.step(np.array([0.5]))[4]["end_reason"] == "time_limit"
+
+
+# ---------------------------------------------------------------- compiled artifacts
+# The product's path: a real env → the store → compile_sim → the artifact on disk.
+
+ENV_IDS = ["Pendulum-v1", "CartPole-v1", "MountainCarContinuous-v0"]
+
+
+@pytest.fixture(scope="module")
+def artifacts(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+    root = tmp_path_factory.mktemp("artifacts")
+    return {env_id: compiled(root, env_id, steps=1200, cells=30, name=env_id) for env_id in ENV_IDS}
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_compiled_artifact_passes_both_env_checkers(artifacts, env_id: str) -> None:
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    path = str(artifacts[env_id].path)
+    check_env(gym.make("rehearsal/Sim-v0", artifact=path).unwrapped, skip_render_check=True)
+    sb3_check_env(RehearsalEnv(path), warn=False)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_compiled_artifact_hands_out_stored_observations(artifacts, env_id: str) -> None:
+    artifact = artifacts[env_id]
+    env = gym.make("rehearsal/Sim-v0", artifact=artifact)
+    assert env.unwrapped.dynamics.time_limit == gym.spec(env_id).max_episode_steps
+    tables = env.unwrapped.tables
+    obs, info = env.reset(seed=0)
+    np.testing.assert_array_equal(obs, tables.obs[info["row"]].astype(obs.dtype))
+    assert tables.step[info["row"]] == 0  # the paper's start: a real episode start
+    env.action_space.seed(0)
+    for _ in range(300):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        row = info["row"]
+        assert info["cell"] == tables.cell[row]
+        np.testing.assert_array_equal(obs, tables.next_obs[row].astype(obs.dtype))
+        assert reward == tables.reward[row] and terminated == bool(tables.terminated[row])
+        if terminated or truncated:
+            assert info["end_reason"] in ("terminated", "dead_end", "time_limit")
+            obs, info = env.reset()
+
+
+def test_same_artifact_seed_and_actions_give_the_same_trajectory(artifacts) -> None:
+    path = artifacts["CartPole-v1"].path
+
+    def run() -> list[int]:
+        env = gym.make("rehearsal/Sim-v0", artifact=str(path), start="any")
+        env.reset(seed=5)
+        rows = []
+        for a in np.random.default_rng(3).integers(0, 2, 200):
+            *_, terminated, truncated, info = env.step(int(a))
+            rows.append(info["row"])
+            if terminated or truncated:
+                env.reset()
+        return rows
+
+    assert run() == run()
+
+
+def test_ppo_trains_on_it_unmodified(artifacts) -> None:
+    from stable_baselines3 import PPO
+
+    env = gym.make("rehearsal/Sim-v0", artifact=artifacts["Pendulum-v1"], start="any", horizon=50)
+    model = PPO("MlpPolicy", env, n_steps=128, batch_size=64, n_epochs=2, seed=0, device="cpu")
+    model.learn(256)
+    assert model.num_timesteps == 256
