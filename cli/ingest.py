@@ -32,6 +32,7 @@ def ingest_command(
     source: Annotated[
         str,
         typer.Argument(
+            metavar="SOURCE",
             help="gym:ENV_ID (collect on a real env), minari:DATASET_ID (a local Minari "
             "dataset), or a .parquet/.csv file or folder.",
             show_default=False,
@@ -40,40 +41,66 @@ def ingest_command(
     dataset: Annotated[
         Path,
         typer.Option(
-            "--dataset", "-d", help="Dataset folder; created on first ingest.", show_default=False
+            "--dataset",
+            "-d",
+            metavar="PATH",
+            help="Dataset folder; created on first ingest.",
+            show_default=False,
         ),
     ],
     steps: Annotated[
         int | None,
-        typer.Option(help="gym: record exactly N transitions (the default, with N=1000)."),
+        typer.Option(
+            metavar="N",
+            help="gym: record exactly N transitions (an episode cut by the budget ends "
+            "truncated). Without --steps or --episodes: 1000 steps.",
+        ),
     ] = None,
-    episodes: Annotated[int | None, typer.Option(help="gym: record N whole episodes.")] = None,
+    episodes: Annotated[
+        int | None, typer.Option(metavar="N", help="gym: record N whole episodes.")
+    ] = None,
     policy: Annotated[
-        str, typer.Option(help="gym: 'random' or a saved stable-baselines3 model (.zip).")
+        str,
+        typer.Option(
+            metavar="random|MODEL.zip",
+            help="gym: 'random' or a saved stable-baselines3 model (.zip).",
+        ),
     ] = "random",
     algo: Annotated[
-        Algo | None, typer.Option(help="gym: the model's SB3 class (default: read from the zip).")
+        Algo | None,
+        typer.Option(help="gym: the model's SB3 class (default: read from the zip)."),
     ] = None,
     deterministic: Annotated[
         bool,
-        typer.Option("--deterministic", help="gym: act with the model's deterministic action."),
+        typer.Option(
+            "--deterministic",
+            help="gym: act with the model's deterministic action (default: sample from it).",
+        ),
     ] = False,
     seed: Annotated[
-        int | None, typer.Option(help="gym: seed of the first reset and the policy.")
+        int | None,
+        typer.Option(metavar="S", help="gym: seed of the first reset and of the policy."),
     ] = None,
     env: Annotated[
         str | None,
-        typer.Option("--env", help="files: the Gymnasium env whose spaces the data must fit."),
+        typer.Option(
+            "--env",
+            metavar="ENV_ID",
+            help="files: the Gymnasium env whose spaces the data must fit (default: inferred).",
+        ),
     ] = None,
     mapping: Annotated[
         list[str] | None,
         typer.Option(
             "--map",
-            help="files: COLUMN=FIELD (also 'a,b,c=obs' or 's*=obs' for numbered columns); repeatable.",
+            metavar="COL=FIELD",
+            help="files: take FIELD from column COL ('a,b,c=obs' stacks columns, "
+            "'s*=obs' takes s0, s1, ...); repeatable.",
         ),
     ] = None,
     keep_info: Annotated[
-        bool, typer.Option("--keep-info", help="gym, minari, files: keep each step's info as JSON.")
+        bool,
+        typer.Option("--keep-info", help="gym, minari, files: keep each step's info as JSON."),
     ] = False,
     json_output: Annotated[
         bool, typer.Option("--json", help="Print one JSON object on stdout.")
