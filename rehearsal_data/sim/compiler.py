@@ -423,7 +423,7 @@ def _check_columns(columns: Mapping[str, np.ndarray], od: int, ad: int) -> dict[
     cols: dict[str, np.ndarray] = {}
     for name, shape in shapes.items():
         arr = np.asarray(columns[name], dtype=np.float64)
-        arr = arr.reshape(n, -1) if arr.size == n * shape[1] else arr
+        arr = arr.reshape(shape) if arr.size == n * shape[1] else arr
         if arr.shape != shape:
             raise InputError(f"transitions: column {name} must have shape {shape}, got {arr.shape}")
         cols[name] = arr

@@ -83,6 +83,8 @@ class Discretizer(TransformerMixin, BaseEstimator):
                     f"sample_weight must be {len(X)} finite non-negative numbers, got shape "
                     f"{np.shape(sample_weight)}"
                 )
+            if weights.sum() <= 0:
+                raise InputError("sample_weight: all weights are zero; nothing to fit")
         return X, weights
 
     def transform(self, X: Any) -> np.ndarray:

@@ -141,21 +141,31 @@ class GridDiscretizer(Discretizer):
     def _best_split(
         x: np.ndarray, w: np.ndarray, min_w: float
     ) -> tuple[int, float, np.ndarray] | None:
-        """Median split along the widest dimension that leaves ``min_w`` weight on each side."""
-        extent = x.max(axis=0) - x.min(axis=0)
+        """Weighted-median split along the widest dimension leaving ``min_w`` on each side.
+
+        Zero-weight samples are routed but never shape a split, so a weight of 0 is the
+        same as leaving the sample out, and a weight of k the same as k copies.
+        """
+        counted = w > 0
+        if not counted.any():
+            return None
+        xc, wc = x[counted], w[counted]
+        extent = xc.max(axis=0) - xc.min(axis=0)
         for feature in np.argsort(-extent, kind="stable"):
             if extent[feature] <= 0:
                 return None
-            v = x[:, feature]
-            median = np.partition(v, (len(v) - 1) // 2)[(len(v) - 1) // 2]
-            go_left = v <= median
-            if go_left.all():  # the median is the maximum: put the ties on the right
-                go_left = v < median
-            left_w, right_w = w[go_left].sum(), w[~go_left].sum()
+            v = xc[:, feature]
+            order = np.argsort(v, kind="stable")
+            cum = np.cumsum(wc[order])
+            median = v[order][min(int(np.searchsorted(cum, 0.5 * cum[-1])), len(v) - 1)]
+            left = v <= median
+            if left.all():  # the median is the maximum: put the ties on the right
+                left = v < median
+            left_w, right_w = wc[left].sum(), wc[~left].sum()
             if left_w < min_w or right_w < min_w:
                 continue
-            threshold = 0.5 * (float(v[go_left].max()) + float(v[~go_left].min()))
-            return int(feature), threshold, go_left
+            threshold = 0.5 * (float(v[left].max()) + float(v[~left].min()))
+            return int(feature), threshold, x[:, feature] <= threshold
         return None
 
     @staticmethod

@@ -36,6 +36,7 @@ class KMeansDiscretizer(Discretizer):
     Attributes:
         n_cells_: the number of cells.
         cell_centers_: (n_cells, n_features_in_) float32 centroids.
+        n_iter_: k-means iterations run.
         n_features_in_: observation width seen in ``fit``.
 
     Example:
@@ -110,6 +111,7 @@ class KMeansDiscretizer(Discretizer):
             kmeans.train(x32, weights=np.ascontiguousarray(weights, dtype=np.float32))
             self.cell_centers_ = np.ascontiguousarray(kmeans.centroids, dtype=np.float32)
         self.n_cells_ = int(self.n_cells)
+        self.n_iter_ = int(self.max_iter)  # FAISS runs every iteration (no early stop)
         return self
 
     def _assign(self, X: np.ndarray) -> np.ndarray:

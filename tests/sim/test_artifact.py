@@ -1,0 +1,150 @@
+"""The artifact on disk: manifest, checksums, format versions, no pickle."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from rehearsal_data.errors import InputError
+from rehearsal_data.sim.artifact import (
+    FORMAT,
+    FORMAT_VERSION,
+    SimArtifact,
+    artifact_id_for,
+    sha256_file,
+)
+from rehearsal_data.sim.compiler import CompileConfig, compile_arrays
+
+
+@pytest.fixture
+def artifact_dir(tmp_path: Path) -> Path:
+    rng = np.random.default_rng(0)
+    n = 400
+    obs = rng.standard_normal((n, 2))
+    cols = {
+        "obs": obs,
+        "action": rng.uniform(-1, 1, (n, 1)),
+        "reward": obs[:, 0],
+        "next_obs": obs * 0.5,
+        "terminated": np.zeros(n, bool),
+    }
+    compile_arrays(
+        cols,
+        tmp_path / "sim",
+        CompileConfig(cells=8),
+        observation_space=spaces.Box(-np.inf, np.inf, (2,)),
+        action_space=spaces.Box(-1.0, 1.0, (1,)),
+        env_id="MountainCarContinuous-v0",
+        dataset={"path": "data/x", "version": 3},
+    )
+    return tmp_path / "sim"
+
+
+def _edit_manifest(path: Path, **changes: object) -> None:
+    manifest = json.loads((path / "manifest.json").read_text())
+    manifest.update(changes)
+    (path / "manifest.json").write_text(json.dumps(manifest))
+
+
+def test_manifest_records_provenance_and_every_file(artifact_dir: Path) -> None:
+    manifest = json.loads((artifact_dir / "manifest.json").read_text())
+    assert manifest["format"] == FORMAT and manifest["format_version"] == FORMAT_VERSION
+    assert manifest["dataset"] == {"path": "data/x", "version": 3}
+    assert manifest["config"] == CompileConfig(cells=8).to_dict()
+    assert manifest["env_id"] == "MountainCarContinuous-v0" and manifest["max_episode_steps"] == 999
+    assert manifest["spaces"]["action"] == {
+        "type": "Box",
+        "shape": [1],
+        "dtype": "float32",
+        "low": [-1.0],
+        "high": [1.0],
+    }
+    assert manifest["parent"] is None and manifest["package_version"]
+    assert manifest["artifact_id"] == artifact_id_for(
+        manifest["dataset_fingerprint"], manifest["config"], None
+    )
+    on_disk = {
+        p.relative_to(artifact_dir).as_posix() for p in artifact_dir.rglob("*") if p.is_file()
+    }
+    assert on_disk - {"manifest.json"} == set(manifest["files"])
+    for name, digest in manifest["files"].items():
+        assert sha256_file(artifact_dir / name) == digest
+    # No pickle anywhere: every .npy loads with allow_pickle=False (np.load raises otherwise).
+    for npy in artifact_dir.rglob("*.npy"):
+        np.load(npy, allow_pickle=False)
+
+
+def test_load_gives_the_documented_arrays(artifact_dir: Path) -> None:
+    art = SimArtifact.load(artifact_dir)
+    n, k = art.n_transitions, art.n_cells
+    assert (n, k) == (400, 8)
+    assert art.obs.shape == (n, 2) and art.obs.dtype == np.float32
+    assert art.action.shape == (n, 1) and art.reward.dtype == np.float64
+    assert art.cell.dtype == np.int64 and np.all(np.diff(art.cell) >= 0)
+    assert art.cell_offsets.shape == (k + 1,) and art.cell_offsets[-1] == n
+    for c in range(k):
+        assert np.all(art.cell[art.cell_offsets[c] : art.cell_offsets[c + 1]] == c)
+    np.testing.assert_array_equal(art.assign_cells(art.obs), art.cell)
+    np.testing.assert_array_equal(art.assign_cells(art.next_obs), art.next_cell)
+    assert set(art.coverage) >= {
+        "transitions",
+        "distinct_actions",
+        "terminals",
+        "dead_ends",
+        "mean_reward",
+        "radius",
+    }
+    np.testing.assert_array_equal(art.coverage["transitions"], np.diff(art.cell_offsets))
+    assert isinstance(art.observation_space, spaces.Box) and art.observation_space.shape == (2,)
+
+
+@pytest.mark.parametrize(
+    "name", ["transitions/reward.npy", "index.faiss", "discretizer.npz", "scaling.json"]
+)
+def test_a_corrupt_file_is_refused_by_name(artifact_dir: Path, name: str) -> None:
+    file = artifact_dir / name
+    data = bytearray(file.read_bytes())
+    data[-1] ^= 0xFF
+    file.write_bytes(bytes(data))
+    with pytest.raises(
+        InputError, match=f"{name} is corrupt \\(sha256 differs from manifest.json\\)"
+    ):
+        SimArtifact.load(artifact_dir)
+
+
+def test_a_missing_file_is_refused_by_name(artifact_dir: Path) -> None:
+    (artifact_dir / "coverage.npz").unlink()
+    with pytest.raises(
+        InputError, match=re.escape("file coverage.npz listed in manifest.json is missing")
+    ):
+        SimArtifact.load(artifact_dir)
+
+
+def test_a_newer_format_is_refused_naming_both_versions(artifact_dir: Path) -> None:
+    _edit_manifest(artifact_dir, format_version=FORMAT_VERSION + 1)
+    with pytest.raises(
+        InputError,
+        match=f"format_version {FORMAT_VERSION + 1} is newer than this rehearsal reads \\(format_version {FORMAT_VERSION}\\)",
+    ):
+        SimArtifact.load(artifact_dir)
+
+
+def test_a_foreign_format_is_refused(artifact_dir: Path) -> None:
+    _edit_manifest(artifact_dir, format="minari.dataset")
+    with pytest.raises(
+        InputError, match=re.escape("format is 'minari.dataset', expected 'rehearsal.sim'")
+    ):
+        SimArtifact.load(artifact_dir)
+
+
+def test_not_an_artifact(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match=re.escape("not a simulator artifact (no manifest.json)")):
+        SimArtifact.load(tmp_path)
+    (tmp_path / "manifest.json").write_text("{not json")
+    with pytest.raises(InputError, match=re.escape("manifest.json: not readable JSON")):
+        SimArtifact.load(tmp_path)
