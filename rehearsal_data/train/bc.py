@@ -162,8 +162,8 @@ def behaviour_clone(
             optimizer.zero_grad()
             (actor_loss + 0.5 * critic_loss).backward()
             optimizer.step()
-            a_sum += float(actor_loss) * len(idx)
-            c_sum += float(critic_loss) * len(idx)
+            a_sum += float(actor_loss.detach()) * len(idx)
+            c_sum += float(critic_loss.detach()) * len(idx)
         history.append((a_sum / len(order), c_sum / len(order)))
     model.policy.set_training_mode(False)
     if is_sac:

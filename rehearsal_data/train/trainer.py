@@ -81,6 +81,8 @@ class Trainer:
     ) -> None:
         self.folder = RunFolder(Path(config.out))
         self.resume = resume
+        if resume and not self.folder.is_run():
+            raise InputError(f"--resume: {self.folder.path} holds no run (no config.json)")
         self.config = TrainConfig.load(self.folder.config_path) if resume else config
         self.config.validate()
         self.on_real_steps = on_real_steps
@@ -95,24 +97,27 @@ class Trainer:
         self.schedule = parse_schedule(cfg.schedule)
         self.progress = RealProgress(cfg.real_budget)
         checkpoint = self._open_checkpoint() if self.resume else None
-        if checkpoint is None:
-            self.folder.create()
-            cfg.save(self.folder.config_path)
         state = checkpoint[0] if checkpoint else None
         artifact_path = state.artifact_path if state else cfg.sim
-        self.sim = Simulator.open(artifact_path, cfg, self.folder) if artifact_path else None
+        self.sim = Simulator.open(artifact_path, cfg) if artifact_path else None
         if self.sim is not None:
             check_env_spaces(f"--sim {artifact_path}", *self.sim.spaces, probe, cfg.env_id)
         dataset = Path(state.dataset) if state and state.dataset else self._default_dataset()
-        self.store = TransitionStore.open_or_create(dataset, *self.real_spaces, env_id=cfg.env_id)
-        check_env_spaces(
-            f"--dataset {dataset}",
-            self.store.observation_space,
-            self.store.action_space,
-            probe,
-            cfg.env_id,
-        )
+        if TransitionStore.exists(dataset):
+            existing = TransitionStore.open(dataset)
+            check_env_spaces(
+                f"--dataset {dataset}",
+                existing.observation_space,
+                existing.action_space,
+                probe,
+                cfg.env_id,
+            )
         probe.close()
+        # Everything is checked: only now does the run folder come to exist.
+        if checkpoint is None:
+            self.folder.create()
+            cfg.save(self.folder.config_path)
+        self.store = TransitionStore.open_or_create(dataset, *self.real_spaces, env_id=cfg.env_id)
         self.normalizer = (
             SharedNormalizer(
                 self.real_spaces[0].shape,
@@ -148,12 +153,16 @@ class Trainer:
         if self.config.dataset:
             return Path(self.config.dataset)
         if self.sim is not None and self.sim.dataset_path is not None:
-            return self.sim.dataset_path
+            path = self.sim.dataset_path
+            if not TransitionStore.exists(path):
+                raise InputError(
+                    f"--dataset: the artifact's source dataset {path} is not there any more; "
+                    "give --dataset PATH for the real transitions"
+                )
+            return path
         return self.folder.default_dataset
 
     def _open_checkpoint(self) -> tuple[RunState, Path] | None:
-        if not self.folder.is_run():
-            raise InputError(f"--resume: {self.folder.path} holds no run (no config.json)")
         checkpoint = self.folder.last_checkpoint()
         if checkpoint is None:
             raise InputError(

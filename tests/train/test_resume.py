@@ -1,0 +1,82 @@
+"""kill -9 in the middle of a real phase loses no recorded transition; --resume finishes the budget."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from rehearsal_data.data.store import TransitionStore
+from rehearsal_data.train.config import TrainConfig
+from rehearsal_data.train.trainer import train
+from tests.train.trainer_helpers import run_transitions
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _journal_sizes(data: Path) -> dict[str, int]:
+    journal = data / "_rehearsal" / "journal"
+    if not journal.is_dir():
+        return {}
+    return {p.name: p.stat().st_size for p in journal.glob("*.arrows")}
+
+
+def _phases_done(out: Path) -> int:
+    try:
+        return int(json.loads((out / "state.json").read_text())["phases_done"])
+    except (FileNotFoundError, json.JSONDecodeError, KeyError):
+        return -1
+
+
+@pytest.mark.slow
+def test_sigkill_mid_phase_then_resume_spends_the_budget_exactly(tmp_path: Path) -> None:
+    data, out = tmp_path / "data", tmp_path / "run"
+    cmd = [
+        sys.executable, "-m", "cli.main", "train", "--env", "CartPole-v1", "--schedule", "real-only:1000",
+        "--real-budget", "2400", "--hp", "n_steps=64", "--hp", "batch_size=64", "--hp", "n_epochs=1", "--eval-episodes", "0",
+        "--dataset", str(data), "--out", str(out), "--seed", "3", "--json",
+    ]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(
+        cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    try:
+        # Wait until phase 0 is checkpointed and phase 1's journal has grown by a few episodes.
+        first_seen: dict[str, int] = {}
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if _phases_done(out) >= 1:
+                sizes = _journal_sizes(data)
+                for name, size in sizes.items():
+                    first_seen.setdefault(name, size)
+                if any(size > first_seen[name] + 3000 for name, size in sizes.items()):
+                    break
+            time.sleep(0.02)
+        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait()
+        if proc.stderr:
+            proc.stderr.close()
+    assert _phases_done(out) == 1  # killed inside phase 1
+    run_id = json.loads((out / "state.json").read_text())["run_id"]
+    assert run_transitions(data, run_id) == [
+        1000
+    ]  # the killed phase's episodes are still in the journal
+
+    summary = train(TrainConfig(env_id="CartPole-v1", out=str(out)), resume=True)
+    assert summary["real_steps"] == 2400 and summary["run_id"] == run_id
+    store = TransitionStore.open(data)
+    mine = [v for v in store.history() if v.source.get("run") == run_id]
+    recovered = [v for v in mine if v.source.get("recovered")]
+    assert len(recovered) == 1 and 0 < recovered[0].added_transitions < 1000
+    assert sum(v.added_transitions for v in mine) == 2400 == store.count()[0]
+    # The recovered episodes and the rest of phase 1 together make exactly the phase's 1000.
+    phase1 = [v.added_transitions for v in mine if v.source.get("phase") == 1]
+    assert sum(phase1) == 1000 and len(phase1) == 2

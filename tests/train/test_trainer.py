@@ -1,0 +1,156 @@
+"""The training loop end to end on cheap envs: exact budgets, recording, recompiles, resume."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rehearsal_data.data.store import TransitionStore
+from rehearsal_data.errors import InputError
+from rehearsal_data.sim.artifact import SimArtifact
+from rehearsal_data.train.run import RunFolder
+from rehearsal_data.train.trainer import Trainer, train
+from tests.train.trainer_helpers import make_sim, run_transitions, tiny_config
+
+
+def test_budget_is_spent_exactly_and_every_real_step_is_recorded(tmp_path) -> None:
+    data, sim = make_sim(tmp_path)
+    before = TransitionStore.open(data).count()[0]
+    cfg = tiny_config(tmp_path / "run", sim=sim, real_budget=1000, schedule="real:300,sim:200")
+    summary = train(cfg)
+    assert summary["real_steps"] == 1000
+    assert run_transitions(data, summary["run_id"]) == [300, 300, 300, 100]
+    store = TransitionStore.open(data)
+    assert store.count()[0] == before + 1000
+    assert summary["dataset_version"] == store.version
+    # Pendulum episodes last 200 steps: the episode cut by a phase's end is recorded truncated.
+    rows = store.read_numpy(columns=["source", "truncated", "step"])
+    first_phase = rows["source"] == f"train:{summary['run_id']}:0"
+    assert first_phase.sum() == 300
+    assert rows["truncated"][first_phase].sum() == 2  # the time limit at 200, the cut at 300
+    assert summary["sim_steps"] == 4 * 200  # the rehearsal after the last real phase runs too
+    assert summary["eval_steps"] > 0 and summary["eval"]["episodes"] == 1
+
+
+def test_recompiles_chain_parents_and_the_next_rehearsal_uses_the_new_artifact(tmp_path) -> None:
+    data, sim = make_sim(tmp_path)
+    summary = train(
+        tiny_config(tmp_path / "run", sim=sim, real_budget=400, schedule="real:200,sim:100")
+    )
+    assert summary["artifacts_compiled"] == 2
+    first, second = (
+        SimArtifact.load(tmp_path / "run/artifacts/0001"),
+        SimArtifact.load(summary["artifact_path"]),
+    )
+    assert first.parent_id == summary["initial_artifact_id"]
+    assert second.artifact_id == summary["artifact_id"] and second.parent_id == first.artifact_id
+    assert len(second.reward) == TransitionStore.open(data).count()[0]
+    rows = RunFolder(tmp_path / "run").read_metrics()
+    sims = [r for r in rows if r["kind"] == "sim"]
+    assert [r["artifact_id"] for r in sims] == [first.artifact_id, second.artifact_id]
+    assert all(0.0 <= float(r["well_covered_share"]) <= 1.0 for r in sims)
+    assert all(float(r["mean_action_distance"]) >= 0.0 for r in sims)
+    evals = [r for r in rows if r["kind"] == "eval"]
+    assert [int(r["real_steps"]) for r in evals] == [0, 200, 400]
+    assert all(r["sim_real_gap"] != "" for r in evals)
+    assert (tmp_path / "run/learning_curve.png").stat().st_size > 1000
+
+
+def test_two_envs_discrete_actions_with_a2c(tmp_path) -> None:
+    data, sim = make_sim(tmp_path, env_id="CartPole-v1", steps=1200, cells=30)
+    cfg = tiny_config(
+        tmp_path / "run",
+        env_id="CartPole-v1",
+        sim=sim,
+        algo="a2c",
+        n_envs=2,
+        hyperparams={"n_steps": 8},
+        real_budget=400,
+        schedule="sim:100,real:200",
+    )
+    summary = train(cfg)
+    assert summary["real_steps"] == 400
+    assert run_transitions(data, summary["run_id"]) == [200, 200]
+
+
+def test_real_only_without_an_artifact_records_into_the_run_folder(tmp_path) -> None:
+    summary = train(tiny_config(tmp_path / "run", real_budget=300, schedule="real-only:128"))
+    assert summary["artifact_id"] is None and summary["sim_steps"] == 0
+    assert summary["dataset"] == str(tmp_path / "run" / "real-data")
+    assert run_transitions(tmp_path / "run" / "real-data", summary["run_id"]) == [128, 128, 44]
+
+
+def test_sac_real_only_baseline(tmp_path) -> None:
+    cfg = tiny_config(
+        tmp_path / "run",
+        algo="sac",
+        hyperparams={"learning_starts": 50, "batch_size": 32},
+        real_budget=150,
+        schedule="real-only:100",
+    )
+    assert train(cfg)["real_steps"] == 150
+
+
+def test_states_start_uses_the_last_real_phase(tmp_path) -> None:
+    data, sim = make_sim(tmp_path)
+    cfg = tiny_config(
+        tmp_path / "run",
+        sim=sim,
+        real_budget=200,
+        schedule="real:200,sim:64",
+        sim_options={"start": "states", "horizon": 10},
+    )
+    trainer = Trainer(cfg)
+    summary = trainer.run()
+    rows = TransitionStore.open(data).read_numpy(columns=["obs", "source"])
+    visited = rows["obs"][rows["source"] == f"train:{summary['run_id']}:0"]
+    np.testing.assert_array_equal(trainer.sim.start_states, visited)
+    assert trainer.sim.sim_config().start == "states"
+
+
+def test_bc_init_and_adaptive_schedule(tmp_path) -> None:
+    _, sim = make_sim(tmp_path)
+    cfg = tiny_config(
+        tmp_path / "run",
+        sim=sim,
+        bc_init=True,
+        bc_epochs=2,
+        real_budget=200,
+        schedule="adaptive:real=200,chunk=64,max-sim=128",
+    )
+    summary = train(cfg)
+    assert summary["bc_init"]["transitions"] == 1500
+    assert summary["real_steps"] == 200
+    kinds = [r["kind"] for r in RunFolder(tmp_path / "run").read_metrics() if r["kind"] != "eval"]
+    assert kinds[:3] == ["sim", "sim", "real"]
+
+
+def test_resuming_a_finished_run_records_nothing_more(tmp_path) -> None:
+    data, sim = make_sim(tmp_path)
+    cfg = tiny_config(tmp_path / "run", sim=sim, real_budget=200, schedule="real:200,sim:64")
+    first = train(cfg)
+    again = train(cfg, resume=True)
+    assert again["real_steps"] == 200 and again["run_id"] == first["run_id"]
+    assert run_transitions(data, first["run_id"]) == [200]
+
+
+def test_bad_input(tmp_path) -> None:
+    _, sim = make_sim(tmp_path)
+    with pytest.raises(
+        InputError,
+        match=r"--sim .*sim0: its observation space Box\(3,\).* does not match "
+        r"--env MountainCarContinuous-v0's Box\(2,\)",
+    ):
+        train(tiny_config(tmp_path / "a", env_id="MountainCarContinuous-v0", sim=sim))
+    assert not (tmp_path / "a").exists()  # refused before the run folder is made
+    train(tiny_config(tmp_path / "b", real_budget=64, schedule="real-only:64", eval_episodes=0))
+    with pytest.raises(InputError, match="already holds a run; pass --resume"):
+        train(tiny_config(tmp_path / "b", real_budget=64, schedule="real-only:64"))
+    with pytest.raises(InputError, match="--resume: .*holds no run"):
+        train(tiny_config(tmp_path / "c"), resume=True)
+    with pytest.raises(
+        InputError, match="--sim: schedule 'real:200,sim:400' rehearses in a simulator"
+    ):
+        train(tiny_config(tmp_path / "d", schedule="real:200,sim:400"))
+    with pytest.raises(InputError, match="--real-budget: expected a multiple of --n-envs 2"):
+        train(tiny_config(tmp_path / "e", n_envs=2, real_budget=601, schedule="real-only:200"))

@@ -1,0 +1,59 @@
+"""Small datasets, artifacts and configs for the trainer's tests (seeded, seconds to build)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from rehearsal_data.data.sources import IngestOptions, ingest
+from rehearsal_data.data.store import TransitionStore
+from rehearsal_data.sim.artifact import SimArtifact
+from rehearsal_data.sim.compiler import CompileConfig, compile_sim
+from rehearsal_data.train.config import TrainConfig
+
+#: Tiny on-policy settings so a phase of a few hundred steps trains at least once.
+TINY_PPO = {"n_steps": 64, "batch_size": 32, "n_epochs": 1}
+
+
+def make_sim(
+    root: Path, env_id: str = "Pendulum-v1", steps: int = 1500, cells: int = 40
+) -> tuple[Path, Path]:
+    """Collect ``steps`` random transitions on ``env_id`` and compile them.
+
+    Returns:
+        ``(dataset_path, artifact_path)``.
+    """
+    data, sim = root / "data", root / "sim0"
+    ingest(f"gym:{env_id}", data, IngestOptions(steps=steps, seed=0))
+    compile_sim(TransitionStore.open(data), None, sim, CompileConfig(cells=cells, seed=0))
+    return data, sim
+
+
+def tiny_config(
+    out: Path, env_id: str = "Pendulum-v1", sim: Path | None = None, **overrides: Any
+) -> TrainConfig:
+    """A config that trains in seconds."""
+    values: dict[str, Any] = {
+        "env_id": env_id,
+        "out": str(out),
+        "sim": str(sim) if sim else None,
+        "real_budget": 600,
+        "schedule": "real:200,sim:400" if sim else "real-only:200",
+        "hyperparams": dict(TINY_PPO),
+        "eval_episodes": 1,
+        "sim_eval_episodes": 1,
+    }
+    values.update(overrides)
+    return TrainConfig(**values)
+
+
+def run_transitions(dataset: Path, run_id: str) -> list[int]:
+    """Transitions added by each version the run ``run_id`` wrote."""
+    store = TransitionStore.open(dataset)
+    return [v.added_transitions for v in store.history() if v.source.get("run") == run_id]
+
+
+def parent_chain(artifact: Path) -> list[str]:
+    """The artifact's id followed by its parents' ids, as recorded in the manifests."""
+    loaded = SimArtifact.load(artifact)
+    return [loaded.artifact_id, *([loaded.parent_id] if loaded.parent_id else [])]
