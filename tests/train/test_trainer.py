@@ -146,7 +146,7 @@ def test_bad_input(tmp_path) -> None:
     train(tiny_config(tmp_path / "b", real_budget=64, schedule="real-only:64", eval_episodes=0))
     with pytest.raises(InputError, match="already holds a run; pass --resume"):
         train(tiny_config(tmp_path / "b", real_budget=64, schedule="real-only:64"))
-    with pytest.raises(InputError, match="--resume: .*holds no run"):
+    with pytest.raises(InputError, match=r"--resume: .*holds no run"):
         train(tiny_config(tmp_path / "c"), resume=True)
     with pytest.raises(
         InputError, match="--sim: schedule 'real:200,sim:400' rehearses in a simulator"
