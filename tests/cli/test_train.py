@@ -1,0 +1,97 @@
+"""``rehearsal train`` through the CLI: the JSON contract, presets, resume, bad input → exit 2."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from tests.train.trainer_helpers import make_sim
+
+runner = CliRunner()
+JSON_FIELDS = {"run_dir", "real_steps", "sim_steps", "eval_steps", "initial_artifact_id", "artifact_id",
+               "dataset_version", "eval"}  # fmt: skip
+TINY = ["--hp", "n_steps=64", "--hp", "batch_size=32", "--hp", "n_epochs=1", "--eval-episodes", "1",
+        "--sim-eval-episodes", "1"]  # fmt: skip
+
+
+def run(*args: object):
+    return runner.invoke(app, ["train", *[str(a) for a in args]])
+
+
+def test_json_summary_with_a_simulator(tmp_path: Path) -> None:
+    data, sim = make_sim(tmp_path)
+    result = run("--sim", sim, "--env", "Pendulum-v1", "--real-budget", 300, "--schedule", "real:200,sim:128",
+                 "--sim-horizon", 20, "--sim-start", "recent", "--out", tmp_path / "run", "--json", *TINY)
+    assert result.exit_code == 0, result.stderr
+    out = json.loads(result.stdout)  # exactly one JSON object on stdout
+    assert JSON_FIELDS <= set(out)
+    assert out["real_steps"] == 300 and out["sim_steps"] == 256
+    assert out["initial_artifact_id"] != out["artifact_id"]
+    assert set(out["eval"]) >= {"mean_return", "std_return", "episodes"} and out["eval"]["episodes"] == 1
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["sim_options"] == {"horizon": 20, "start": "recent"}  # recorded 1:1
+    assert config["dataset"] is None and out["dataset"] == str(data.resolve())
+
+
+def test_human_summary_names_the_places_and_next_commands(tmp_path: Path) -> None:
+    result = run("--env", "CartPole-v1", "--schedule", "real-only:64", "--real-budget", 128,
+                 "--out", tmp_path / "run", *TINY)
+    assert result.exit_code == 0, result.stderr
+    assert "128 real steps (recorded), 0 simulated steps" in result.stdout
+    assert f"rehearsal datasets show {tmp_path / 'run' / 'real-data'}" in result.stdout
+    assert "eval at 128 real steps" in result.stderr
+
+
+def test_preset_with_explicit_flags_winning(tmp_path: Path) -> None:
+    _, sim = make_sim(tmp_path)
+    result = run("--preset", "paper-a2c", "--sim", sim, "--env", "Pendulum-v1", "--real-budget", 80,
+                 "--schedule", "real:40,sim:40", "--eval-episodes", 0, "--out", tmp_path / "run", "--json")
+    assert result.exit_code == 0, result.stderr
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert (config["algo"], config["n_envs"], config["preset"]) == ("a2c", 4, "paper-a2c")
+    assert config["schedule"] == "real:40,sim:40" and config["normalize"] is True
+    assert json.loads(result.stdout)["real_steps"] == 80
+
+
+def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
+    args = ["--env", "CartPole-v1", "--schedule", "real-only:64", "--real-budget", 64, "--out", tmp_path / "r"]
+    assert run(*args, *TINY).exit_code == 0
+    result = run("--out", tmp_path / "r", "--resume", "--json")
+    assert result.exit_code == 0, result.stderr
+    assert json.loads(result.stdout)["real_steps"] == 64
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--env", "CartPole-v1", "--real-budget", "0"], "--real-budget: expected an integer >= 1, got 0"),
+        (["--env", "CartPole-v1", "--real-budget", "-5"], "--real-budget: expected an integer >= 1, got -5"),
+        (["--env", "CartPole-v1", "--algo", "dqn"], "--algo: expected one of ['ppo', 'a2c', 'sac'], got 'dqn'"),
+        (["--env", "CartPole-v1", "--schedule", "real:2048;sim:8192"], "--schedule 'real:2048;sim:8192':"),
+        (["--env", "CartPole-v1", "--preset", "fast"], "--preset: unknown preset 'fast'"),
+        (["--env", "NoSuchEnv-v0", "--schedule", "real-only"], "--env 'NoSuchEnv-v0':"),
+        (["--env", "CartPole-v1", "--hp", "n_steps"], "--hp 'n_steps': expected KEY=VALUE"),
+        (["--env", "CartPole-v1", "--sim-pessimism", "maybe", "--schedule", "real-only"], "option pessimism:"),
+        (["--resume"], "--resume: give the run folder with --out RUN_DIR"),
+        ([], "--env: required"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(tmp_path: Path, args: list[str], message: str) -> None:
+    result = run(*args, "--out", tmp_path / "run") if args != ["--resume"] else run(*args)
+    assert result.exit_code == 2, result.stdout + result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
+    assert result.stdout == ""
+
+
+def test_artifact_whose_spaces_do_not_match_the_env(tmp_path: Path) -> None:
+    _, sim = make_sim(tmp_path)
+    result = run("--sim", sim, "--env", "CartPole-v1", "--out", tmp_path / "run")
+    assert result.exit_code == 2
+    assert result.stderr.count("\n") == 1
+    assert "does not match --env CartPole-v1's" in result.stderr
+    assert not (tmp_path / "run").exists()
