@@ -21,7 +21,7 @@ import json
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -30,10 +30,12 @@ from rehearsal_data.data.sources.base import Advance, IngestOptions, IngestResul
 from rehearsal_data.data.spaces import check_supported, describe_space, spaces_match
 from rehearsal_data.errors import InputError
 
+if TYPE_CHECKING:
+    from rehearsal_data.data.recorder import Recorder
+
 __all__ = [
     "ALGOS",
     "DEFAULT_STEPS",
-    "StepBudget",
     "collect",
     "detect_algo",
     "load_policy",
@@ -64,24 +66,6 @@ def make_env(env_id: str, flag: str = "gym:") -> gym.Env[Any, Any]:
         env.close()
         raise InputError(f"{flag}{env_id}: {exc}") from None
     return env
-
-
-class StepBudget(gym.Wrapper[Any, Any, Any, Any]):
-    """Ends the episode as truncated when a global step budget runs out.
-
-    Sits under the recorder, so the recorder sees the cut episode end like any other.
-    """
-
-    def __init__(self, env: gym.Env[Any, Any], steps: int) -> None:
-        super().__init__(env)
-        self.remaining = steps
-
-    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self.remaining -= 1
-        if self.remaining <= 0 and not terminated:
-            truncated = True
-        return obs, reward, terminated, truncated, info
 
 
 def detect_algo(path: Path) -> str:
@@ -126,8 +110,9 @@ def load_policy(
         InputError: missing file, unknown algo, or a model made for other spaces.
     """
     if policy == "random":
-        env.action_space.seed(seed)
-        return (lambda obs: env.action_space.sample()), {"policy": "random"}
+        space = env.action_space
+        space.seed(seed)
+        return (lambda obs: space.sample()), {"policy": "random"}
     path = Path(policy)
     if not path.is_file():
         raise InputError(
@@ -212,9 +197,8 @@ def collect(
             "seed": options.seed,
             **({"steps": steps} if steps is not None else {"episodes": episodes}),
         }
-        inner: gym.Env[Any, Any] = StepBudget(env, steps) if steps is not None else env
         with store.writer(source=source, keep_info=options.keep_info) as writer:
-            recorder = Recorder(inner, writer, keep_info=options.keep_info)
+            recorder = Recorder(env, writer, keep_info=options.keep_info)
             _run(recorder, act, steps, episodes, options.seed, advance)
     finally:
         env.close()
@@ -231,27 +215,32 @@ def collect(
 
 
 def _run(
-    env: gym.Env[Any, Any],
+    recorder: Recorder,
     act: Policy,
     steps: int | None,
     episodes: int | None,
     seed: int | None,
     advance: Advance,
 ) -> None:
-    """The plain rollout loop; the recorder under ``env`` sees every transition."""
-    obs, _ = env.reset(seed=seed)
+    """The plain rollout loop; the recorder sees every transition.
+
+    When the step budget runs out inside an episode, ``flush_partial`` records that
+    episode cut there, its last transition marked truncated.
+    """
+    obs, _ = recorder.reset(seed=seed)
     taken = finished = 0
     while True:
-        obs, _, terminated, truncated, _ = env.step(act(obs))
+        obs, _, terminated, truncated, _ = recorder.step(act(obs))
         taken += 1
         if steps is not None:
             advance(1)
+            if taken >= steps:
+                recorder.flush_partial()
+                return
         if terminated or truncated:
             finished += 1
             if episodes is not None:
                 advance(1)
-            if (steps is not None and taken >= steps) or (
-                episodes is not None and finished >= episodes
-            ):
-                return
-            obs, _ = env.reset()
+                if finished >= episodes:
+                    return
+            obs, _ = recorder.reset()
