@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import re
 from pathlib import Path
@@ -15,7 +16,7 @@ from gymnasium import spaces
 from rehearsal_data.data.sources import IngestOptions, ingest
 from rehearsal_data.data.sources.gym import detect_algo
 from rehearsal_data.data.store import TransitionStore
-from rehearsal_data.errors import InputError
+from rehearsal_data.errors import InputError, RehearsalError
 
 
 class LineEnv(gym.Env):
@@ -126,13 +127,52 @@ def test_crash_keeps_finished_episodes(tmp_path: Path) -> None:
             max_episode_steps=5,
             kwargs={"crash_at": 13, "limit": np.inf},
         )
-    with pytest.raises(RuntimeError, match="fell over"):
+    message = (
+        r"gym:test/CrashingLine-v0: the env or policy failed \(RuntimeError: the robot fell over\); "
+        r"the 12 transitions recorded before it are committed as version 1"
+    )
+    with pytest.raises(RehearsalError, match=message):
         ingest("gym:test/CrashingLine-v0", tmp_path / "ds", IngestOptions(steps=100, seed=0))
     # Two whole 5-step episodes were finished before the crash at step 13; the writer's
     # close also keeps the two steps of the third, cut there and marked truncated.
     got = read(tmp_path / "ds")
     np.testing.assert_array_equal(got["episode_id"], [0] * 5 + [1] * 5 + [2] * 2)
     np.testing.assert_array_equal(np.flatnonzero(got["truncated"]), [4, 9, 11])
+
+
+class NanLine(LineEnv):
+    """LineEnv whose observation turns NaN at global step ``nan_at``."""
+
+    nan_at = 13
+
+    def step(self, action: Any):
+        obs, reward, terminated, truncated, info = super().step(action)
+        if LineEnv.total_steps == NanLine.nan_at:
+            obs = np.full(2, np.nan)
+        return obs, reward, terminated, truncated, info
+
+
+def test_env_returning_nan_is_refused_and_earlier_episodes_kept(tmp_path: Path) -> None:
+    if "test/NanLine-v0" not in gym.registry:
+        gym.register(
+            "test/NanLine-v0", entry_point=NanLine, max_episode_steps=5, kwargs={"limit": np.inf}
+        )
+    with pytest.raises(
+        InputError, match=r"gym:test/NanLine-v0: .*column 'obs' holds NaN or inf"
+    ) as excinfo:
+        ingest("gym:test/NanLine-v0", tmp_path / "ds", IngestOptions(steps=30, seed=0))
+    del excinfo  # let the failed writer go, as a process exit would
+    gc.collect()
+    # The next ingest commits whatever the failed one left behind: the two whole episodes
+    # before the NaN are kept; the episode the NaN spoiled is refused.
+    NanLine.nan_at = -1
+    try:
+        ingest("gym:test/NanLine-v0", tmp_path / "ds", IngestOptions(steps=5, seed=1))
+    finally:
+        NanLine.nan_at = 13
+    got = read(tmp_path / "ds")
+    assert len(got["reward"]) == 15 and np.isfinite(got["obs"]).all()
+    np.testing.assert_array_equal(np.unique(got["episode_id"]), [0, 1, 2])
 
 
 def _save(algo: str, env_id: str, path: Path) -> Path:

@@ -28,9 +28,10 @@ import numpy as np
 
 from rehearsal_data.data.sources.base import Advance, IngestOptions, IngestResult, no_progress
 from rehearsal_data.data.spaces import check_supported, describe_space, spaces_match
-from rehearsal_data.errors import InputError
+from rehearsal_data.errors import InputError, RehearsalError
 
 if TYPE_CHECKING:
+    from rehearsal_data.data.journal import EpisodeWriter
     from rehearsal_data.data.recorder import Recorder
 
 __all__ = [
@@ -164,7 +165,9 @@ def collect(
 
     Raises:
         InputError: bad budget, unknown env id, bad policy, spaces that do not match the
-            existing dataset — all found before any step is taken.
+            existing dataset — all found before any step is taken; or the env returned
+            data its own spaces refuse (NaN, out of bounds).
+        RehearsalError: the env or the policy raised; what was recorded before is kept.
     """
     from rehearsal_data.data.recorder import Recorder
     from rehearsal_data.data.store import TransitionStore
@@ -197,9 +200,20 @@ def collect(
             "seed": options.seed,
             **({"steps": steps} if steps is not None else {"episodes": episodes}),
         }
-        with store.writer(source=source, keep_info=options.keep_info) as writer:
-            recorder = Recorder(env, writer, keep_info=options.keep_info)
-            _run(recorder, act, steps, episodes, options.seed, advance)
+        writer = store.writer(source=source, keep_info=options.keep_info)
+        try:
+            # The writer commits on the way out even when the rollout fails: every
+            # transition the env returned is real data, kept (see EpisodeWriter.close).
+            with writer:
+                recorder = Recorder(env, writer, keep_info=options.keep_info)
+                _run(recorder, act, steps, episodes, options.seed, advance)
+        except InputError as exc:  # the env returned data its own spaces refuse
+            raise InputError(f"gym:{env_id}: {exc}; {_kept(writer)}") from exc
+        except Exception as exc:
+            raise RehearsalError(
+                f"gym:{env_id}: the env or policy failed ({type(exc).__name__}: {exc}); "
+                f"{_kept(writer)}"
+            ) from exc
     finally:
         env.close()
     store = TransitionStore.open(dataset)
@@ -212,6 +226,21 @@ def collect(
         transitions=transitions,
         episodes=n_episodes,
     )
+
+
+def _kept(writer: EpisodeWriter) -> str:
+    """What a failed collection kept, for its error message."""
+    if writer.committed_versions:
+        return (
+            f"the {writer.recorded_transitions} transitions recorded before it are committed "
+            f"as version {writer.committed_versions[-1]}"
+        )
+    if writer.pending_transitions:
+        return (
+            f"the {writer.pending_transitions} transitions recorded before it are kept in the "
+            "dataset's journal and committed by the next ingest"
+        )
+    return "no transition was recorded"
 
 
 def _run(
