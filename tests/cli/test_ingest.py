@@ -269,3 +269,43 @@ def test_dataset_path_that_is_not_a_dataset(tmp_path: Path) -> None:
     (tmp_path / "busy" / "file.txt").write_text("x")
     result = run("ingest", "gym:Pendulum-v1", "--dataset", tmp_path / "busy", "--steps", "3")
     assert_refused(result, "exists and is not empty")
+
+
+@pytest.mark.slow
+def test_kill_9_loses_at_most_the_episode_in_progress(tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    dataset = tmp_path / "ds"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cli.main", "ingest", "gym:Pendulum-v1", "--dataset", str(dataset),
+         "--steps", "100000000", "--seed", "0"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        journal = dataset / "_rehearsal" / "journal"
+        # Wait until a few 200-step episodes are in the journal, then kill without warning.
+        while time.monotonic() < deadline:
+            files = list(journal.glob("*.arrows")) if journal.is_dir() else []
+            if files and files[0].stat().st_size > 200_000:
+                break
+            time.sleep(0.05)
+        else:
+            pytest.fail("the collection did not journal any episode within 60 s")
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert TransitionStore.open(dataset).version == 0  # nothing was committed yet
+    result = run("ingest", "gym:Pendulum-v1", "--dataset", dataset, "--steps", "1", "--json")
+    assert result.exit_code == 0, result.stderr
+    history = TransitionStore.open(dataset).history()
+    recovered = [v for v in history if v.source.get("recovered")]
+    assert len(recovered) == 1
+    # Whole 200-step episodes only: the one in progress at the kill is all that was lost.
+    assert recovered[0].added_transitions > 0 and recovered[0].added_transitions % 200 == 0
+    assert recovered[0].source["env_id"] == "Pendulum-v1"
+    assert json.loads(result.stdout)["added_transitions"] == 1

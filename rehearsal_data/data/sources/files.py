@@ -274,6 +274,8 @@ def _to_block(
         info = np.asarray(col.to_pylist(), dtype=object)
 
     order = np.lexsort((step, episode))  # stable: by episode, then step
+    if (np.diff(order) == 1).all():
+        order = slice(None)  # already in order (the usual case): no copies of the data
     episode, step = episode[order], step[order]
     _check_steps(episode, step, episode_raw[order], where)
     block = Transitions(
