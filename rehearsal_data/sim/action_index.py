@@ -87,9 +87,11 @@ class ActionIndex:
             raise InputError("action index: cell_offsets must be non-decreasing")
         n_cells, dim = len(counts), x.shape[1]
         cells = np.repeat(np.arange(n_cells, dtype=np.int64), counts)
-        sums = np.zeros((n_cells, dim), dtype=np.float64)
-        np.add.at(sums, cells, x)
-        centroids = (sums / np.maximum(counts, 1)[:, None]).astype(np.float32)
+        centroids = np.zeros((n_cells, dim), dtype=np.float32)
+        occupied = counts > 0
+        if occupied.any():  # rows are sorted by cell: one contiguous run per occupied cell
+            sums = np.add.reduceat(x.astype(np.float64), offsets[:-1][occupied], axis=0)
+            centroids[occupied] = sums / counts[occupied][:, None]
         quantizer = faiss.IndexFlatL2(dim)
         quantizer.add(centroids)
         index = faiss.IndexIVFFlat(quantizer, dim, n_cells, faiss.METRIC_L2)

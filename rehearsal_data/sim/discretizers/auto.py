@@ -41,19 +41,27 @@ KMEANS_MAX_CELLS = 4096
 def distinct_per_cell(cells: np.ndarray, actions: np.ndarray, n_cells: int) -> np.ndarray:
     """Number of distinct actions stored in each cell.
 
+    Actions are compared exactly (``-0.0 == 0.0``). Rows are grouped by (cell, a 64-bit
+    hash of the action) with one two-key sort, then neighbours are compared in full, so
+    the count is exact unless two different actions of one cell share a 64-bit hash.
+
     Args:
         cells: (n,) int cell ids.
-        actions: (n,) or (n, act_dim) actions; rows are compared exactly.
+        actions: (n,) or (n, act_dim) actions.
         n_cells: the number of cells.
 
     Returns:
         (n_cells,) int64.
     """
-    actions = np.asarray(actions).reshape(len(cells), -1)
+    cells = np.asarray(cells, dtype=np.int64)
+    actions = np.asarray(actions, dtype=np.float64).reshape(len(cells), -1) + 0.0  # -0.0 → 0.0
     if len(cells) == 0:
         return np.zeros(n_cells, dtype=np.int64)
-    keys = [actions[:, j] for j in range(actions.shape[1] - 1, -1, -1)] + [cells]
-    order = np.lexsort(keys)
+    words = np.ascontiguousarray(actions).view(np.uint64)
+    digest = np.full(len(cells), 0xCBF29CE484222325, dtype=np.uint64)  # FNV-1a over 64-bit words
+    for j in range(words.shape[1]):
+        digest = (digest ^ words[:, j]) * np.uint64(0x100000001B3)
+    order = np.lexsort((digest, cells))
     c, a = cells[order], actions[order]
     new = np.ones(len(c), dtype=bool)
     new[1:] = (c[1:] != c[:-1]) | np.any(a[1:] != a[:-1], axis=1)

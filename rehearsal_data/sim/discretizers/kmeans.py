@@ -2,9 +2,12 @@
 
 The paper's discretizer. The centroids are fitted with FAISS's k-means rather than
 scikit-learn's ``MiniBatchKMeans``: on 1M×11 observations and 2048 cells FAISS fits in
-about 6 s where ``MiniBatchKMeans`` took 53 s on the same 2 cores (measured in the
-project's benchmark run), and both are seeded. Assignment is an exact nearest-centroid
-search (FAISS ``IndexFlatL2``), batched.
+about 6 s where ``MiniBatchKMeans`` took 53 s on the same 2 cores, and both are seeded
+(``benchmarks/compile_sim.py --kmeans-baseline``). FAISS trains on a seeded subsample of
+``max_points_per_cell`` points per centroid: 64 rather than FAISS's 256 made a
+4096-cell fit on 1M Hopper-like observations 4× faster (55 s → 13 s) for a 2.5% higher
+mean squared distance to the centroids. Assignment is an exact nearest-centroid search
+(FAISS ``IndexFlatL2``), batched.
 """
 
 from __future__ import annotations
@@ -62,7 +65,7 @@ class KMeansDiscretizer(Discretizer):
         n_cells: int = 8,
         *,
         max_iter: int = 20,
-        max_points_per_cell: int = 256,
+        max_points_per_cell: int = 64,
         random_state: Any = 0,
     ) -> None:
         self.n_cells = n_cells
