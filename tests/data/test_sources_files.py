@@ -251,3 +251,20 @@ def test_parse_mapping_refusals() -> None:
         parse_mapping(["s=state"])
     with pytest.raises(InputError, match="mapped more than once"):
         parse_mapping(["a=obs", "b=obs"])
+
+
+def test_folder_skips_hidden_and_underscore_entries(tmp_path: Path) -> None:
+    folder = tmp_path / "logs"
+    (folder / "_temporary").mkdir(parents=True)
+    pq.write_table(as_lists(make_log()), folder / "part-0.parquet")
+    (folder / "_temporary" / "part-1.parquet").write_text("half written")
+    (folder / ".hidden.parquet").write_text("not parquet")
+    (folder / "_SUCCESS").write_text("")
+    assert ingest(str(folder), tmp_path / "ds").added_transitions == 15
+
+
+def test_a_dataset_is_not_a_folder_of_logs(tmp_path: Path) -> None:
+    pq.write_table(as_lists(make_log()), tmp_path / "log.parquet")
+    ingest(str(tmp_path / "log.parquet"), tmp_path / "ds")
+    with pytest.raises(InputError, match="is a Delta table"):
+        ingest(str(tmp_path / "ds"), tmp_path / "other")

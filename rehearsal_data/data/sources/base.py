@@ -19,14 +19,12 @@ import numpy as np
 from gymnasium import spaces
 
 from rehearsal_data.data.schema import validate_columns
-from rehearsal_data.errors import InputError
 
 __all__ = [
     "Advance",
     "IngestOptions",
     "IngestResult",
     "Transitions",
-    "check_finite",
     "commit_block",
     "infer_spaces",
     "info_to_json",
@@ -161,28 +159,6 @@ class Transitions:
         )
 
 
-def check_finite(block: Transitions, where: str) -> None:
-    """Refuse NaN or infinite values, naming the field and the first bad row.
-
-    Args:
-        block: the transitions to check.
-        where: the file or dataset they came from, for the message.
-
-    Raises:
-        InputError: on the first non-finite value.
-    """
-    for name in ("obs", "action", "reward", "next_obs"):
-        values = getattr(block, name)
-        bad = ~np.isfinite(values)
-        if bad.any():
-            row = int(np.argwhere(bad)[0][0])
-            got = values[row].tolist() if values.ndim > 1 else float(values[row])
-            raise InputError(
-                f"{where}: field '{name}' must be finite, got {got} at row {row} "
-                f"(episode {int(block.episode_id[row])}, step {int(block.step[row])})"
-            )
-
-
 def infer_spaces(
     block: Transitions, integer_actions: bool
 ) -> tuple[spaces.Box, spaces.Box | spaces.Discrete]:
@@ -194,7 +170,7 @@ def infer_spaces(
     (``Discrete(max + 1)`` when all are ≥ 0, else ``Discrete(max - min + 1, start=min)``).
 
     Args:
-        block: finite transitions (run :func:`check_finite` first).
+        block: finite transitions.
         integer_actions: whether the source typed the action as one integer column.
     """
     obs_dim = block.obs.shape[1]

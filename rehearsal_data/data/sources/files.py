@@ -18,6 +18,8 @@ Rules, chosen so nothing is guessed silently:
 - ``terminated``/``truncated`` are booleans, or integers holding only 0 and 1.
 - No nulls anywhere; no NaN or infinity.
 - Columns that are neither stored nor mapped are ignored and listed in the result's notes.
+- In a folder, files and folders whose names start with ``_`` or ``.`` are skipped (as
+  pyarrow.dataset does: ``_SUCCESS``, ``_temporary/``), and a Delta table is refused.
 """
 
 from __future__ import annotations
@@ -38,7 +40,6 @@ from rehearsal_data.data.sources.base import (
     IngestOptions,
     IngestResult,
     Transitions,
-    check_finite,
     commit_block,
     infer_spaces,
     no_progress,
@@ -108,7 +109,19 @@ def find_files(path: Path) -> list[Path]:
                 f"source file {str(path)!r}: expected a .parquet or .csv file, got suffix {path.suffix!r}"
             )
         return [path]
-    found = sorted(p for p in path.rglob("*") if p.is_file() and p.suffix.lower() in SUFFIXES)
+    if (path / "_delta_log").is_dir():
+        raise InputError(
+            f"source folder {str(path)!r} is a Delta table (a rehearsal dataset?), not a folder "
+            "of logs; read it with TransitionStore.open, or point at the files themselves"
+        )
+    found = sorted(
+        p
+        for p in path.rglob("*")
+        if p.is_file()
+        and p.suffix.lower() in SUFFIXES
+        # Like pyarrow.dataset: "_SUCCESS", "_temporary/", ".hidden" are not data.
+        and not any(part.startswith(("_", ".")) for part in p.relative_to(path).parts)
+    )
     if not found:
         raise InputError(f"source folder {str(path)!r} holds no .parquet or .csv files")
     return found
@@ -160,8 +173,6 @@ def ingest(
     from rehearsal_data.data.store import TransitionStore
 
     data = read_files(Path(path), options.mapping, options.keep_info)
-    where = f"source {path!r}"
-    check_finite(data.block, where)
     advance(len(data.block))
     env_id, inferred = options.env_id, False
     if options.env_id is not None:
@@ -273,6 +284,9 @@ def _to_block(
             )
         info = np.asarray(col.to_pylist(), dtype=object)
 
+    # Before sorting, so the message names the file's own row and episode id; infer_spaces
+    # needs finite values, and this is the better message than the store's.
+    _check_finite(vectors, reward, step, episode_raw, where)
     order = np.lexsort((step, episode))  # stable: by episode, then step
     if (np.diff(order) == 1).all():
         order = slice(None)  # already in order (the usual case): no copies of the data
@@ -291,6 +305,25 @@ def _to_block(
     )
     ignored = [c for c in table.column_names if c not in used]
     return block, integer_action, ignored
+
+
+def _check_finite(
+    vectors: dict[str, np.ndarray],
+    reward: np.ndarray,
+    step: np.ndarray,
+    episode_raw: np.ndarray,
+    where: str,
+) -> None:
+    """Refuse NaN or infinity, naming the field, the file's row, its episode and step."""
+    for name, values in (*vectors.items(), ("reward", reward)):
+        bad = ~np.isfinite(values)
+        if bad.any():
+            row = int(np.argwhere(bad)[0][0])
+            got = values[row].tolist() if values.ndim > 1 else float(values[row])
+            raise InputError(
+                f"{where}: field '{name}' must be finite, got {got} at row {row} "
+                f"(episode {_show(episode_raw[row])}, step {int(step[row])})"
+            )
 
 
 def _show(value: object) -> str:
