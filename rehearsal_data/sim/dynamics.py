@@ -214,16 +214,24 @@ class SimDynamics:
             if cfg.joint_obs_weight > 0:
                 qo = t.scale_obs(obs)
                 d2 = d2 + cfg.joint_obs_weight * ((t.scaled_obs[flat] - qo[seg]) ** 2).sum(axis=1)
+        if self.discrete or cfg.k == 1:
+            # One linear pass: each segment's minimum, then the pick-th tied row (in row
+            # order) found through a running count of ties — no sort.
+            best = np.minimum.reduceat(d2, seg_start)
+            is_best = d2 == best[seg]
+            ties = (
+                np.add.reduceat(is_best.astype(np.int64), seg_start)
+                if self.discrete
+                else np.ones_like(lens)
+            )
+            fallback = best > 0 if self.discrete else np.zeros(len(cells), dtype=bool)
+            pick = np.minimum((uniforms * ties).astype(np.int64), ties - 1)
+            running = np.cumsum(is_best)
+            before = running[seg_start] - is_best[seg_start]
+            return flat[np.searchsorted(running, before + pick + 1)], fallback
         order = np.lexsort((flat, d2, seg))  # by query, then distance, then row: deterministic ties
-        sorted_d2 = d2[order]
-        best = sorted_d2[seg_start]
-        if self.discrete:
-            # Candidates: every row tied with the best (the same action, or the nearest one).
-            ties = np.add.reduceat((sorted_d2 == best[seg]).astype(np.int64), seg_start)
-            fallback = best > 0
-        else:
-            ties = np.minimum(lens, cfg.k)
-            fallback = np.zeros(len(cells), dtype=bool)
+        ties = np.minimum(lens, cfg.k)
+        fallback = np.zeros(len(cells), dtype=bool)
         pick = np.minimum((uniforms * ties).astype(np.int64), ties - 1)
         return flat[order[seg_start + pick]], fallback
 

@@ -32,7 +32,12 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.vector_env import RehearsalVectorEnv
 
-__all__ = ["SB3VecEnv"]
+__all__ = ["SB3_INFO_KEYS", "SB3VecEnv"]
+
+#: The step-info keys the adapter copies into SB3's per-env info dicts by default. SB3
+#: wants one Python dict per sub-env per step; each key costs a dict insertion per
+#: sub-env, so only what a trainer reads is copied (pass ``info_keys=None`` for all).
+SB3_INFO_KEYS = ("cell", "row", "action_distance", "uncertainty", "penalty", "end_reason")
 
 
 class SB3VecEnv(VecEnv):
@@ -40,12 +45,16 @@ class SB3VecEnv(VecEnv):
 
     Args:
         venv: the batched simulator; must use ``AutoresetMode.SAME_STEP``.
+        info_keys: the step-info keys copied into each sub-env's info dict (None: all),
+            besides SB3's own ``terminal_observation`` and ``TimeLimit.truncated``.
 
     ``get_attr``/``env_method`` address the one batched env (the same answer for every
     index); it is wrapped by nothing, so ``env_is_wrapped`` is False everywhere.
     """
 
-    def __init__(self, venv: RehearsalVectorEnv) -> None:
+    def __init__(
+        self, venv: RehearsalVectorEnv, info_keys: Sequence[str] | None = SB3_INFO_KEYS
+    ) -> None:
         if not isinstance(venv, RehearsalVectorEnv):
             raise InputError(f"SB3VecEnv: expected a RehearsalVectorEnv, got {type(venv).__name__}")
         if venv.autoreset_mode != AutoresetMode.SAME_STEP:
@@ -54,18 +63,24 @@ class SB3VecEnv(VecEnv):
                 f"same step), got {venv.autoreset_mode.value}"
             )
         self.venv = venv
+        self.info_keys = None if info_keys is None else tuple(info_keys)
         super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
         self.metadata = {"render_modes": []}
         self._actions: np.ndarray | None = None
 
     @classmethod
-    def from_artifact(cls, artifact: Any, num_envs: int, **options: Any) -> SB3VecEnv:
+    def from_artifact(
+        cls,
+        artifact: Any,
+        num_envs: int,
+        info_keys: Sequence[str] | None = SB3_INFO_KEYS,
+        **options: Any,
+    ) -> SB3VecEnv:
         """Make the batched simulator for ``artifact`` with ``options`` and adapt it."""
-        return cls(
-            RehearsalVectorEnv(
-                num_envs, artifact=artifact, autoreset_mode=AutoresetMode.SAME_STEP, **options
-            )
+        venv = RehearsalVectorEnv(
+            num_envs, artifact=artifact, autoreset_mode=AutoresetMode.SAME_STEP, **options
         )
+        return cls(venv, info_keys=info_keys)
 
     def reset(self) -> VecEnvObs:
         """Reset every sub-env (with the seeds given to :meth:`seed`, used once)."""
@@ -84,19 +99,18 @@ class SB3VecEnv(VecEnv):
         """One batched step in SB3's convention."""
         obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
         dones = terminated | truncated
-        infos = _split_infos(info, self.num_envs)
-        final_obs = info.get("final_obs")
-        final_info = info.get("final_info", {})
-        for i in np.flatnonzero(dones):
-            # The finished episode's own step info replaces the new episode's reset info.
-            infos[i] = {
-                k: _item(v[i])
-                for k, v in final_info.items()
-                if not k.startswith("_") and final_info[f"_{k}"][i]
-            }
-            infos[i]["terminal_observation"] = final_obs[i]
-        for i in range(self.num_envs):
-            infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+        # In SAME_STEP mode every sub-env steps every time, and ``final_info`` (present
+        # when some episode ended) holds every sub-env's step info before the resets
+        # overwrote cell and row; so one source serves all, masks aside.
+        infos = _rows(info.get("final_info", info), self.num_envs, self.info_keys)
+        for i, flag in enumerate((truncated & ~terminated).tolist()):
+            infos[i]["TimeLimit.truncated"] = flag
+        if dones.any():
+            final_obs = info["final_obs"]
+            reset = _rows({"cell": info["cell"], "row": info["row"]}, self.num_envs)
+            for i in np.flatnonzero(dones):
+                infos[i]["terminal_observation"] = final_obs[i]
+                self.reset_infos[i] = reset[i]
         return obs, rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:
@@ -134,16 +148,26 @@ class SB3VecEnv(VecEnv):
         return [None for _ in range(self.num_envs)]
 
 
-def _item(value: Any) -> Any:
-    return value.item() if isinstance(value, np.generic) else value
+def _rows(
+    info: dict[str, Any], n: int, only: tuple[str, ...] | None = None
+) -> list[dict[str, Any]]:
+    """Batched infos (every sub-env present) → one dict per sub-env, masks dropped."""
+    keys = [k for k in info if not k.startswith("_") and k not in ("final_obs", "final_info")]
+    if only is not None:
+        keys = [k for k in keys if k in only]
+    if not keys:
+        return [{} for _ in range(n)]
+    # tolist() once per key turns numpy scalars into Python ones in C, not per item.
+    cols = [info[k].tolist() if isinstance(info[k], np.ndarray) else list(info[k]) for k in keys]
+    return [dict(zip(keys, row, strict=True)) for row in zip(*cols, strict=True)]
 
 
 def _split_infos(info: dict[str, Any], n: int) -> list[dict[str, Any]]:
+    """Batched infos with ``_key`` masks → one dict per sub-env with only its keys."""
     out: list[dict[str, Any]] = [{} for _ in range(n)]
     for key, values in info.items():
         if key.startswith("_") or key in ("final_obs", "final_info"):
             continue
-        # tolist() once per key turns numpy scalars into Python ones in C, not per item.
         vals = values.tolist() if isinstance(values, np.ndarray) else list(values)
         mask = info.get(f"_{key}")
         keep = [True] * n if mask is None else mask.tolist()

@@ -11,7 +11,7 @@ from stable_baselines3.common.vec_env import VecMonitor
 
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.env import RehearsalEnv
-from rehearsal_data.sim.sb3_vec import SB3VecEnv
+from rehearsal_data.sim.sb3_vec import SB3_INFO_KEYS, SB3VecEnv
 from rehearsal_data.sim.vector_env import RehearsalVectorEnv
 from tests.sim.simenv_helpers import compiled, line_tables, walk
 
@@ -34,6 +34,7 @@ def test_infos_follow_sb3_conventions(line) -> None:
     actions = np.array([[-1.0], [1.0]], dtype=np.float32)
     _, _, dones, infos = venv.step(actions)
     assert not dones.any() and infos[0]["TimeLimit.truncated"] is False
+    assert set(infos[1]) == {*SB3_INFO_KEYS, "TimeLimit.truncated"}
     single.step(actions[0])
     obs, rewards, dones, infos = venv.step(np.array([[0.5], [1.0]], dtype=np.float32))
     final, reward, *_ = single.step(np.array([0.5]))
@@ -43,6 +44,9 @@ def test_infos_follow_sb3_conventions(line) -> None:
     np.testing.assert_array_equal(infos[0]["terminal_observation"], final)
     assert rewards[0] == pytest.approx(reward)
     assert obs[0].tolist() == [1.0]  # already reset: the start state again
+    every = SB3VecEnv.from_artifact(line, num_envs=2, info_keys=None)
+    every.reset()
+    assert {"next_cell", "episode_id", "halted", "dead_end"} <= set(every.step(actions)[3][0])
     with pytest.raises(InputError, match="autoreset_mode SAME_STEP"):
         SB3VecEnv(RehearsalVectorEnv(2, artifact=line))
 
