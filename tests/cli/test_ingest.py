@@ -248,7 +248,8 @@ def test_bad_usage(tmp_path: Path, args: list[str], message: str) -> None:
     (tmp_path / "empty_folder").mkdir()
     write(pendulum_log(), tmp_path / "log.parquet")
     pq.write_table(pa.table({"episode_id": pa.array([], pa.int64())}), tmp_path / "empty.parquet")
-    assert_refused(run("ingest", *args, "--dataset", tmp_path / "ds"), message)
+    # The dataset comes first, so a case can override it (the last --dataset wins).
+    assert_refused(run("ingest", "--dataset", tmp_path / "ds", *args), message)
     assert not (tmp_path / "ds").exists()
 
 

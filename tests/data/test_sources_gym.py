@@ -178,13 +178,21 @@ def test_env_returning_nan_is_refused_and_earlier_episodes_kept(tmp_path: Path) 
 def _save(algo: str, env_id: str, path: Path) -> Path:
     import stable_baselines3 as sb3
 
-    model = getattr(sb3, algo.upper())("MlpPolicy", env_id, seed=0, device="cpu")
+    extra = {"buffer_size": 1000} if algo in ("sac", "td3", "dqn") else {}
+    model = getattr(sb3, algo.upper())("MlpPolicy", env_id, seed=0, device="cpu", **extra)
     model.save(path)
     return path
 
 
 @pytest.mark.parametrize(
-    ("algo", "env_id"), [("ppo", "Pendulum-v1"), ("a2c", "Pendulum-v1"), ("dqn", "CartPole-v1")]
+    ("algo", "env_id"),
+    [
+        ("ppo", "Pendulum-v1"),
+        ("a2c", "Pendulum-v1"),
+        ("sac", "Pendulum-v1"),
+        ("td3", "Pendulum-v1"),
+        ("dqn", "CartPole-v1"),
+    ],
 )
 def test_model_policy_algo_is_detected(tmp_path: Path, algo: str, env_id: str) -> None:
     model = _save(algo, env_id, tmp_path / "model.zip")

@@ -130,6 +130,12 @@ def ingest(
         InputError: bad input of any kind (nothing is committed).
     """
     options = options or IngestOptions()
+    if re.search(r"@\d+$", os.fspath(dataset)):
+        head = os.fspath(dataset).rpartition("@")[0]
+        raise InputError(
+            f"--dataset {os.fspath(dataset)!r}: an ingest appends a new version; "
+            f"give the dataset folder without '@VERSION' ({head!r})"
+        )
     kind, target = resolve(source)
     defaults = IngestOptions()
     for f in fields(IngestOptions):
