@@ -21,6 +21,7 @@ seeded alike make the same choices.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -115,13 +116,19 @@ class SimDynamics:
                 raise InputError(
                     f"option start_states: none of the {len(states)} states falls in a cell with stored transitions"
                 )
+            if not covered.all():
+                warnings.warn(
+                    f"start_states: {int((~covered).sum())} of {len(states)} states fall in cells with no "
+                    "stored transitions; they are not used as starts",
+                    stacklevel=3,
+                )
             return None, states[covered], cells[covered]
         if cfg.start == "episode_starts":
-            rows = np.flatnonzero(t.step == 0)
-            if rows.size == 0:
-                raise InputError(
-                    'option start="episode_starts": the artifact holds no episode start (step 0)'
-                )
+            # The first stored step of each episode: step 0 for data recorded from the
+            # start, and still a real start for logs that begin mid-episode.
+            order = np.lexsort((t.step, t.episode_id))
+            ep = t.episode_id[order]
+            rows = np.sort(order[np.r_[True, ep[1:] != ep[:-1]]])
         elif cfg.start == "any":
             rows = np.arange(t.n_rows)
         else:  # "recent": the latest episodes' rows, dataset order = (episode_id, step)

@@ -56,7 +56,7 @@ class SimEnvConfig:
         joint_obs_weight: weight of the observation part in the ``"joint"`` distance:
             ``d² = w·|obs - obs_i|² + |a - a_i|²`` (scaled units).
         start: where episodes start. ``"episode_starts"`` (the paper's): the first
-            observation of a stored episode. ``"any"``: any stored observation (uniform
+            observation of a stored episode (its first stored step). ``"any"``: any stored observation (uniform
             over transitions). ``"recent"``: one of the ``recent_n`` most recent stored
             observations (highest episode id, then step). ``"states"``: one of the
             observations in ``start_states`` (e.g. the states the policy visited in the

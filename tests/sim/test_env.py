@@ -193,10 +193,20 @@ def start_obs(env: RehearsalEnv, seeds: range = range(40)) -> set[float]:
 
 def test_start_at_episode_starts_any_recent_and_given_states(line) -> None:
     assert start_obs(RehearsalEnv(line)) == {0.0, 2.0}  # the two episodes' step-0 observations
+    # A log that begins mid-episode: its first stored step is its start.
+    late = line_tables(
+        [
+            (3.0, 1.0, 0.0, 4.0, True, 7, 12),
+            (1.0, 1.0, 0.0, 2.0, False, 7, 10),
+            (2.0, 1.0, 0.0, 3.0, False, 7, 11),
+        ]
+    )
+    assert start_obs(RehearsalEnv(late)) == {1.0}
     assert start_obs(RehearsalEnv(line, start="any")) == {0.0, 1.0, 2.0, 3.0}
     # The most recent two stored states: episode 1's steps 3 and 4 (observations 1 and 2).
     assert start_obs(RehearsalEnv(line, start="recent", recent_n=2)) == {1.0, 2.0}
-    given = RehearsalEnv(line, start="states", start_states=np.array([[3.0], [0.2], [4.0]]))
+    with pytest.warns(UserWarning, match="1 of 3 states fall in cells with no stored transitions"):
+        given = RehearsalEnv(line, start="states", start_states=np.array([[3.0], [0.2], [4.0]]))
     # Real observations are handed out as given (0.2, not its cell's 0); 4.0 lies in the
     # goal cell, which has no outgoing transition, so it is dropped.
     assert start_obs(given) == {3.0, 0.2}
