@@ -253,3 +253,12 @@ def test_append_with_other_spaces_is_refused(tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r"env CartPole-v1 has observation space Box\(4,\)"):
         ingest("gym:CartPole-v1", tmp_path / "ds", IngestOptions(steps=10, seed=0))
     assert TransitionStore.open(tmp_path / "ds").version == 1
+
+
+def test_progress_adds_up_to_the_budget(tmp_path: Path) -> None:
+    calls: list[int] = []
+    ingest("gym:Pendulum-v1", tmp_path / "a", IngestOptions(steps=700, seed=0), calls.append)
+    assert sum(calls) == 700 and max(calls) <= 256
+    calls.clear()
+    ingest("gym:CartPole-v1", tmp_path / "b", IngestOptions(episodes=3, seed=0), calls.append)
+    assert calls == [1, 1, 1]

@@ -254,18 +254,24 @@ def _run(
     """The plain rollout loop; the recorder sees every transition.
 
     When the step budget runs out inside an episode, ``flush_partial`` records that
-    episode cut there, its last transition marked truncated.
+    episode cut there, its last transition marked truncated. Progress is reported in
+    chunks (at episode ends, or every 256 steps), not per step: a bar's update costs
+    about as much as recording a step.
     """
     obs, _ = recorder.reset(seed=seed)
-    taken = finished = 0
+    taken = finished = unreported = 0
     while True:
         obs, _, terminated, truncated, _ = recorder.step(act(obs))
         taken += 1
+        unreported += 1
         if steps is not None:
-            advance(1)
             if taken >= steps:
                 recorder.flush_partial()
+                advance(unreported)
                 return
+            if unreported >= 256 or terminated or truncated:
+                advance(unreported)
+                unreported = 0
         if terminated or truncated:
             finished += 1
             if episodes is not None:
