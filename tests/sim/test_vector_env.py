@@ -12,7 +12,7 @@ import rehearsal_data  # noqa: F401  (registers rehearsal/Sim-v0)
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.env import RehearsalEnv
 from rehearsal_data.sim.vector_env import RehearsalVectorEnv
-from tests.sim.simenv_helpers import line_tables, walk
+from tests.sim.simenv_helpers import compiled, line_tables, walk
 
 DATA = (
     walk(0, [1.0, 1.0, 1.0, 1.0], 0)
@@ -159,3 +159,28 @@ def test_make_vec_through_the_vector_entry_point(line) -> None:
         RehearsalVectorEnv(0, artifact=line)
     with pytest.raises(InputError, match="option autoreset_mode: expected one of"):
         RehearsalVectorEnv(2, artifact=line, autoreset_mode="Later")
+
+
+def test_make_vec_from_a_compiled_path_matches_gym_make(tmp_path) -> None:
+    path = str(compiled(tmp_path, "CartPole-v1", steps=1500, cells=40).path)
+    n = 6
+    venv = gym.make_vec(
+        "rehearsal/Sim-v0", num_envs=n, vectorization_mode="vector_entry_point", artifact=path
+    )
+    envs = [gym.make("rehearsal/Sim-v0", artifact=path) for _ in range(n)]
+    np.testing.assert_array_equal(
+        venv.reset(seed=21)[0], np.stack([e.reset(seed=21 + i)[0] for i, e in enumerate(envs)])
+    )
+    rng = np.random.default_rng(2)
+    ended = np.zeros(n, dtype=bool)
+    for _ in range(60):
+        actions = rng.integers(0, 2, n)
+        vobs, vrew, vterm, vtrunc, _ = venv.step(actions)
+        for i, env in enumerate(envs):
+            if ended[i]:
+                obs, rew, term, trunc = env.reset()[0], 0.0, False, False
+            else:
+                obs, rew, term, trunc, _ = env.step(int(actions[i]))
+            np.testing.assert_array_equal(vobs[i], obs)
+            assert (vrew[i], vterm[i], vtrunc[i]) == (rew, term, trunc)
+            ended[i] = term or trunc
