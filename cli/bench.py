@@ -24,9 +24,7 @@ def bench(
     out: Annotated[
         Path, typer.Option("--out", help="The sweep folder; an existing one is resumed.")
     ],
-    jobs: Annotated[
-        int, typer.Option("--jobs", min=1, help="Runs at once (default: one per core).")
-    ] = 0,
+    jobs: Annotated[int, typer.Option("--jobs", min=0, help="Runs at once (0: one per core).")] = 0,
     report_only: Annotated[
         bool,
         typer.Option("--report-only", help="Only rebuild the report from the runs done so far."),

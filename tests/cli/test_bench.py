@@ -1,0 +1,83 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+
+TINY = """
+name = "tiny"
+seeds = [0]
+budgets = [100]
+
+[envs."Pendulum-v1"]
+real_budget = 200
+initial_steps = 200
+
+[compile]
+cells = 10
+
+[configs.real]
+schedule = "real-only"
+hp = ["n_steps=100", "batch_size=50", "n_epochs=1"]
+eval_episodes = 1
+sim_eval_episodes = 0
+
+[configs.rehearse]
+schedule = "real:100,sim:200"
+hp = ["n_steps=100", "batch_size=50", "n_epochs=1"]
+sim_horizon = 10
+eval_episodes = 1
+sim_eval_episodes = 0
+"""
+
+
+@pytest.mark.slow
+def test_tiny_bench_runs_reports_and_resumes(tmp_path: Path) -> None:
+    grid = tmp_path / "tiny.toml"
+    grid.write_text(TINY)
+    out = tmp_path / "sweep"
+    result = CliRunner().invoke(
+        app, ["bench", str(grid), "--out", str(out), "--jobs", "2", "--json"]
+    )
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["runs"] == 2 and summary["failed"] == 0
+    rows = {(r["config"], r["budget"]): r for r in summary["table"]}
+    assert rows[("real", 200)]["n"] == 1 and rows[("rehearse", 200)]["n"] == 1
+    assert (out / "report.md").is_file() and (out / "plots" / "Pendulum-v1.png").is_file()
+    runs = (out / "runs.csv").read_text().splitlines()
+    assert len(runs) == 3 and all(",done," in line for line in runs[1:])
+    # Every run recorded exactly its budget into its own copy of the prior data.
+    for config in ("real", "rehearse"):
+        run = json.loads(
+            (out / "runs" / "Pendulum-v1" / config / "seed0" / "summary.json").read_text()
+        )
+        assert run["real_steps"] == 200
+    # A second call finds every run done and only rebuilds the report.
+    again = CliRunner().invoke(app, ["bench", str(grid), "--out", str(out), "--json"])
+    assert again.exit_code == 0
+    assert json.loads(again.stdout)["table"] == summary["table"]
+
+
+def test_bench_refuses_a_bad_grid(tmp_path: Path) -> None:
+    grid = tmp_path / "bad.toml"
+    grid.write_text("seeds = [0]\n")
+    result = CliRunner().invoke(app, ["bench", str(grid), "--out", str(tmp_path / "s")])
+    assert result.exit_code == 2
+    assert "missing 'envs'" in result.stderr
+    assert "Traceback" not in result.output
+
+
+def test_bench_refuses_another_grids_sweep(tmp_path: Path) -> None:
+    grid = tmp_path / "g.toml"
+    grid.write_text(TINY)
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / "grid.toml").write_text("name = 'other'\n")
+    result = CliRunner().invoke(app, ["bench", str(grid), "--out", str(out)])
+    assert result.exit_code == 2
+    assert "holds a sweep of another grid" in result.stderr
