@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from rehearsal_data.data.spaces import check_supported
 from rehearsal_data.errors import InputError
 
 __all__ = ["SimTables", "load_tables", "tables_of"]
@@ -73,14 +74,7 @@ class SimTables:
         artifact_id: str = "",
         coverage: dict[str, np.ndarray] | None = None,
     ) -> None:
-        if not isinstance(observation_space, spaces.Box):
-            raise InputError(
-                f"simulator: expected a Box observation space, got {observation_space!r}"
-            )
-        if not isinstance(action_space, spaces.Box | spaces.Discrete):
-            raise InputError(
-                f"simulator: expected a Box or Discrete action space, got {action_space!r}"
-            )
+        check_supported(observation_space, action_space)
         n = len(reward)
         if n == 0:
             raise InputError("simulator: the artifact holds no transitions")
