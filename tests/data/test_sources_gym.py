@@ -238,6 +238,12 @@ def test_model_for_other_spaces_is_refused(tmp_path: Path) -> None:
             "--policy 'nope.zip': no such model file",
         ),
         ("gym:Pendulum-v1", IngestOptions(env_id="Pendulum-v1"), "--env applies only to"),
+        (
+            "gym:Pendulum-v1",
+            IngestOptions(algo="ppo"),
+            "--algo applies only with --policy MODEL.zip",
+        ),
+        ("gym:Pendulum-v1", IngestOptions(deterministic=True), "--deterministic applies only with"),
     ],
 )
 def test_refused_before_any_step(

@@ -111,6 +111,11 @@ def load_policy(
         InputError: missing file, unknown algo, or a model made for other spaces.
     """
     if policy == "random":
+        for flag, given in (("--algo", algo is not None), ("--deterministic", deterministic)):
+            if given:
+                raise InputError(
+                    f"{flag} applies only with --policy MODEL.zip, not the random policy"
+                )
         space = env.action_space
         space.seed(seed)
         return (lambda obs: space.sample()), {"policy": "random"}
