@@ -161,9 +161,18 @@ def _one_step(
     }
     if idx.size == 0:
         return out
-    rows, distance, fallback = dyn.lookup(
-        cells[idx], obs[idx], _actions_for(tables, action[idx]), rng.random(idx.size)
-    )
+    uniforms = rng.random(idx.size)
+    acts = _actions_for(tables, action[idx])
+    parts = [
+        dyn.lookup(
+            cells[idx[lo : lo + _CHUNK]],
+            obs[idx[lo : lo + _CHUNK]],
+            acts[lo : lo + _CHUNK],
+            uniforms[lo : lo + _CHUNK],
+        )
+        for lo in range(0, idx.size, _CHUNK)  # chunks bound the joint lookup's memory
+    ]
+    rows, distance, fallback = (np.concatenate(p) for p in zip(*parts, strict=True))
     true_next = tables.scale_obs(
         np.asarray(h["next_obs"], dtype=np.float64).reshape(len(obs), -1)[idx]
     )

@@ -97,3 +97,12 @@ def test_a_compiled_artifact_beats_the_stay_baseline_on_its_own_env(tmp_path) ->
     assert one["reward_mae"]["sim"] < one["reward_mae"]["baseline"]
     assert one["action_distance"]["sim"] < one["action_distance"]["baseline"]
     assert [h["h"] for h in report["open_loop"]["horizons"]] == [1, 5, 10]
+
+
+def test_chunked_lookups_give_the_same_report(monkeypatch) -> None:
+    import rehearsal_data.sim.fidelity as fidelity
+
+    tables = line_tables(TRAIN)
+    whole = evaluate_fidelity(tables, holdout_of(TRAIN), horizon=3)
+    monkeypatch.setattr(fidelity, "_CHUNK", 2)
+    assert evaluate_fidelity(tables, holdout_of(TRAIN), horizon=3) == whole
