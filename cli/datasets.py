@@ -24,8 +24,9 @@ datasets_app = typer.Typer(
 def episode_returns(store: TransitionStore, version: int) -> dict[str, Any]:
     """Return statistics over the complete episodes of ``version``, streaming the table.
 
-    An episode is complete when one of its transitions is terminated or truncated (a
-    collection cut by its budget ends truncated, so it counts).
+    An episode is complete when it starts at step 0 and one of its transitions is
+    terminated or truncated. A collection cut by its budget ends truncated, so it counts;
+    the later piece of an episode a recorder cut (it starts past step 0) does not.
 
     Returns:
         ``complete_episodes``, and ``mean``/``std``/``min``/``max`` of their returns
@@ -33,18 +34,22 @@ def episode_returns(store: TransitionStore, version: int) -> dict[str, Any]:
     """
     _, episodes = store.count(version)
     totals = np.zeros(episodes, dtype=np.float64)
-    done = np.zeros(episodes, dtype=bool)
-    for batch in store.scan(version, columns=["episode_id", "reward", "terminated", "truncated"]):
-        ep = batch.column("episode_id").to_numpy()
-        # The store numbers episodes 0..episodes-1, so per-episode sums are one bincount.
-        totals += np.bincount(ep, weights=batch.column("reward").to_numpy(), minlength=episodes)[
-            :episodes
-        ]
-        ends = batch.column("terminated").to_numpy(zero_copy_only=False) | batch.column(
-            "truncated"
-        ).to_numpy(zero_copy_only=False)
-        done[ep[ends]] = True
-    returns = totals[done]
+    starts = np.zeros(episodes, dtype=bool)
+    ends = np.zeros(episodes, dtype=bool)
+    columns = ["episode_id", "step", "reward", "terminated", "truncated"]
+    for batch in store.scan(version, columns=columns):
+        col = {name: batch.column(name).to_numpy(zero_copy_only=False) for name in columns}
+        ep = col["episode_id"]
+        if ep.size and ep.max() >= totals.size:  # the store numbers episodes 0..E-1; be safe
+            grow = int(ep.max()) + 1 - totals.size
+            totals, starts, ends = (
+                np.r_[a, np.zeros(grow, a.dtype)] for a in (totals, starts, ends)
+            )
+        # Episodes are numbered densely, so per-episode sums are one bincount per batch.
+        totals += np.bincount(ep, weights=col["reward"], minlength=totals.size)
+        starts[ep[col["step"] == 0]] = True
+        ends[ep[col["terminated"] | col["truncated"]]] = True
+    returns = totals[starts & ends]
     if returns.size == 0:
         return {"complete_episodes": 0, "mean": None, "std": None, "min": None, "max": None}
     return {

@@ -148,3 +148,28 @@ def test_refusals(dataset: Path, tmp_path: Path, ref: str, message: str) -> None
     assert result.exit_code == 2
     assert result.stdout == "" and result.stderr.count("\n") == 1
     assert message in result.stderr
+
+
+def test_a_recorder_piece_that_starts_mid_episode_is_not_a_complete_episode(tmp_path: Path) -> None:
+    import gymnasium as gym
+
+    from rehearsal_data.data.recorder import Recorder
+
+    env = gym.make("Pendulum-v1", max_episode_steps=10)
+    store = TransitionStore.create(
+        tmp_path / "ds", env.observation_space, env.action_space, env_id="Pendulum-v1"
+    )
+    env.action_space.seed(0)
+    with store.writer({"kind": "test"}) as writer:
+        recorder = Recorder(env, writer)
+        recorder.reset(seed=0)
+        for _ in range(3):
+            recorder.step(env.action_space.sample())
+        recorder.flush_partial()  # a trainer switching away: piece 1 is steps 0-2, truncated
+        while not any(recorder.step(env.action_space.sample())[2:4]):
+            pass  # piece 2: steps 3-9, ends at the time limit
+    got = store.read_numpy(columns=["episode_id", "step", "reward"])
+    assert got["step"][got["episode_id"] == 1][0] == 3
+    out = json.loads(run("datasets", "show", tmp_path / "ds", "--json").stdout)
+    assert out["returns"]["complete_episodes"] == 1
+    assert out["returns"]["mean"] == pytest.approx(got["reward"][got["episode_id"] == 0].sum())
