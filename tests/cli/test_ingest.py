@@ -310,3 +310,16 @@ def test_kill_9_loses_at_most_the_episode_in_progress(tmp_path: Path) -> None:
     assert recovered[0].added_transitions > 0 and recovered[0].added_transitions % 200 == 0
     assert recovered[0].source["env_id"] == "Pendulum-v1"
     assert json.loads(result.stdout)["added_transitions"] == 1
+
+
+def test_observation_outside_a_bounded_box(tmp_path: Path) -> None:
+    log = (
+        pendulum_log()
+    )  # MountainCarContinuous: obs (position, velocity) in [-1.2, 0.6] x [-0.07, 0.07]
+    obs = np.tile([-0.5, 0.0], (12, 1))
+    obs[7, 1] = 0.5
+    log.update(obs=obs, next_obs=obs.copy(), action=np.zeros((12, 1)))
+    file = write(log, tmp_path / "car.parquet")
+    result = run("ingest", file, "--dataset", tmp_path / "ds", "--env", "MountainCarContinuous-v0")
+    assert_refused(result, "column 'obs' row 7 is [-0.5, 0.5], outside the space's bounds")
+    assert not (tmp_path / "ds").exists()

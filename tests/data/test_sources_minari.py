@@ -112,3 +112,24 @@ def test_spaces_must_match_on_append(minari_root: Path, tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r"observation space Box\(4,\).*the dataset has Box\(3,\)"):
         ingest("minari:test/cartpole-v0", tmp_path / "ds")
     assert TransitionStore.open(tmp_path / "ds").version == 1
+
+
+def test_keep_info_without_infos_notes_it(
+    minari_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    env = minari.DataCollector(gym.make("CartPole-v1", max_episode_steps=4))  # no infos recorded
+    env.reset(seed=0)
+    while not any(env.step(env.action_space.sample())[2:4]):
+        pass
+    env.create_dataset(dataset_id="test/bare-v0", algorithm_name="random")
+
+    def no_download(*args: Any, **kwargs: Any) -> None:
+        raise AssertionError("download_dataset was called")
+
+    monkeypatch.setattr(minari.storage.hosting, "download_dataset", no_download)
+    result = ingest("minari:test/bare-v0", tmp_path / "ds", IngestOptions(keep_info=True))
+    assert result.notes == (
+        "minari dataset 'test/bare-v0' records no infos; each kept info is '{}'",
+    )
+    infos = TransitionStore.open(tmp_path / "ds").read_numpy(columns=["info"])["info"]
+    assert list(infos) == ["{}"] * result.added_transitions
