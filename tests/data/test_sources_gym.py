@@ -268,3 +268,34 @@ def test_progress_adds_up_to_the_budget(tmp_path: Path) -> None:
     calls.clear()
     ingest("gym:CartPole-v1", tmp_path / "b", IngestOptions(episodes=3, seed=0), calls.append)
     assert calls == [1, 1, 1]
+
+
+class BrokenEnv(LineEnv):
+    def __init__(self) -> None:
+        raise OSError("the serial port is busy")
+
+
+class DictEnv(LineEnv):
+    observation_space = spaces.Dict({"x": spaces.Box(-1, 1, (1,))})
+
+
+@pytest.mark.parametrize(
+    ("env_id", "entry_point", "error", "message"),
+    [
+        (
+            "test/Broken-v0",
+            BrokenEnv,
+            RehearsalError,
+            "making the env failed (OSError: the serial port is busy)",
+        ),
+        ("test/Dict-v0", DictEnv, InputError, "rehearsal needs a Box observation space, got Dict"),
+    ],
+)
+def test_envs_that_cannot_be_used(
+    tmp_path: Path, env_id: str, entry_point, error, message: str
+) -> None:
+    if env_id not in gym.registry:
+        gym.register(env_id, entry_point=entry_point, disable_env_checker=True)
+    with pytest.raises(error, match=re.escape(message)):
+        ingest(f"gym:{env_id}", tmp_path / "ds")
+    assert not (tmp_path / "ds").exists()

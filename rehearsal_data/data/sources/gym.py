@@ -52,7 +52,12 @@ Policy = Callable[[np.ndarray], Any]
 
 
 def make_env(env_id: str, flag: str = "gym:") -> gym.Env[Any, Any]:
-    """``gym.make(env_id)``, with an unknown id or unsupported spaces as :class:`InputError`."""
+    """``gym.make(env_id)``, with an unknown id or unsupported spaces as :class:`InputError`.
+
+    Raises:
+        InputError: an empty or unknown id, or spaces rehearsal cannot model.
+        RehearsalError: the env's constructor raised.
+    """
     if not env_id:
         raise InputError(f"{flag}: the env id is empty; expected e.g. gym:Pendulum-v1")
     try:
@@ -61,6 +66,10 @@ def make_env(env_id: str, flag: str = "gym:") -> gym.Env[Any, Any]:
         raise InputError(
             f"{flag}{env_id}: unknown or unavailable env id ({' '.join(str(exc).split())})"
         ) from None
+    except Exception as exc:  # the env's own constructor failed: a run-time failure
+        raise RehearsalError(
+            f"{flag}{env_id}: making the env failed ({type(exc).__name__}: {exc})"
+        ) from exc
     try:
         check_supported(env.observation_space, env.action_space)
     except InputError as exc:
