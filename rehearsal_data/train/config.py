@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -226,10 +225,3 @@ class TrainConfig:
 def _int_at_least(flag: str, value: Any, minimum: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise InputError(f"{flag}: expected an integer >= {minimum}, got {value!r}")
-
-
-def finite_or_none(value: float | None) -> float | None:
-    """NaN → None, so metrics stay valid JSON."""
-    if value is None or not math.isfinite(value):
-        return None
-    return float(value)

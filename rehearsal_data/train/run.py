@@ -26,7 +26,7 @@ from typing import Any
 
 from rehearsal_data.errors import InputError
 
-__all__ = ["METRIC_COLUMNS", "RunFolder", "RunState"]
+__all__ = ["METRIC_COLUMNS", "RunFolder", "RunState", "run_summary"]
 
 METRIC_COLUMNS = (
     "phase",
@@ -252,3 +252,40 @@ class RunFolder:
         fig.savefig(self.curve_path, dpi=100)
         plt.close(fig)
         return self.curve_path
+
+
+def run_summary(
+    folder: RunFolder, state: RunState, last_eval: Any, bc_report: dict[str, Any] | None
+) -> dict[str, Any]:
+    """The ``rehearsal train --json`` object (fields are added, never renamed).
+
+    Args:
+        folder: the run folder.
+        state: the run's counters at the end.
+        last_eval: the final :class:`~.evaluate.EvalResult`, or None without evaluation.
+        bc_report: what ``--bc-init`` did, or None.
+    """
+    if last_eval is not None:
+        ev = last_eval.to_dict()
+    else:
+        ev = state.last_eval or {"mean_return": None, "std_return": None, "episodes": 0}
+    return {
+        "run_dir": str(folder.path),
+        "run_id": state.run_id,
+        "real_steps": state.real_steps,
+        "sim_steps": state.sim_steps,
+        "eval_steps": state.eval_steps,
+        "sim_eval_steps": state.sim_eval_steps,
+        "initial_artifact_id": state.initial_artifact_id,
+        "artifact_id": state.artifact_id,
+        "artifact_path": state.artifact_path,
+        "artifacts_compiled": state.artifacts_compiled,
+        "dataset": state.dataset,
+        "dataset_version": state.dataset_version,
+        "phases": state.phases_done,
+        "eval": ev,
+        "bc_init": bc_report,
+        "wall_seconds": round(state.wall_seconds, 1),
+        "learning_curve": str(folder.curve_path) if folder.curve_path.exists() else None,
+        "metrics": str(folder.metrics_path),
+    }

@@ -29,7 +29,6 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -41,8 +40,9 @@ from rehearsal_data.train.callbacks import PhaseBudget, PhaseStats, RealProgress
 from rehearsal_data.train.config import TrainConfig
 from rehearsal_data.train.envs import RealEnvs, SimEnvs, check_env_spaces, make_gym_env
 from rehearsal_data.train.evaluate import EvalResult, evaluate_policy
+from rehearsal_data.train.metrics import RunMetrics
 from rehearsal_data.train.normalize import SharedNormalizer
-from rehearsal_data.train.run import RunFolder, RunState
+from rehearsal_data.train.run import RunFolder, RunState, run_summary
 from rehearsal_data.train.schedules import Phase, PhaseFeedback, parse_schedule
 from rehearsal_data.train.simulator import Simulator
 
@@ -144,9 +144,7 @@ class Trainer:
             self.state, directory = checkpoint
             self._resume_model(directory)
         self.model.set_logger(configure(str(self.folder.tensorboard / "sb3"), ["tensorboard"]))
-        from torch.utils.tensorboard import SummaryWriter
-
-        self.tb = SummaryWriter(str(self.folder.tensorboard / "rehearsal"))
+        self.metrics = RunMetrics(self.folder)
         self.policy_changed = True
 
     def _default_dataset(self) -> Path:
@@ -281,17 +279,17 @@ class Trainer:
             state.schedule_state = self.schedule.state_dict()
             state.last_feedback = asdict(self.feedback)
             state.wall_seconds = self._elapsed()
-            self._record_phase(ran, stats)
+            self.metrics.phase(state, ran, stats, getattr(self.schedule, "reason", None))
             self._checkpoint()
         if cfg.eval_episodes and (self.policy_changed or last_eval is None):
             last_eval = self._evaluate()
         state.wall_seconds = self._elapsed()
         self._checkpoint()
-        self.tb.close()
+        self.metrics.close()
         self.folder.plot_learning_curve(
             f"{cfg.env_id}: {cfg.algo.upper()}, schedule {cfg.schedule}"
         )
-        return self._summary(last_eval)
+        return run_summary(self.folder, self.state, last_eval, self.bc_report)
 
     def _eval_due(self) -> bool:
         cfg, state = self.config, self.state
@@ -419,23 +417,7 @@ class Trainer:
         state.last_eval_real_steps = state.real_steps
         state.last_eval = res.to_dict()
         self.policy_changed = False
-        row = {
-            "phase": state.phases_done,
-            "kind": "eval",
-            "real_steps": state.real_steps,
-            "sim_steps": state.sim_steps,
-            "eval_steps": state.eval_steps,
-            "artifact_id": state.artifact_id,
-            "dataset_version": state.dataset_version,
-            "eval_return": res.mean_return,
-            "eval_std": res.std_return,
-            "eval_velocity": res.mean_velocity,
-            "sim_eval_return": sim_res.mean_return if sim_res else None,
-            "sim_real_gap": sim_res.mean_return - res.mean_return if sim_res else None,
-            "wall_seconds": round(self._elapsed(), 1),
-        }
-        self.folder.append_metrics(row)
-        self._tb(row)
+        self.metrics.evaluation(state, res, sim_res, self._elapsed())
         velocity = f", velocity {res.mean_velocity:.3f}" if res.mean_velocity is not None else ""
         gap = f", in the sim {sim_res.mean_return:.1f}" if sim_res else ""
         self.log(
@@ -443,42 +425,6 @@ class Trainer:
             f"{velocity}{gap}"
         )
         return res
-
-    def _record_phase(self, phase: Phase, stats: PhaseStats) -> None:
-        state = self.state
-        reason = getattr(self.schedule, "reason", None)
-        row = {
-            "phase": state.phases_done - 1,
-            "kind": phase.kind,
-            "phase_steps": phase.steps,
-            "real_steps": state.real_steps,
-            "sim_steps": state.sim_steps,
-            "eval_steps": state.eval_steps,
-            "artifact_id": state.artifact_id,
-            "dataset_version": state.dataset_version,
-            "train_return": stats.mean_return,
-            "well_covered_share": stats.well_covered_share,
-            "visited_covered_share": stats.visited_covered_share,
-            "mean_action_distance": stats.mean_action_distance,
-            "halts": stats.halts if phase.kind == "sim" else None,
-            "schedule_reason": reason,
-            "wall_seconds": round(state.wall_seconds, 1),
-        }
-        self.folder.append_metrics(row)
-        self._tb({f"{phase.kind}_{k}" if k in ("train_return",) else k: v for k, v in row.items()})
-
-    def _tb(self, row: dict[str, Any]) -> None:
-        step = int(row["real_steps"])
-        for key, value in row.items():
-            if (
-                key in ("phase", "real_steps")
-                or not isinstance(value, int | float)
-                or isinstance(value, bool)
-            ):
-                continue
-            if np.isfinite(value):
-                self.tb.add_scalar(f"rehearsal/{key}", value, step)
-        self.tb.flush()
 
     # ------------------------------------------------------------------ checkpoints, summary
 
@@ -490,33 +436,3 @@ class Trainer:
                 path.write_text("null\n")
 
         self.folder.write_checkpoint(self.state, self.model.save, save_normalizer)
-
-    def _summary(self, last_eval: EvalResult | None) -> dict[str, Any]:
-        state = self.state
-        ev = (
-            last_eval.to_dict()
-            if last_eval
-            else (state.last_eval or {"mean_return": None, "std_return": None, "episodes": 0})
-        )
-        return {
-            "run_dir": str(self.folder.path),
-            "run_id": state.run_id,
-            "real_steps": state.real_steps,
-            "sim_steps": state.sim_steps,
-            "eval_steps": state.eval_steps,
-            "sim_eval_steps": state.sim_eval_steps,
-            "initial_artifact_id": state.initial_artifact_id,
-            "artifact_id": state.artifact_id,
-            "artifact_path": state.artifact_path,
-            "artifacts_compiled": state.artifacts_compiled,
-            "dataset": state.dataset,
-            "dataset_version": state.dataset_version,
-            "phases": state.phases_done,
-            "eval": ev,
-            "bc_init": self.bc_report,
-            "wall_seconds": round(state.wall_seconds, 1),
-            "learning_curve": str(self.folder.curve_path)
-            if self.folder.curve_path.exists()
-            else None,
-            "metrics": str(self.folder.metrics_path),
-        }

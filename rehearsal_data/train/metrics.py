@@ -1,0 +1,88 @@
+"""The run's figures: one ``metrics.csv`` row per phase and per evaluation, mirrored to TensorBoard.
+
+TensorBoard gets the run's own figures under ``tb/rehearsal`` with the real steps on the
+x axis (the budget that matters); SB3's own logs go to ``tb/sb3`` against all steps.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from rehearsal_data.train.callbacks import PhaseStats
+from rehearsal_data.train.evaluate import EvalResult
+from rehearsal_data.train.run import RunFolder, RunState
+from rehearsal_data.train.schedules import Phase
+
+__all__ = ["RunMetrics"]
+
+
+class RunMetrics:
+    """Writes the rows of ``metrics.csv`` and the TensorBoard scalars.
+
+    Args:
+        folder: the run folder.
+    """
+
+    def __init__(self, folder: RunFolder) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.folder = folder
+        self.tb = SummaryWriter(str(folder.tensorboard / "rehearsal"))
+
+    def evaluation(
+        self, state: RunState, real: EvalResult, sim: EvalResult | None, wall: float
+    ) -> None:
+        """Record an evaluation on the real env (and in the simulator, for the gap)."""
+        self._write({
+            "phase": state.phases_done, "kind": "eval", "real_steps": state.real_steps,
+            "sim_steps": state.sim_steps, "eval_steps": state.eval_steps, "artifact_id": state.artifact_id,
+            "dataset_version": state.dataset_version, "eval_return": real.mean_return,
+            "eval_std": real.std_return, "eval_velocity": real.mean_velocity,
+            "sim_eval_return": sim.mean_return if sim else None,
+            "sim_real_gap": sim.mean_return - real.mean_return if sim else None,
+            "wall_seconds": round(wall, 1),
+        })  # fmt: skip
+
+    def phase(self, state: RunState, phase: Phase, stats: PhaseStats, reason: str | None) -> None:
+        """Record a finished phase (``state`` already counts it)."""
+        self._write(
+            {
+                "phase": state.phases_done - 1,
+                "kind": phase.kind,
+                "phase_steps": phase.steps,
+                "real_steps": state.real_steps,
+                "sim_steps": state.sim_steps,
+                "eval_steps": state.eval_steps,
+                "artifact_id": state.artifact_id,
+                "dataset_version": state.dataset_version,
+                "train_return": stats.mean_return,
+                "well_covered_share": stats.well_covered_share,
+                "visited_covered_share": stats.visited_covered_share,
+                "mean_action_distance": stats.mean_action_distance,
+                "halts": stats.halts if phase.kind == "sim" else None,
+                "schedule_reason": reason,
+                "wall_seconds": round(state.wall_seconds, 1),
+            },
+            # Real and simulated training returns are different quantities: two curves.
+            rename={"train_return": f"{phase.kind}_train_return"},
+        )
+
+    def _write(self, row: dict[str, Any], rename: dict[str, str] | None = None) -> None:
+        self.folder.append_metrics(row)
+        step = int(row["real_steps"])
+        for key, value in row.items():
+            if (
+                key in ("phase", "real_steps")
+                or isinstance(value, bool)
+                or not isinstance(value, int | float)
+            ):
+                continue
+            if np.isfinite(value):
+                self.tb.add_scalar(f"rehearsal/{(rename or {}).get(key, key)}", value, step)
+        self.tb.flush()
+
+    def close(self) -> None:
+        """Flush and close the TensorBoard writer."""
+        self.tb.close()
