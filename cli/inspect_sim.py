@@ -22,13 +22,13 @@ class Lookup(StrEnum):
     joint = "joint"
 
 
-def _tables(artifact: Path) -> Any:
+def _loaded(artifact: Path) -> tuple[Any, Any]:
+    """(tables, loaded artifact) of an artifact directory."""
     from rehearsal_data.sim.tables import load_tables
 
     if not artifact.exists():
         raise InputError(f"ARTIFACT {artifact}: no such artifact directory")
-    tables, _ = load_tables(artifact)
-    return tables
+    return load_tables(artifact)
 
 
 @handle_errors
@@ -51,7 +51,7 @@ def inspect_command(
 
     if plot is not None and plot.suffix.lower() != ".png":
         raise InputError(f"--plot {plot}: expected a .png file name")
-    tables = _tables(artifact)
+    tables, _ = _loaded(artifact)
     report = coverage_report(tables)
     report["path"] = str(artifact)
     if per_cell is not None:
@@ -111,8 +111,15 @@ def eval_sim_command(
     if horizon < 1:
         raise InputError(f"--horizon: expected an integer >= 1, got {horizon}")
     config = SimEnvConfig(lookup=lookup.value, k=k)
-    tables = _tables(artifact)
-    report = fidelity_from_store(tables, holdout, horizon=horizon, config=config, seed=seed)
+    tables, loaded = _loaded(artifact)
+    report = fidelity_from_store(
+        tables,
+        holdout,
+        horizon=horizon,
+        config=config,
+        seed=seed,
+        compiled_from=loaded.manifest.get("dataset") if loaded is not None else None,
+    )
     if json_out:
         emit_json(report)
         return
@@ -121,6 +128,12 @@ def eval_sim_command(
         f"artifact {report['artifact_id']} on {report['holdout']['path']}@{report['holdout']['version']}: "
         f"{one['transitions']} of {report['holdout']['transitions']} held-out transitions in covered cells "
         f"({100 * one['covered_share']:.1f}%)"
+        + (
+            f"; only transitions added after version {report['holdout']['after_version']}, "
+            "which the artifact was compiled from"
+            if report["holdout"]["after_version"] is not None
+            else ""
+        )
     )
     table = Table(title="one step")
     for col in ("figure", "simulator", "baseline", "baseline is"):

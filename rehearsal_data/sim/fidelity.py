@@ -51,11 +51,22 @@ def fidelity_from_store(
     horizon: int = 100,
     config: SimEnvConfig | None = None,
     seed: int = 0,
+    compiled_from: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Open ``PATH[@VERSION]``, check its spaces against the artifact's, evaluate.
 
+    Args:
+        tables: the artifact's tables.
+        holdout_ref: the held-out dataset, ``PATH[@VERSION]`` (default: latest version).
+        horizon, config, seed: as for :func:`evaluate_fidelity`.
+        compiled_from: the artifact's ``manifest["dataset"]`` (``path``, ``version``). When
+            the holdout is that same dataset, only the transitions added after the
+            compiled version are held out (the others are the simulator's own data);
+            ``holdout.after_version`` says so in the report.
+
     Raises:
-        InputError: a missing/unknown dataset or version, spaces that differ, no data.
+        InputError: a missing/unknown dataset or version, spaces that differ, no data, or
+            the artifact's own dataset with nothing added since it was compiled.
     """
     from rehearsal_data.data.store import TransitionStore, parse_ref
 
@@ -68,8 +79,26 @@ def fidelity_from_store(
     )
     version = store.resolve(version)
     data = store.read_numpy(version, columns=list(HOLDOUT_COLUMNS))
+    after: int | None = None
+    if compiled_from and Path(str(compiled_from.get("path", ""))).resolve() == Path(path).resolve():
+        after = int(compiled_from["version"])
+        if version <= after:
+            raise InputError(
+                f"--holdout {holdout_ref}: this is the artifact's own dataset, compiled at version "
+                f"{after}; pass a later version (transitions added since) or another dataset"
+            )
+        # Episode ids are dense and grow with each append, so the rows the artifact never
+        # saw are exactly the episodes numbered from its version's episode count on.
+        _, seen_episodes = store.count(after)
+        keep = data["episode_id"] >= seen_episodes
+        data = {name: column[keep] for name, column in data.items()}
     report = evaluate_fidelity(tables, data, horizon=horizon, config=config, seed=seed)
-    report["holdout"] = {"path": str(path), "version": version, **report["holdout"]}
+    report["holdout"] = {
+        "path": str(path),
+        "version": version,
+        "after_version": after,
+        **report["holdout"],
+    }
     return report
 
 

@@ -114,3 +114,17 @@ def test_eval_sim_refuses_a_holdout_with_other_spaces(setup) -> None:
         2,
         "unknown version 9",
     )
+
+
+def test_eval_sim_on_the_artifacts_own_dataset_holds_out_only_newer_data(tmp_path) -> None:
+    artifact = compiled(tmp_path, "Pendulum-v1", steps=400, cells=10)
+    dataset = tmp_path / "sim-data"
+    result = run("eval-sim", artifact.path, "--holdout", dataset, "--json")
+    one_line_error(result, 2, "this is the artifact's own dataset, compiled at version 1")
+    collect("Pendulum-v1", dataset, IngestOptions(steps=250, seed=4))
+    result = run("eval-sim", artifact.path, "--holdout", dataset, "--json", "--horizon", "5")
+    assert result.exit_code == 0, result.stderr
+    holdout = json.loads(result.stdout)["holdout"]
+    assert (
+        holdout["after_version"] == 1 and holdout["version"] == 2 and holdout["transitions"] == 250
+    )
