@@ -162,6 +162,10 @@ def load_tables(artifact: Any) -> tuple[SimTables, Any]:
         artifact = SimArtifact.load(Path(artifact))
     if artifact is None:
         raise InputError("option artifact: required (a SimArtifact or the path to one), got None")
+    if not hasattr(artifact, "cell_offsets") or not hasattr(artifact, "search"):
+        raise InputError(
+            f"option artifact: expected a SimArtifact, the path to one, or SimTables, got {type(artifact).__name__}"
+        )
     return tables_of(artifact), artifact
 
 

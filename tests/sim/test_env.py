@@ -169,6 +169,13 @@ def test_bad_actions_and_options_are_refused(line) -> None:
         RehearsalEnv(line, config=SimEnvConfig(lookup="nearest"))  # type: ignore[arg-type]
     with pytest.raises(InputError, match="option artifact: required"):
         RehearsalEnv()
+    with pytest.raises(
+        InputError,
+        match="option artifact: expected a SimArtifact, the path to one, or SimTables, got int",
+    ):
+        RehearsalEnv(artifact=3)
+    with pytest.raises(InputError, match="not a simulator artifact"):
+        gym.make("rehearsal/Sim-v0", artifact="no/such/dir")
 
 
 def test_gymnasium_and_sb3_check_env_pass(line) -> None:
