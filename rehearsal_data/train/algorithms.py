@@ -13,6 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from stable_baselines3 import A2C, PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -22,7 +23,14 @@ from stable_baselines3.common.vec_env import VecEnv
 from rehearsal_data.errors import InputError
 from rehearsal_data.train.callbacks import RealProgress
 
-__all__ = ["ALGO_CLASSES", "BudgetSchedule", "build_model", "load_model", "resolve_policy_kwargs"]
+__all__ = [
+    "ALGO_CLASSES",
+    "BudgetSchedule",
+    "build_model",
+    "load_model",
+    "refill_replay_buffer",
+    "resolve_policy_kwargs",
+]
 
 ALGO_CLASSES: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C, "sac": SAC}
 _ACTIVATIONS = {
@@ -152,3 +160,32 @@ def load_model(
         else:
             setattr(model, name, FloatSchedule(sched))
     return model
+
+
+def refill_replay_buffer(model: BaseAlgorithm, data: dict[str, Any]) -> int:
+    """Put a run's recorded real transitions back into an off-policy model's replay buffer.
+
+    A checkpoint does not hold SAC's replay buffer (SB3 would pickle it); the transitions
+    are in the dataset anyway, so a resumed run rebuilds it from there. Like SB3 with a
+    VecNormalize env, the buffer holds raw observations and rewards; actions are stored
+    in the policy's [-1, 1] units; only ``terminated`` ends a bootstrap.
+
+    Args:
+        model: an off-policy model (with ``replay_buffer``).
+        data: ``obs``, ``next_obs``, ``action``, ``reward``, ``terminated`` arrays in
+            recording order (the last ``buffer_size`` rows are kept).
+
+    Returns:
+        The number of transitions added.
+    """
+    buffer = getattr(model, "replay_buffer", None)
+    if buffer is None or len(data["reward"]) == 0:
+        return 0
+    start = max(0, len(data["reward"]) - buffer.buffer_size)
+    actions = model.policy.scale_action(np.asarray(data["action"][start:], dtype=np.float32))
+    for i in range(start, len(data["reward"])):
+        buffer.add(
+            data["obs"][i][None], data["next_obs"][i][None], actions[i - start][None],
+            np.asarray([data["reward"][i]]), np.asarray([bool(data["terminated"][i])]), [{}],
+        )  # fmt: skip
+    return len(data["reward"]) - start

@@ -29,12 +29,13 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.errors import InputError, RehearsalError
-from rehearsal_data.train.algorithms import build_model, load_model
+from rehearsal_data.train.algorithms import build_model, load_model, refill_replay_buffer
 from rehearsal_data.train.bc import behaviour_clone
 from rehearsal_data.train.callbacks import PhaseBudget, PhaseStats, RealProgress
 from rehearsal_data.train.config import TrainConfig
@@ -222,6 +223,12 @@ class Trainer:
                 f"fewer than its checkpoint's {self.state.real_steps}"
             )
         self.progress.real_steps = recorded
+        if cfg.algo == "sac":
+            data = self.store.read_numpy(
+                columns=["obs", "next_obs", "action", "reward", "terminated", "source"]
+            )
+            mine = np.char.startswith(data["source"].astype(str), f"train:{self.state.run_id}:")
+            refill_replay_buffer(self.model, {k: v[mine] for k, v in data.items()})
         self.folder.truncate_metrics(self.state.phases_done)
         self.log(
             f"resumed {self.folder.path} after phase {self.state.phases_done}: "

@@ -80,7 +80,7 @@ def test_real_only_without_an_artifact_records_into_the_run_folder(tmp_path) -> 
     assert run_transitions(tmp_path / "run" / "real-data", summary["run_id"]) == [128, 128, 44]
 
 
-def test_sac_real_only_baseline(tmp_path) -> None:
+def test_sac_real_only_baseline_and_its_replay_buffer_on_resume(tmp_path) -> None:
     cfg = tiny_config(
         tmp_path / "run",
         algo="sac",
@@ -89,6 +89,15 @@ def test_sac_real_only_baseline(tmp_path) -> None:
         schedule="real-only:100",
     )
     assert train(cfg)["real_steps"] == 150
+    resumed = Trainer(cfg, resume=True)
+    resumed.run()
+    buffer = resumed.model.replay_buffer
+    assert buffer.pos == 150  # rebuilt from the dataset: the checkpoint holds no buffer
+    rows = TransitionStore.open(tmp_path / "run" / "real-data").read_numpy(
+        columns=["obs", "reward"]
+    )
+    np.testing.assert_allclose(buffer.observations[:150, 0], rows["obs"], rtol=1e-6)
+    np.testing.assert_allclose(buffer.rewards[:150, 0], rows["reward"], rtol=1e-6)
 
 
 def test_states_start_uses_the_last_real_phase(tmp_path) -> None:
