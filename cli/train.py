@@ -249,6 +249,7 @@ def _print_summary(s: dict[str, Any], config: Any) -> None:
         f"final evaluation on {config.env_id}: return {ret} over {ev.get('episodes', 0)} deterministic episodes{velocity}",
         f"dataset    {s['dataset']} (now at version {s['dataset_version']})",
     ]
+    lines += _eval_table(Path(s["metrics"]))
     if s["artifact_id"]:
         lines.append(
             f"simulator  {s['artifact_path']} ({s['artifacts_compiled']} recompiled; started from "
@@ -267,6 +268,29 @@ def _print_summary(s: dict[str, Any], config: Any) -> None:
         f"--out {s['run_dir']}-real-only   # the same budget without rehearsal"
     )
     print("\n".join(lines))
+
+
+def _eval_table(metrics: Path) -> list[str]:
+    """The run's evaluations, one line each (real steps, return, velocity, the simulator's)."""
+    import csv
+
+    if not metrics.exists():
+        return []
+    with metrics.open(newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["kind"] == "eval"]
+    if not rows:
+        return []
+    out = [
+        "evaluations (real env, deterministic):",
+        "  real steps  sim steps     return   velocity  in the sim",
+    ]
+    for r in rows:
+        velocity = f"{float(r['eval_velocity']):9.3f}" if r["eval_velocity"] else "        -"
+        sim = f"{float(r['sim_eval_return']):10.1f}" if r["sim_eval_return"] else "         -"
+        out.append(
+            f"  {int(r['real_steps']):10d} {int(r['sim_steps']):10d} {float(r['eval_return']):10.1f}  {velocity}  {sim}"
+        )
+    return out
 
 
 def register(app: typer.Typer) -> None:
