@@ -126,7 +126,7 @@ class PhaseStats(BaseCallback):
             if episode is not None:
                 self.returns.append(float(episode["r"]))
                 self.lengths.append(int(episode["l"]))
-            if info.get("end_reason") == "halt":
+            if info.get("end_reason") == "halted":
                 self.halts += 1
             cell = info.get(self.cell_key)
             if cell is not None and self.covered is not None:

@@ -169,10 +169,5 @@ class SimEnvs:
             monitored if normalizer is None else normalizer.wrap(monitored, update=update)
         )
 
-    @property
-    def halts(self) -> int:
-        """HALT terminations so far."""
-        return int(getattr(self.sim.venv, "halt_count", 0))
-
     def close(self) -> None:
         self.venv.close()

@@ -398,11 +398,9 @@ class Trainer:
             self.normalizer, self.real_spaces, seed=cfg.seed * 100_003 + self.state.phases_done
         )
         stats = PhaseStats(covered=envs.covered)
-        halts_before = envs.halts
         self.log(f"phase {self.state.phases_done}: sim, {steps} steps on {self.sim.artifact_id}")
         self.model.set_env(envs.venv)
         self.model.learn(steps, reset_num_timesteps=False, callback=[PhaseBudget(steps), stats])
-        stats.halts = envs.halts - halts_before
         self.state.sim_steps += steps
         return stats
 

@@ -63,7 +63,7 @@ def test_phase_stats_reads_episode_returns_and_coverage() -> None:
         "infos": [
             {"cell": 0, "action_distance": 0.5},
             {"cell": 1, "action_distance": 1.5, "episode": {"r": 3.0, "l": 7}},
-            {"cell": 1, "action_distance": float("nan"), "end_reason": "halt"},
+            {"cell": 1, "action_distance": float("nan"), "end_reason": "halted"},
         ]
     }
     stats._on_step()

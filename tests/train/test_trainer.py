@@ -163,3 +163,19 @@ def test_bad_input(tmp_path) -> None:
         train(tiny_config(tmp_path / "d", schedule="real:200,sim:400"))
     with pytest.raises(InputError, match="--real-budget: expected a multiple of --n-envs 2"):
         train(tiny_config(tmp_path / "e", n_envs=2, real_budget=601, schedule="real-only:200"))
+
+
+def test_halt_terminations_are_counted_per_sim_phase(tmp_path) -> None:
+    _, sim = make_sim(tmp_path)
+    cfg = tiny_config(
+        tmp_path / "run",
+        sim=sim,
+        real_budget=64,
+        schedule="sim:64,real:64",
+        eval_episodes=0,
+        sim_options={"pessimism": "halt", "halt_threshold": -1.0},  # every step is "unknown"
+    )
+    train(cfg)
+    sims = [r for r in RunFolder(tmp_path / "run").read_metrics() if r["kind"] == "sim"]
+    assert [int(r["halts"]) for r in sims] == [64, 64]  # one-step episodes, each one a HALT
+    assert all(float(r["train_return"]) <= 0.0 for r in sims)
