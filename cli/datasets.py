@@ -4,86 +4,20 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-import numpy as np
 import typer
 from rich.table import Table
 
 from cli._common import emit_json, handle_errors, stdout
-from rehearsal_data.data.spaces import describe_space, space_from_dict, space_to_dict
-from rehearsal_data.data.store import TransitionStore, parse_ref
+from rehearsal_data.data.spaces import describe_space, space_from_dict
+from rehearsal_data.data.summary import summarize
 
-__all__ = ["episode_returns", "register", "summarize"]
+__all__ = ["register"]
 
 datasets_app = typer.Typer(
     name="datasets",
     help="Look at datasets made by 'rehearsal ingest'.",
     no_args_is_help=True,
 )
-
-
-def episode_returns(store: TransitionStore, version: int) -> dict[str, Any]:
-    """Return statistics over the complete episodes of ``version``, streaming the table.
-
-    An episode is complete when it starts at step 0 and one of its transitions is
-    terminated or truncated. A collection cut by its budget ends truncated, so it counts;
-    the later piece of an episode a recorder cut (it starts past step 0) does not.
-
-    Returns:
-        ``complete_episodes``, and ``mean``/``std``/``min``/``max`` of their returns
-        (None when there is no complete episode).
-    """
-    _, episodes = store.count(version)
-    totals = np.zeros(episodes, dtype=np.float64)
-    starts = np.zeros(episodes, dtype=bool)
-    ends = np.zeros(episodes, dtype=bool)
-    columns = ["episode_id", "step", "reward", "terminated", "truncated"]
-    for batch in store.scan(version, columns=columns):
-        col = {name: batch.column(name).to_numpy(zero_copy_only=False) for name in columns}
-        ep = col["episode_id"]
-        if ep.size and ep.max() >= totals.size:  # the store numbers episodes 0..E-1; be safe
-            grow = int(ep.max()) + 1 - totals.size
-            totals, starts, ends = (
-                np.r_[a, np.zeros(grow, a.dtype)] for a in (totals, starts, ends)
-            )
-        # Episodes are numbered densely, so per-episode sums are one bincount per batch.
-        totals += np.bincount(ep, weights=col["reward"], minlength=totals.size)
-        starts[ep[col["step"] == 0]] = True
-        ends[ep[col["terminated"] | col["truncated"]]] = True
-    returns = totals[starts & ends]
-    if returns.size == 0:
-        return {"complete_episodes": 0, "mean": None, "std": None, "min": None, "max": None}
-    return {
-        "complete_episodes": int(returns.size),
-        "mean": float(returns.mean()),
-        "std": float(returns.std()),
-        "min": float(returns.min()),
-        "max": float(returns.max()),
-    }
-
-
-def summarize(ref: str) -> dict[str, Any]:
-    """Everything ``datasets show`` reports about ``PATH[@VERSION]``, as the public JSON object.
-
-    Raises:
-        InputError: no dataset at PATH, or an unknown version.
-    """
-    path, requested = parse_ref(ref)
-    store = TransitionStore.open(path)
-    version = store.resolve(requested)
-    transitions, episodes = store.count(version)
-    return {
-        "dataset": str(path),
-        "version": version,
-        "latest_version": store.version,
-        "transitions": transitions,
-        "episodes": episodes,
-        "env_id": store.env_id,
-        "observation_space": space_to_dict(store.observation_space),
-        "action_space": space_to_dict(store.action_space),
-        "spaces_inferred": store.spaces_inferred,
-        "versions": [v.to_dict() for v in store.history() if v.version <= version],
-        "returns": episode_returns(store, version),
-    }
 
 
 def _source_text(source: dict[str, Any]) -> str:

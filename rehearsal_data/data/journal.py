@@ -194,11 +194,14 @@ class EpisodeWriter:
         """
         if self._closed:
             return None
-        for callback in self._on_close:
-            callback()
-        self._closed = True
-        version = self.commit()
-        self._close_journal(remove=True)
+        try:
+            for callback in self._on_close:
+                callback()
+        finally:
+            # Whatever a callback raised, the episodes already durable are committed.
+            self._closed = True
+            version = self.commit()
+            self._close_journal(remove=True)
         return version
 
     def __enter__(self) -> EpisodeWriter:

@@ -66,6 +66,9 @@ class Recorder(gym.Wrapper[Any, Any, Any, Any]):
         self.keep_info = keep_info
         self.recorded_steps = 0
         self.recorded_episodes = 0
+        space = env.action_space
+        # Cached: reading the space's attributes every step shows in the recording overhead.
+        self._box = (space.low, space.high, space.dtype) if isinstance(space, spaces.Box) else None
         self._obs: np.ndarray | None = None
         self._t = 0  # steps since the env's last reset
         self._clear()
@@ -149,10 +152,13 @@ class Recorder(gym.Wrapper[Any, Any, Any, Any]):
         }
         if self.keep_info:
             columns["info"] = rows["info"]
-        self.writer.add_episode(columns)
+        try:
+            self.writer.add_episode(columns)
+        finally:
+            # A refused episode (the env returned NaN, say) is not offered again.
+            self._clear()
         self.recorded_steps += n
         self.recorded_episodes += 1
-        self._clear()
         return n
 
     def close(self) -> None:

@@ -71,6 +71,10 @@ def arrow_schema(with_info: bool = False) -> pa.Schema:
     return pa.schema(fields)
 
 
+# Made once: building a schema per episode shows in the recorder's per-episode cost.
+_SCHEMAS = {False: arrow_schema(with_info=False), True: arrow_schema(with_info=True)}
+
+
 def _as_matrix(name: str, values: Any, width: int, where: str) -> np.ndarray:
     try:
         arr = np.asarray(values, dtype=np.float64)
@@ -109,6 +113,8 @@ def _check_finite(name: str, arr: np.ndarray, where: str) -> None:
 
 
 def _check_box(name: str, arr: np.ndarray, space: spaces.Box, where: str) -> None:
+    if not (space.bounded_below.any() or space.bounded_above.any()):
+        return  # nothing to check; spares the per-episode cost on envs like Hopper
     low = space.low.reshape(-1).astype(np.float64)
     high = space.high.reshape(-1).astype(np.float64)
     slack_lo = _BOUND_TOL * np.maximum(1.0, np.abs(np.where(np.isfinite(low), low, 0.0)))
@@ -245,6 +251,7 @@ def _check_unique_steps(episode_id: np.ndarray, step: np.ndarray, where: str) ->
 def columns_to_arrow(columns: Columns, source: str, with_info: bool) -> pa.Table:
     """Build the table that is written (validated columns + the version's source tag)."""
     n = columns["obs"].shape[0]
+    schema = _SCHEMAS[with_info]
 
     def vec(arr: np.ndarray) -> pa.Array:
         width = arr.shape[1]
@@ -252,21 +259,21 @@ def columns_to_arrow(columns: Columns, source: str, with_info: bool) -> pa.Table
         offsets = pa.array(np.arange(0, (n + 1) * width, width, dtype=np.int32))
         return pa.ListArray.from_arrays(offsets, flat)
 
-    data: dict[str, pa.Array] = {
-        "episode_id": pa.array(columns["episode_id"], pa.int64()),
-        "step": pa.array(columns["step"], pa.int64()),
-        "obs": vec(columns["obs"]),
-        "action": vec(columns["action"]),
-        "reward": pa.array(columns["reward"], pa.float64()),
-        "next_obs": vec(columns["next_obs"]),
-        "terminated": pa.array(columns["terminated"], pa.bool_()),
-        "truncated": pa.array(columns["truncated"], pa.bool_()),
-        "source": pa.array([source] * n, pa.string()),
-    }
+    arrays: list[pa.Array] = [
+        pa.array(columns["episode_id"], pa.int64()),
+        pa.array(columns["step"], pa.int64()),
+        vec(columns["obs"]),
+        vec(columns["action"]),
+        pa.array(columns["reward"], pa.float64()),
+        vec(columns["next_obs"]),
+        pa.array(columns["terminated"], pa.bool_()),
+        pa.array(columns["truncated"], pa.bool_()),
+        pa.repeat(pa.scalar(source, pa.string()), n),
+    ]
     if with_info:
         info = columns.get("info")
-        data["info"] = pa.array(info if info is not None else [None] * n, pa.string())
-    return pa.Table.from_pydict(data, schema=arrow_schema(with_info))
+        arrays.append(pa.array(info, pa.string()) if info is not None else pa.nulls(n, pa.string()))
+    return pa.Table.from_batches([pa.RecordBatch.from_arrays(arrays, schema=schema)])
 
 
 def columns_from_arrow(

@@ -108,3 +108,41 @@ def test_refuses_env_of_other_spaces(tmp_path: Path) -> None:
         pytest.raises(InputError, match="has observation space"),
     ):
         Recorder(gym.make("Pendulum-v1"), w)
+
+
+class _NanAfter(gym.Env):
+    """A 1-D env whose observation turns NaN at global step ``bad_step``."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float64)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, bad_step: int) -> None:
+        self.bad_step, self.t, self.k = bad_step, 0, 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.k = 0
+        return np.zeros(1), {}
+
+    def step(self, action):
+        self.t += 1
+        self.k += 1
+        obs = np.full(1, np.nan if self.t == self.bad_step else float(self.k))
+        return obs, 1.0, self.k >= 3, False, {}
+
+
+def test_refused_episode_does_not_block_the_good_ones(tmp_path: Path) -> None:
+    env = _NanAfter(bad_step=5)
+    store = TransitionStore.create(tmp_path / "ds", env.observation_space, env.action_space)
+    with store.writer({"kind": "gym"}) as w:
+        rec = Recorder(env, w)
+        rec.reset()
+        for _ in range(3):  # one good episode
+            rec.step(0)
+        rec.reset()
+        rec.step(0)
+        with pytest.raises(InputError, match="NaN"):
+            rec.step(0)  # step 5 is NaN; the episode is cut here... and refused at its end
+            rec.step(0)
+    data = TransitionStore.open(store.path).read_numpy()
+    assert len(data["reward"]) == 3  # the good episode, committed on close
