@@ -316,14 +316,15 @@ def _compile(
             "dead end); consider fewer cells",
             stacklevel=2,
         )
-    # 5. action index, coverage, files.
+    # 5. coverage, action index, files. Coverage first: its temporaries and the index's
+    # copy of the actions never coexist.
+    coverage = cell_coverage(cols, cell_offsets, scaler)
     scaled_action = np.empty(cols["action"].shape, dtype=np.float32)
     for start in range(0, source.n, BATCH_ROWS):
         stop = start + BATCH_ROWS
         scaled_action[start:stop] = scaler.transform_action(cols["action"][start:stop])
     index = ActionIndex.build(scaled_action, cell_offsets)
     del scaled_action
-    coverage = cell_coverage(cols, cell_offsets, scaler)
     manifest = {
         "artifact_id": artifact_id,
         "dataset": source.dataset,

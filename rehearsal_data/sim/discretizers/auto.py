@@ -41,7 +41,7 @@ KMEANS_MAX_CELLS = 4096
 def distinct_per_cell(cells: np.ndarray, actions: np.ndarray, n_cells: int) -> np.ndarray:
     """Number of distinct actions stored in each cell.
 
-    Actions are compared exactly (``-0.0 == 0.0``). Rows are grouped by (cell, a 64-bit
+    Actions are compared exactly, in their own dtype (``-0.0 == 0.0``). Rows are grouped by (cell, a 64-bit
     hash of the action) with one two-key sort, then neighbours are compared in full, so
     the count is exact unless two different actions of one cell share a 64-bit hash.
 
@@ -54,13 +54,16 @@ def distinct_per_cell(cells: np.ndarray, actions: np.ndarray, n_cells: int) -> n
         (n_cells,) int64.
     """
     cells = np.asarray(cells, dtype=np.int64)
-    actions = np.asarray(actions, dtype=np.float64).reshape(len(cells), -1) + 0.0  # -0.0 → 0.0
+    actions = np.asarray(actions)
+    # Keep float32 as is (the artifact's dtype; no float64 copy of a 10M-row table).
+    dtype = actions.dtype if actions.dtype in (np.float32, np.float64) else np.dtype(np.float64)
+    actions = np.ascontiguousarray(actions, dtype=dtype).reshape(len(cells), -1) + dtype.type(0)
     if len(cells) == 0:
         return np.zeros(n_cells, dtype=np.int64)
-    words = np.ascontiguousarray(actions).view(np.uint64)
-    digest = np.full(len(cells), 0xCBF29CE484222325, dtype=np.uint64)  # FNV-1a over 64-bit words
+    words = actions.view(np.uint32 if dtype == np.float32 else np.uint64)
+    digest = np.full(len(cells), 0xCBF29CE484222325, dtype=np.uint64)  # FNV-1a over the words
     for j in range(words.shape[1]):
-        digest = (digest ^ words[:, j]) * np.uint64(0x100000001B3)
+        digest = (digest ^ words[:, j].astype(np.uint64)) * np.uint64(0x100000001B3)
     order = np.lexsort((digest, cells))
     c, a = cells[order], actions[order]
     new = np.ones(len(c), dtype=bool)
