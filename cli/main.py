@@ -6,8 +6,6 @@ one library call that a notebook can make too.
 
 from __future__ import annotations
 
-import sys
-
 import typer
 
 from cli import bench, compile_sim, datasets, ingest, inspect_sim, train

@@ -122,16 +122,18 @@ def train_command(
     sim_start: Annotated[
         str | None,
         typer.Option(
-            help="episode_starts (default), any, recent, states (last real phase).",
+            help="recent (default), episode_starts (the paper's), any, states (last real phase).",
             rich_help_panel=_SIM,
         ),
     ] = None,
     sim_recent_n: Annotated[
-        int | None, typer.Option(help="States 'recent' draws from.", rich_help_panel=_SIM)
+        int | None, typer.Option(help="States 'recent' draws from [20000].", rich_help_panel=_SIM)
     ] = None,
     sim_horizon: Annotated[
         int | None,
-        typer.Option(help="Truncate simulated episodes after H steps.", rich_help_panel=_SIM),
+        typer.Option(
+            help="Truncate simulated episodes after H steps [50]; 0: none.", rich_help_panel=_SIM
+        ),
     ] = None,
     sim_time_limit: Annotated[
         str | None, typer.Option(help="artifact (default), none, or N.", rich_help_panel=_SIM)

@@ -25,6 +25,7 @@ from rehearsal_data.errors import InputError
 
 __all__ = [
     "ALGORITHMS",
+    "DEFAULT_SIM_OPTIONS",
     "NORMALIZER_UPDATES",
     "SIM_OPTION_FIELDS",
     "TrainConfig",
@@ -48,6 +49,13 @@ SIM_OPTION_FIELDS = (
     "halt_threshold",
     "halt_reward",
 )
+
+#: The trainer's simulator options unless a flag says otherwise: MBPO-style short
+#: branched rollouts (50 steps from the most recent 20k real states), the variant
+#: measured best on Hopper-v5 (docs/benchmarks.md, "Does rehearsing help?"); the
+#: paper's full episodes from real episode starts collapse there. The sim env's own
+#: defaults (``SimEnvConfig``) stay the paper's. ``horizon`` 0 means no horizon.
+DEFAULT_SIM_OPTIONS: dict[str, Any] = {"start": "recent", "recent_n": 20_000, "horizon": 50}
 
 
 @dataclass(frozen=True)
@@ -77,7 +85,8 @@ class TrainConfig:
         normalizer_init: start its statistics from the artifact's transitions, so a run
             that rehearses first sees normalized inputs from step one.
         sim_options: :class:`~rehearsal_data.sim.options.SimEnvConfig` fields, see
-            :data:`SIM_OPTION_FIELDS`.
+            :data:`SIM_OPTION_FIELDS`, over :data:`DEFAULT_SIM_OPTIONS` (the merged
+            options are what the config holds and ``config.json`` records).
         recompile: recompile the simulator after every real phase (warm-started).
         eval_episodes: deterministic episodes per evaluation on a separate real env.
         eval_every: evaluate when at least this many real steps passed since the last
@@ -119,6 +128,12 @@ class TrainConfig:
     bc_epochs: int = 10
     preset: str | None = None
     device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        options = {**DEFAULT_SIM_OPTIONS, **(self.sim_options or {})}
+        if options.get("horizon") == 0:
+            options["horizon"] = None  # --sim-horizon 0: full-length simulated episodes
+        object.__setattr__(self, "sim_options", options)
 
     def validate(self) -> TrainConfig:
         """Check every field; return self.

@@ -24,22 +24,78 @@ def run(*args: object):
 
 def test_json_summary_with_a_simulator(tmp_path: Path) -> None:
     data, sim = make_sim(tmp_path)
-    result = run("--sim", sim, "--env", "Pendulum-v1", "--real-budget", 300, "--schedule", "real:200,sim:128",
-                 "--sim-horizon", 20, "--sim-start", "recent", "--out", tmp_path / "run", "--json", *TINY)
+    result = run(
+        "--sim",
+        sim,
+        "--env",
+        "Pendulum-v1",
+        "--real-budget",
+        300,
+        "--schedule",
+        "real:200,sim:128",
+        "--sim-horizon",
+        20,
+        "--sim-start",
+        "recent",
+        "--out",
+        tmp_path / "run",
+        "--json",
+        *TINY,
+    )
     assert result.exit_code == 0, result.stderr
     out = json.loads(result.stdout)  # exactly one JSON object on stdout
-    assert JSON_FIELDS <= set(out)
+    assert set(out) >= JSON_FIELDS
     assert out["real_steps"] == 300 and out["sim_steps"] == 256
     assert out["initial_artifact_id"] != out["artifact_id"]
-    assert set(out["eval"]) >= {"mean_return", "std_return", "episodes"} and out["eval"]["episodes"] == 1
+    assert (
+        set(out["eval"]) >= {"mean_return", "std_return", "episodes"}
+        and out["eval"]["episodes"] == 1
+    )
     config = json.loads((tmp_path / "run" / "config.json").read_text())
-    assert config["sim_options"] == {"horizon": 20, "start": "recent"}  # recorded 1:1
+    # The flags given, over the trainer's defaults, recorded resolved.
+    assert config["sim_options"] == {"horizon": 20, "start": "recent", "recent_n": 20_000}
     assert config["dataset"] is None and out["dataset"] == str(data.resolve())
 
 
+def test_sim_option_defaults_and_horizon_zero_means_none(tmp_path: Path) -> None:
+    _, sim = make_sim(tmp_path)
+    result = run(
+        "--sim",
+        sim,
+        "--env",
+        "Pendulum-v1",
+        "--real-budget",
+        200,
+        "--schedule",
+        "real:200,sim:64",
+        "--sim-horizon",
+        0,
+        "--sim-start",
+        "episode_starts",
+        "--out",
+        tmp_path / "run",
+        *TINY,
+    )
+    assert result.exit_code == 0, result.stderr
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["sim_options"] == {"horizon": None, "start": "episode_starts", "recent_n": 20_000}
+    from rehearsal_data.train.config import DEFAULT_SIM_OPTIONS, TrainConfig
+
+    assert TrainConfig(env_id="Pendulum-v1", out="r").sim_options == DEFAULT_SIM_OPTIONS
+
+
 def test_human_summary_names_the_places_and_next_commands(tmp_path: Path) -> None:
-    result = run("--env", "CartPole-v1", "--schedule", "real-only:64", "--real-budget", 128,
-                 "--out", tmp_path / "run", *TINY)
+    result = run(
+        "--env",
+        "CartPole-v1",
+        "--schedule",
+        "real-only:64",
+        "--real-budget",
+        128,
+        "--out",
+        tmp_path / "run",
+        *TINY,
+    )
     assert result.exit_code == 0, result.stderr
     assert "128 real steps (recorded), 0 simulated steps" in result.stdout
     assert f"rehearsal datasets show {tmp_path / 'run' / 'real-data'}" in result.stdout
@@ -48,8 +104,23 @@ def test_human_summary_names_the_places_and_next_commands(tmp_path: Path) -> Non
 
 def test_preset_with_explicit_flags_winning(tmp_path: Path) -> None:
     _, sim = make_sim(tmp_path)
-    result = run("--preset", "paper-a2c", "--sim", sim, "--env", "Pendulum-v1", "--real-budget", 80,
-                 "--schedule", "real:40,sim:40", "--eval-episodes", 0, "--out", tmp_path / "run", "--json")
+    result = run(
+        "--preset",
+        "paper-a2c",
+        "--sim",
+        sim,
+        "--env",
+        "Pendulum-v1",
+        "--real-budget",
+        80,
+        "--schedule",
+        "real:40,sim:40",
+        "--eval-episodes",
+        0,
+        "--out",
+        tmp_path / "run",
+        "--json",
+    )
     assert result.exit_code == 0, result.stderr
     config = json.loads((tmp_path / "run" / "config.json").read_text())
     assert (config["algo"], config["n_envs"], config["preset"]) == ("a2c", 4, "paper-a2c")
@@ -58,7 +129,16 @@ def test_preset_with_explicit_flags_winning(tmp_path: Path) -> None:
 
 
 def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
-    args = ["--env", "CartPole-v1", "--schedule", "real-only:64", "--real-budget", 64, "--out", tmp_path / "r"]
+    args = [
+        "--env",
+        "CartPole-v1",
+        "--schedule",
+        "real-only:64",
+        "--real-budget",
+        64,
+        "--out",
+        tmp_path / "r",
+    ]
     assert run(*args, *TINY).exit_code == 0
     result = run("--out", tmp_path / "r", "--resume", "--json")
     assert result.exit_code == 0, result.stderr
@@ -68,14 +148,29 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--env", "CartPole-v1", "--real-budget", "0"], "--real-budget: expected an integer >= 1, got 0"),
-        (["--env", "CartPole-v1", "--real-budget", "-5"], "--real-budget: expected an integer >= 1, got -5"),
-        (["--env", "CartPole-v1", "--algo", "dqn"], "--algo: expected one of ['ppo', 'a2c', 'sac'], got 'dqn'"),
-        (["--env", "CartPole-v1", "--schedule", "real:2048;sim:8192"], "--schedule 'real:2048;sim:8192':"),
+        (
+            ["--env", "CartPole-v1", "--real-budget", "0"],
+            "--real-budget: expected an integer >= 1, got 0",
+        ),
+        (
+            ["--env", "CartPole-v1", "--real-budget", "-5"],
+            "--real-budget: expected an integer >= 1, got -5",
+        ),
+        (
+            ["--env", "CartPole-v1", "--algo", "dqn"],
+            "--algo: expected one of ['ppo', 'a2c', 'sac'], got 'dqn'",
+        ),
+        (
+            ["--env", "CartPole-v1", "--schedule", "real:2048;sim:8192"],
+            "--schedule 'real:2048;sim:8192':",
+        ),
         (["--env", "CartPole-v1", "--preset", "fast"], "--preset: unknown preset 'fast'"),
         (["--env", "NoSuchEnv-v0", "--schedule", "real-only"], "--env 'NoSuchEnv-v0':"),
         (["--env", "CartPole-v1", "--hp", "n_steps"], "--hp 'n_steps': expected KEY=VALUE"),
-        (["--env", "CartPole-v1", "--sim-pessimism", "maybe", "--schedule", "real-only"], "option pessimism:"),
+        (
+            ["--env", "CartPole-v1", "--sim-pessimism", "maybe", "--schedule", "real-only"],
+            "option pessimism:",
+        ),
         (["--resume"], "--resume: give the run folder with --out RUN_DIR"),
         ([], "--env: required"),
     ],

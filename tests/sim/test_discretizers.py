@@ -131,7 +131,9 @@ def test_distinct_per_cell_counts_exact_matches() -> None:
     actions = np.array([[1.0, 0.0], [1.0, 0.0], [1.0, 1.0], [2.0, 2.0], [2.0, 2.0], [0.0, 0.0]])
     np.testing.assert_array_equal(distinct_per_cell(cells, actions, 4), [2, 1, 1, 0])
     # -0.0 and 0.0 are the same action.
-    np.testing.assert_array_equal(distinct_per_cell(np.array([0, 0]), np.array([-0.0, 0.0]), 1), [1])
+    np.testing.assert_array_equal(
+        distinct_per_cell(np.array([0, 0]), np.array([-0.0, 0.0]), 1), [1]
+    )
 
 
 def test_auto_keeps_the_finest_granularity_with_enough_distinct_actions() -> None:
