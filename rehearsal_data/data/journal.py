@@ -34,7 +34,7 @@ import pyarrow as pa
 from rehearsal_data.data.schema import (
     arrow_schema,
     columns_from_arrow,
-    columns_to_arrow,
+    columns_to_batch,
     validate_columns,
 )
 
@@ -44,6 +44,8 @@ if TYPE_CHECKING:
 __all__ = ["EpisodeWriter", "recover"]
 
 _SOURCE_KEY = b"rehearsal.source"
+#: The IPC stream's end marker (continuation token, then a zero length).
+_END_OF_STREAM = b"\xff\xff\xff\xff\x00\x00\x00\x00"
 _ID_KEY = b"rehearsal.journal"
 
 
@@ -86,7 +88,8 @@ class EpisodeWriter:
         self._pending_transitions = 0
         self._pending_episodes = 0
         self._file: Any = None
-        self._stream: pa.ipc.RecordBatchStreamWriter | None = None
+        # The journal's schema while its stream is open (None once closed).
+        self._stream: pa.Schema | None = None
         self._last_sync = 0.0
         self._closed = False
         self._on_close: list[Callable[[], object]] = []
@@ -105,7 +108,11 @@ class EpisodeWriter:
         schema = arrow_schema(with_info=True).with_metadata(
             {_SOURCE_KEY: json.dumps(self.source).encode(), _ID_KEY: self.journal_id.encode()}
         )
-        self._stream = pa.ipc.new_stream(self._file, schema)
+        # An Arrow IPC stream, byte for byte what ``pa.ipc.new_stream`` writes, but each
+        # message goes out in one ``write``: the stream writer on a Python file calls back
+        # into Python once per buffer (a dozen per episode), which shows in the recording cost.
+        self._file.write(schema.serialize())
+        self._stream = schema
         self._sync(force=True)
 
     def _sync(self, force: bool = False) -> None:
@@ -117,7 +124,7 @@ class EpisodeWriter:
 
     def _close_journal(self, remove: bool) -> None:
         if self._stream is not None:
-            self._stream.close()
+            self._file.write(_END_OF_STREAM)
             self._stream = None
         if self._file is not None:
             self._file.close()
@@ -160,7 +167,7 @@ class EpisodeWriter:
         if not self.keep_info:
             valid.pop("info", None)
         assert self._stream is not None  # open while not closed
-        self._stream.write_table(columns_to_arrow(valid, "", with_info=True))
+        self._file.write(columns_to_batch(valid, "", with_info=True).serialize())
         self._sync()
         self._pending_transitions += n
         self._pending_episodes += 1

@@ -74,6 +74,8 @@ class Recorder(gym.Wrapper[Any, Any, Any, Any]):
         self._clear()
 
     def _clear(self) -> None:
+        # "obs" holds only the first observation of the piece in progress: each later
+        # one is the previous step's next_obs, so the rows keep one copy of each.
         self._rows: dict[str, list[Any]] = {
             "obs": [],
             "action": [],
@@ -94,24 +96,29 @@ class Recorder(gym.Wrapper[Any, Any, Any, Any]):
     ) -> tuple[Any, dict[str, Any]]:
         self.flush_partial()
         obs, info = self.env.reset(seed=seed, options=options)
-        self._obs = np.asarray(obs, dtype=np.float64).reshape(-1)
+        self._obs = np.asarray(obs, dtype=np.float64)
         self._t = 0
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         if self._obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        if isinstance(self.action_space, spaces.Box):
-            action = np.clip(
-                np.asarray(action, dtype=self.action_space.dtype),
-                self.action_space.low,
-                self.action_space.high,
-            )
+        if self._box is not None:
+            # The cached bounds: each ``self.action_space`` read walks the whole wrapper
+            # chain, and np.clip's dispatch costs more than the two ufuncs.
+            low, high, dtype = self._box
+            # A new array (never the caller's), so it is kept as is until the episode is written.
+            action = np.minimum(np.maximum(np.asarray(action, dtype=dtype), low), high)
+            kept = action
+        else:
+            kept = np.array(action, dtype=np.float64)  # a copy, never the caller's array
         obs, reward, terminated, truncated, info = self.env.step(action)
-        next_obs = np.asarray(obs, dtype=np.float64).reshape(-1)
+        # Flattened and widened per episode in _write(): per step, every numpy call counts.
+        next_obs = np.asarray(obs, dtype=np.float64)
         rows = self._rows
-        rows["obs"].append(self._obs)
-        rows["action"].append(np.asarray(action, dtype=np.float64).reshape(-1))
+        if not rows["obs"]:
+            rows["obs"].append(self._obs)
+        rows["action"].append(kept)
         rows["reward"].append(float(reward))
         rows["next_obs"].append(next_obs)
         rows["terminated"].append(bool(terminated))
@@ -139,14 +146,15 @@ class Recorder(gym.Wrapper[Any, Any, Any, Any]):
     def _write(self) -> int:
         rows = self._rows
         n = len(rows["reward"])
+        observations = np.stack(rows["obs"] + rows["next_obs"]).reshape(n + 1, -1)
         columns: dict[str, Any] = {
             # Steps count from the env's reset, so a piece cut by flush_partial() and the
             # piece after it keep their true place in the episode.
             "step": np.arange(self._t - n, self._t, dtype=np.int64),
-            "obs": np.stack(rows["obs"]),
-            "action": np.stack(rows["action"]),
+            "obs": observations[:-1],
+            "action": np.stack(rows["action"]).astype(np.float64, copy=False).reshape(n, -1),
             "reward": np.asarray(rows["reward"]),
-            "next_obs": np.stack(rows["next_obs"]),
+            "next_obs": observations[1:],
             "terminated": np.asarray(rows["terminated"]),
             "truncated": np.asarray(rows["truncated"]),
         }

@@ -28,6 +28,7 @@ __all__ = [
     "arrow_schema",
     "columns_from_arrow",
     "columns_to_arrow",
+    "columns_to_batch",
     "validate_columns",
 ]
 
@@ -103,23 +104,46 @@ def _first_bad_row(mask: np.ndarray) -> int:
 
 
 def _check_finite(name: str, arr: np.ndarray, where: str) -> None:
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        row = _first_bad_row(bad)
-        raise InputError(
-            f"{where}: column '{name}' holds NaN or inf (first at row {row}: "
-            f"{np.asarray(arr[row]).tolist()}); rehearsal stores finite numbers only"
-        )
+    finite = np.isfinite(arr)
+    if finite.all():
+        return
+    row = _first_bad_row(~finite)
+    raise InputError(
+        f"{where}: column '{name}' holds NaN or inf (first at row {row}: "
+        f"{np.asarray(arr[row]).tolist()}); rehearsal stores finite numbers only"
+    )
+
+
+#: id(space) → (space, (low, high, lowest allowed, highest allowed) or None if unbounded).
+#: The recorder validates one short episode at a time against the same spaces, and
+#: working the bounds out again each time shows in its per-episode cost.
+_BOX_LIMITS: dict[int, tuple[spaces.Box, Any]] = {}
+
+
+def _box_limits(space: spaces.Box) -> Any:
+    cached = _BOX_LIMITS.get(id(space))
+    if cached is not None and cached[0] is space:
+        return cached[1]
+    if not (space.bounded_below.any() or space.bounded_above.any()):
+        limits = None  # nothing to check; spares the per-episode cost on envs like Hopper
+    else:
+        low = space.low.reshape(-1).astype(np.float64)
+        high = space.high.reshape(-1).astype(np.float64)
+        slack_lo = _BOUND_TOL * np.maximum(1.0, np.abs(np.where(np.isfinite(low), low, 0.0)))
+        slack_hi = _BOUND_TOL * np.maximum(1.0, np.abs(np.where(np.isfinite(high), high, 0.0)))
+        limits = (low, high, low - slack_lo, high + slack_hi)
+    if len(_BOX_LIMITS) >= 64:
+        _BOX_LIMITS.clear()
+    _BOX_LIMITS[id(space)] = (space, limits)  # holds the space, so its id is not reused
+    return limits
 
 
 def _check_box(name: str, arr: np.ndarray, space: spaces.Box, where: str) -> None:
-    if not (space.bounded_below.any() or space.bounded_above.any()):
-        return  # nothing to check; spares the per-episode cost on envs like Hopper
-    low = space.low.reshape(-1).astype(np.float64)
-    high = space.high.reshape(-1).astype(np.float64)
-    slack_lo = _BOUND_TOL * np.maximum(1.0, np.abs(np.where(np.isfinite(low), low, 0.0)))
-    slack_hi = _BOUND_TOL * np.maximum(1.0, np.abs(np.where(np.isfinite(high), high, 0.0)))
-    outside = (arr < low - slack_lo) | (arr > high + slack_hi)
+    limits = _box_limits(space)
+    if limits is None:
+        return
+    low, high, lowest, highest = limits
+    outside = (arr < lowest) | (arr > highest)
     if outside.any():
         row = _first_bad_row(outside)
         raise InputError(
@@ -204,6 +228,8 @@ def validate_columns(
 
 
 def _as_integers(name: str, arr: np.ndarray, where: str) -> np.ndarray:
+    if arr.dtype.kind == "i" or (arr.dtype.kind == "u" and arr.dtype.itemsize < 8):
+        return arr.astype(np.int64, copy=False)  # integers already (the recorder's case)
     try:
         as_float = arr.astype(np.float64)
     except (TypeError, ValueError):
@@ -250,13 +276,41 @@ def _check_unique_steps(episode_id: np.ndarray, step: np.ndarray, where: str) ->
 
 def columns_to_arrow(columns: Columns, source: str, with_info: bool) -> pa.Table:
     """Build the table that is written (validated columns + the version's source tag)."""
+    return pa.Table.from_batches([columns_to_batch(columns, source, with_info)])
+
+
+#: Rows up to which the constant parts of a batch (list offsets, the source tag, an empty
+#: info column) are zero-copy slices of arrays made once: the recorder writes one short
+#: episode at a time, where building them again is a sizeable share of its cost.
+_SHARED_ROWS = 4096
+_SHARED: dict[Any, pa.Array] = {}
+
+
+def _shared(key: Any, make: Any, n: int) -> pa.Array:
+    if n > _SHARED_ROWS:
+        return make(n)
+    arr = _SHARED.get(key)
+    if arr is None:
+        if len(_SHARED) >= 64:
+            _SHARED.clear()
+        arr = _SHARED[key] = make(_SHARED_ROWS)
+    return arr.slice(0, n)
+
+
+def _offsets(m: int, width: int) -> pa.Array:
+    """The ``m`` list offsets of ``m - 1`` lists of ``width`` values each."""
+    return pa.array(np.arange(0, m * width, width, dtype=np.int32))
+
+
+def columns_to_batch(columns: Columns, source: str, with_info: bool) -> pa.RecordBatch:
+    """:func:`columns_to_arrow` as one record batch (what the journal writes per episode)."""
     n = columns["obs"].shape[0]
     schema = _SCHEMAS[with_info]
 
     def vec(arr: np.ndarray) -> pa.Array:
         width = arr.shape[1]
         flat = pa.array(np.ascontiguousarray(arr, dtype=np.float64).reshape(-1))
-        offsets = pa.array(np.arange(0, (n + 1) * width, width, dtype=np.int32))
+        offsets = _shared(("offsets", width), lambda m: _offsets(m, width), n + 1)
         return pa.ListArray.from_arrays(offsets, flat)
 
     arrays: list[pa.Array] = [
@@ -268,12 +322,16 @@ def columns_to_arrow(columns: Columns, source: str, with_info: bool) -> pa.Table
         vec(columns["next_obs"]),
         pa.array(columns["terminated"], pa.bool_()),
         pa.array(columns["truncated"], pa.bool_()),
-        pa.repeat(pa.scalar(source, pa.string()), n),
+        _shared(("source", source), lambda m: pa.repeat(pa.scalar(source, pa.string()), m), n),
     ]
     if with_info:
         info = columns.get("info")
-        arrays.append(pa.array(info, pa.string()) if info is not None else pa.nulls(n, pa.string()))
-    return pa.Table.from_batches([pa.RecordBatch.from_arrays(arrays, schema=schema)])
+        arrays.append(
+            pa.array(info, pa.string())
+            if info is not None
+            else _shared("no info", lambda m: pa.nulls(m, pa.string()), n)
+        )
+    return pa.RecordBatch.from_arrays(arrays, schema=schema)
 
 
 def columns_from_arrow(
