@@ -31,6 +31,7 @@ Example:
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import json
 import os
 from collections.abc import Iterator, Mapping, Sequence
@@ -329,11 +330,19 @@ class TransitionStore:
         return int(meta.get("transitions", 0)), int(meta.get("episodes", 0))
 
     def fingerprint(self, version: int | None = None) -> str:
-        """A stable identifier of the data at ``version``: the table's id and the version.
+        """A stable identifier of the data at ``version``.
 
-        The store is append-only, so the pair identifies the content exactly.
+        The table's id, the version, and a digest of the names of the version's Parquet
+        files. The store is append-only, so within one table the version alone would
+        identify the content; but a copied dataset (``cp -r``, as the shipped ones are
+        used) keeps its table id, and two copies appended to separately reach the same
+        version with different rows. Every append writes files with fresh unique names,
+        so the file names tell such forks apart.
         """
-        return f"{self._table.metadata().id}@{self.resolve(version)}"
+        resolved = self.resolve(version)
+        names = sorted(Path(f).name for f in self._files(resolved))
+        digest = hashlib.sha256("\n".join(names).encode()).hexdigest()[:16]
+        return f"{self._table.metadata().id}@{resolved}:{digest}"
 
     # -- writing --------------------------------------------------------------------------
 

@@ -75,6 +75,21 @@ def test_fingerprint_is_per_version(store: TransitionStore) -> None:
     assert store.fingerprint(0) == f0
 
 
+def test_copies_appended_apart_have_different_fingerprints(store: TransitionStore) -> None:
+    import shutil
+
+    store.append(episodes(1, 3, seed=0), source={"kind": "test"})
+    copy_path = store.path.with_name("copy")
+    shutil.copytree(store.path, copy_path)
+    copy = TransitionStore.open(copy_path)
+    assert copy.fingerprint() == store.fingerprint()  # the same data so far
+    store.append(episodes(1, 3, seed=1), source={"kind": "test"})
+    copy.append(episodes(1, 3, seed=2), source={"kind": "test"})
+    assert copy.version == store.version == 2
+    assert copy.fingerprint() != store.fingerprint()  # same table id and version, other rows
+    assert copy.fingerprint(1) == store.fingerprint(1)
+
+
 @pytest.mark.parametrize(
     ("change", "message"),
     [
