@@ -3,7 +3,7 @@
 # little more real data, compile a simulator, look at its coverage, train with rehearsals
 # for a short real budget, and say what happened. About 5 minutes on 2 cores.
 #
-#   DEMO_DIR=demo DEMO_BUDGET=20000 bash scripts/demo.sh
+#   DEMO_DIR=demo DEMO_BUDGET=12288 bash scripts/demo.sh
 #
 # Everything it makes is under $DEMO_DIR (default demo/); the shipped dataset is copied,
 # never written to. A previous demo folder is moved aside to $DEMO_DIR.prev.
@@ -11,7 +11,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 DEMO_DIR="${DEMO_DIR:-demo}"
-BUDGET="${DEMO_BUDGET:-20000}"
+BUDGET="${DEMO_BUDGET:-12288}"
 SEED="${DEMO_SEED:-0}"
 SHIPPED=datasets/hopper-v5-medium
 
@@ -41,13 +41,12 @@ rehearsal inspect "$DEMO_DIR/sim" --plot "$DEMO_DIR/coverage.png"
 
 step "4/5 Train: PPO, behaviour-cloned on the data, rehearsing between real phases ($BUDGET real steps)"
 # --bc-top 0.02: clone the best 2% of the episodes by return, which are the 5 shipped
-# ones (the random policy's 217 episodes fall within 30 steps). Rehearsals use the
-# trainer's defaults: 50-step rollouts from the most recent real states, 8192 simulated
-# steps per 2048 real ones (docs/training.md).
+# ones (returns near 1000; the random policy's 217 episodes return at most ~130).
+# Rehearsals use the trainer's defaults: 50-step rollouts from the most recent real
+# states, 8192 simulated steps per 2048 real ones (docs/training.md).
 rehearsal train --sim "$DEMO_DIR/sim" --env Hopper-v5 --preset zoo-ppo-hopper \
     --bc-init --bc-top 0.02 --real-budget "$BUDGET" --eval-episodes 5 --eval-every 5000 \
-    --seed "$SEED" \
-    --out "$DEMO_DIR/run" --json >"$DEMO_DIR/summary.json"
+    --seed "$SEED" --out "$DEMO_DIR/run" --json >"$DEMO_DIR/summary.json"
 
 step "5/5 What happened"
 python - "$DEMO_DIR" <<'PY'
