@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -143,6 +144,7 @@ def overhead(steps: int, repeats: int, seed: int) -> dict:
             "ingest_steps_per_s": steps / med(r),
             "ratios": ratios,
             "median_ratio": med(ratios),
+            "ratio_quartiles": [float(q) for q in np.percentile(ratios, [25, 75])],
             "ratio_of_minima": min(r) / min(b),
         }
     return out
@@ -306,7 +308,7 @@ def main() -> None:
     parser.add_argument("--skip-overhead", action="store_true")
     parser.add_argument("--skip-import", action="store_true")
     args = parser.parse_args()
-    report: dict = {}
+    report: dict = {"load_average_before": os.getloadavg()}
     if not args.skip_overhead:
         report["overhead"] = overhead(args.steps, args.repeats, args.seed)
         o = report["overhead"]
@@ -315,7 +317,8 @@ def main() -> None:
             print(
                 f"(a) {ENV_ID}, {o['steps']} random steps x {o['repeats']}, {name} time: "
                 f"bare {c['bare_steps_per_s']:.0f} steps/s, ingest {c['ingest_steps_per_s']:.0f} steps/s; "
-                f"ingest/bare median {c['median_ratio']:.3f}, of minima {c['ratio_of_minima']:.3f} "
+                f"ingest/bare median {c['median_ratio']:.3f} (quartiles {c['ratio_quartiles'][0]:.2f}-"
+                f"{c['ratio_quartiles'][1]:.2f}), of minima {c['ratio_of_minima']:.3f} "
                 f"(per repeat {', '.join(f'{r:.2f}' for r in c['ratios'])})",
                 file=sys.stderr,
             )
@@ -345,6 +348,14 @@ def main() -> None:
             f"read_table alone {m['read_table']['seconds']:.2f} s (peak RSS {m['read_table']['peak_rss_mb']:.0f} MB)",
             file=sys.stderr,
         )
+    report["load_average_after"] = os.getloadavg()
+    print(
+        "load average (1, 5, 15 min) before "
+        + ", ".join(f"{x:.1f}" for x in report["load_average_before"])
+        + "; after "
+        + ", ".join(f"{x:.1f}" for x in report["load_average_after"]),
+        file=sys.stderr,
+    )
     print(json.dumps(report, indent=2))
 
 

@@ -11,7 +11,7 @@ time with pre-drawn random actions (so only stepping is measured, resets include
 
 Run::
 
-    /work/venv/bin/python benchmarks/sim_step.py --env Hopper-v5 --transitions 100000
+    .venv/bin/python benchmarks/sim_step.py --env Hopper-v5 --transitions 100000 --seconds 3
 
 Prints a table and, with ``--json``, one JSON object.
 """
