@@ -29,6 +29,14 @@ def bench(
         bool,
         typer.Option("--report-only", help="Only rebuild the report from the runs done so far."),
     ] = False,
+    export: Annotated[
+        Path | None,
+        typer.Option(
+            "--export",
+            help="Also copy the results without the data (report, CSVs, each finished "
+            "run's summary, config and metrics) to this folder; a copy of it resumes.",
+        ),
+    ] = None,
     json_out: Annotated[
         bool, typer.Option("--json", help="Print one JSON object on stdout.")
     ] = False,
@@ -38,7 +46,13 @@ def bench(
     Each run is one `rehearsal train` process; finished runs are skipped and killed
     ones resumed, so the same command picks a sweep up where it stopped.
     """
-    from rehearsal_data.train.bench import collect_results, load_grid, plan_jobs, run_grid
+    from rehearsal_data.train.bench import (
+        collect_results,
+        export_sweep,
+        load_grid,
+        plan_jobs,
+        run_grid,
+    )
     from rehearsal_data.train.report import write_report
 
     spec = load_grid(grid)
@@ -60,6 +74,10 @@ def bench(
 
             rows = run_grid(spec, out, jobs=jobs or None, on_done=done)
     report = write_report(spec, out)
+    if export is not None:
+        if export.resolve() == out.resolve():
+            raise fail(f"--export {export}: must differ from --out")
+        report.update(export_sweep(spec, out, export))
     failed = [r for r in rows if r["status"] == "failed"]
     if json_out:
         emit_json(

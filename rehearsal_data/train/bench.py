@@ -59,7 +59,25 @@ from typing import Any
 
 from rehearsal_data.errors import InputError, RehearsalError
 
-__all__ = ["BenchGrid", "EnvSpec", "Job", "collect_results", "load_grid", "plan_jobs", "run_grid"]
+__all__ = [
+    "BenchGrid",
+    "EnvSpec",
+    "Job",
+    "collect_results",
+    "export_sweep",
+    "load_grid",
+    "plan_jobs",
+    "run_grid",
+]
+
+#: What :func:`export_sweep` keeps of a finished run (paths inside its folder).
+EXPORTED_RUN_FILES = (
+    "summary.json",
+    "train.log",
+    "run/config.json",
+    "run/metrics.csv",
+    "run/learning_curve.png",
+)
 
 RESULT_COLUMNS = (
     "env",
@@ -440,6 +458,42 @@ def collect_results(grid: BenchGrid, sweep: Path) -> list[dict[str, Any]]:
                 )
     _write_csv(sweep / "results.csv", RESULT_COLUMNS, rows)
     return rows
+
+
+def export_sweep(grid: BenchGrid, sweep: Path, dest: Path) -> dict[str, Any]:
+    """Copy a sweep's results, without its data, to ``dest`` (small enough to commit).
+
+    ``dest`` gets the grid, ``results.csv``, ``runs.csv`` (finished runs), the report and
+    its plots, and of each finished run :data:`EXPORTED_RUN_FILES` under the same
+    ``runs/ENV/CONFIG/seedK/`` paths, so ``rehearsal bench GRID --out COPY_OF_DEST``
+    resumes the sweep: finished runs are skipped, the prior data is collected again
+    (seeded, so the same), and the runs not finished in the sweep start over.
+
+    Returns:
+        ``{"export": dest, "runs": finished runs exported}``.
+    """
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("grid.toml", "results.csv", "report.md"):
+        if (sweep / name).is_file():
+            shutil.copy2(sweep / name, dest / name)
+    if (sweep / "plots").is_dir():
+        shutil.copytree(sweep / "plots", dest / "plots", dirs_exist_ok=True)
+    rows = []
+    for job in plan_jobs(grid):
+        folder = job.folder(sweep)
+        summary_path = folder / "summary.json"
+        if not summary_path.is_file():
+            continue
+        target = job.folder(dest)
+        for rel in EXPORTED_RUN_FILES:
+            if (folder / rel).is_file():
+                (target / rel).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(folder / rel, target / rel)
+        row = _run_row(job, folder, "done", json.loads(summary_path.read_text()))
+        row["run_dir"] = str(Path(row["run_dir"]).relative_to(sweep))
+        rows.append(row)
+    _write_csv(dest / "runs.csv", RUN_COLUMNS, rows)
+    return {"export": str(dest), "runs": len(rows)}
 
 
 def _write_csv(path: Path, columns: Iterable[str], rows: list[dict[str, Any]]) -> None:

@@ -61,6 +61,22 @@ def test_tiny_bench_runs_reports_and_resumes(tmp_path: Path) -> None:
     again = CliRunner().invoke(app, ["bench", str(grid), "--out", str(out), "--json"])
     assert again.exit_code == 0
     assert json.loads(again.stdout)["table"] == summary["table"]
+    # --export keeps the results without the data; a copy of the export resumes as done.
+    export = tmp_path / "export"
+    exported = CliRunner().invoke(
+        app,
+        ["bench", str(grid), "--out", str(out), "--report-only", "--export", str(export), "--json"],
+    )
+    assert exported.exit_code == 0, exported.output
+    assert json.loads(exported.stdout)["runs"] == 2
+    assert not any(p.name == "_delta_log" for p in export.rglob("*"))
+    assert (
+        export / "runs" / "Pendulum-v1" / "rehearse" / "seed0" / "run" / "metrics.csv"
+    ).is_file()
+    resumed = CliRunner().invoke(app, ["bench", str(grid), "--out", str(export), "--json"])
+    assert resumed.exit_code == 0, resumed.output
+    assert json.loads(resumed.stdout)["table"] == summary["table"]
+    assert not (export / "runs" / "Pendulum-v1" / "real" / "seed0" / "data").exists()  # skipped
 
 
 def test_bench_refuses_a_bad_grid(tmp_path: Path) -> None:
