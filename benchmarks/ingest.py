@@ -63,6 +63,17 @@ def _timed_hopper(**kwargs) -> gym.Env:
 
 
 gym.register(TIMED_ID, entry_point=_timed_hopper, max_episode_steps=1000)
+#: The same env that never terminates (``terminate_when_unhealthy=False``): every episode
+#: runs to the 1000-step time limit, as a trained policy's do, so per-episode and per-run
+#: costs are spread thin and the per-step cost of recording shows alone.
+LONG_ID = "bench/TimedHopperNoTermination-v5"
+ENV_UNDER_TEST = TIMED_ID  # set by --no-termination
+gym.register(
+    LONG_ID,
+    entry_point=_timed_hopper,
+    max_episode_steps=1000,
+    kwargs={"terminate_when_unhealthy": False},
+)
 
 
 def _clock() -> tuple[float, float]:
@@ -79,7 +90,7 @@ def _since(start: tuple[float, float]) -> tuple[float, float]:
 def bare_loop(steps: int, seed: int) -> tuple[float, float]:
     """(wall, cpu) seconds for ``steps`` random steps on the plain env (the baseline)."""
     start = _clock()
-    env = gym.make(TIMED_ID)
+    env = gym.make(ENV_UNDER_TEST)
     env.action_space.seed(seed)
     env.reset(seed=seed)
     for _ in range(steps):
@@ -93,7 +104,7 @@ def bare_loop(steps: int, seed: int) -> tuple[float, float]:
 def recorded(steps: int, seed: int, root: Path, i: int) -> tuple[tuple[float, float], int]:
     """(wall, cpu) seconds for the same steps through ``ingest`` into a new dataset; its episodes."""
     start = _clock()
-    result = ingest(f"gym:{TIMED_ID}", root / f"ds{i}", IngestOptions(steps=steps, seed=seed))
+    result = ingest(f"gym:{ENV_UNDER_TEST}", root / f"ds{i}", IngestOptions(steps=steps, seed=seed))
     elapsed = _since(start)
     if result.added_transitions != steps:
         raise RuntimeError(f"recorded {result.added_transitions} transitions, expected {steps}")
@@ -306,8 +317,15 @@ def main() -> None:
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip-overhead", action="store_true")
+    parser.add_argument(
+        "--no-termination",
+        action="store_true",
+        help="(a) on Hopper with terminate_when_unhealthy=False: 1000-step episodes",
+    )
     parser.add_argument("--skip-import", action="store_true")
     args = parser.parse_args()
+    global ENV_UNDER_TEST
+    ENV_UNDER_TEST = LONG_ID if args.no_termination else TIMED_ID
     report: dict = {"load_average_before": os.getloadavg()}
     if not args.skip_overhead:
         report["overhead"] = overhead(args.steps, args.repeats, args.seed)
@@ -315,7 +333,7 @@ def main() -> None:
         for name in ("wall", "cpu"):
             c = o[name]
             print(
-                f"(a) {ENV_ID}, {o['steps']} random steps x {o['repeats']}, {name} time: "
+                f"(a) {ENV_UNDER_TEST}, {o['steps']} random steps x {o['repeats']}, {name} time: "
                 f"bare {c['bare_steps_per_s']:.0f} steps/s, ingest {c['ingest_steps_per_s']:.0f} steps/s; "
                 f"ingest/bare median {c['median_ratio']:.3f} (quartiles {c['ratio_quartiles'][0]:.2f}-"
                 f"{c['ratio_quartiles'][1]:.2f}), of minima {c['ratio_of_minima']:.3f} "
