@@ -14,10 +14,16 @@ In the parent: FAISS ``search_preassigned`` queries/s against a numpy per-query
 baseline, and (``--kmeans-baseline``) FAISS k-means against scikit-learn's
 ``MiniBatchKMeans`` on the same 1M×11 sample.
 
+Each row also reports what ``--cells auto`` chose: the cells, the median transitions a
+cell, the share of transitions in cells with at least 2 distinct actions (the auto
+rule's criterion, here on the full data), and every candidate the rule tried.
+
 Usage::
 
     python benchmarks/compile_sim.py                      # 100k and 1M, default configs
     python benchmarks/compile_sim.py --sizes 100000 1000000 10000000 --kmeans-baseline
+    python benchmarks/compile_sim.py --sizes 1000000 --profile --skip-search   # cProfile, stderr
+    python benchmarks/compile_sim.py --json figures.json   # the compile rows as JSON too
 """
 
 from __future__ import annotations
