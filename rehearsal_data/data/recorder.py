@@ -69,27 +69,28 @@ class Recorder(gym.Wrapper[Any, Any, Any, Any]):
         space = env.action_space
         # Cached: reading the space's attributes every step shows in the recording overhead.
         self._box = (space.low, space.high, space.dtype) if isinstance(space, spaces.Box) else None
+        self._obs_shape = env.observation_space.shape
+        # What step() records for an action: the Box's shape, or one number for Discrete.
+        self._action_shape = space.shape if self._box is not None else ()
         self._obs: np.ndarray | None = None
         self._t = 0  # steps since the env's last reset
         self._clear()
 
     def _clear(self) -> None:
-        # "obs" holds only the first observation of the piece in progress: each later
-        # one is the previous step's next_obs, so the rows keep one copy of each.
-        self._rows: dict[str, list[Any]] = {
-            "obs": [],
-            "action": [],
-            "reward": [],
-            "next_obs": [],
-            "terminated": [],
-            "truncated": [],
-            "info": [],
-        }
+        # Per step: the action, the next observation, and (step, terminated, truncated,
+        # reward) — the head of the journal's packed row. The first observation of the
+        # piece is ``_first``; each later one is the previous step's next_obs.
+        self._first: np.ndarray | None = None
+        self._actions: list[np.ndarray] = []
+        self._next: list[np.ndarray] = []
+        self._head: list[tuple[int, bool, bool, float]] = []
+        self._info: list[str] = []
+        self._odd = False  # an array of another shape than the space's in this piece
 
     @property
     def steps_in_progress(self) -> int:
         """Transitions of the current episode, not yet durable."""
-        return len(self._rows["reward"])
+        return len(self._head)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -97,6 +98,8 @@ class Recorder(gym.Wrapper[Any, Any, Any, Any]):
         self.flush_partial()
         obs, info = self.env.reset(seed=seed, options=options)
         self._obs = np.asarray(obs, dtype=np.float64)
+        if self._obs.shape != self._obs_shape:
+            self._odd = True
         self._t = 0
         return obs, info
 
@@ -113,18 +116,19 @@ class Recorder(gym.Wrapper[Any, Any, Any, Any]):
         else:
             kept = np.array(action, dtype=np.float64)  # a copy, never the caller's array
         obs, reward, terminated, truncated, info = self.env.step(action)
-        # Flattened and widened per episode in _write(): per step, every numpy call counts.
+        # Packed into the journal's row layout per episode in _write(): per step, every
+        # numpy call counts.
         next_obs = np.asarray(obs, dtype=np.float64)
-        rows = self._rows
-        if not rows["obs"]:
-            rows["obs"].append(self._obs)
-        rows["action"].append(kept)
-        rows["reward"].append(float(reward))
-        rows["next_obs"].append(next_obs)
-        rows["terminated"].append(bool(terminated))
-        rows["truncated"].append(bool(truncated))
+        if next_obs.shape != self._obs_shape or kept.shape != self._action_shape:
+            self._odd = True  # written through the column checks, which name the problem
+        if self._first is None:
+            self._first = self._obs
+        self._actions.append(kept)
+        self._next.append(next_obs)
+        terminated, truncated = bool(terminated), bool(truncated)
+        self._head.append((self._t, terminated, truncated, float(reward)))
         if self.keep_info:
-            rows["info"].append(json.dumps(_jsonable(info)))
+            self._info.append(json.dumps(_jsonable(info)))
         self._obs = next_obs
         self._t += 1
         if terminated or truncated:
@@ -138,36 +142,56 @@ class Recorder(gym.Wrapper[Any, Any, Any, Any]):
         Returns:
             The number of transitions written (0 if none were pending).
         """
-        if not self._rows["reward"]:
+        if not self._head:
             return 0
-        self._rows["truncated"][-1] = True
+        t, terminated, _, reward = self._head[-1]
+        self._head[-1] = (t, terminated, True, reward)
         return self._write()
 
     def _write(self) -> int:
-        rows = self._rows
-        n = len(rows["reward"])
-        observations = np.stack(rows["obs"] + rows["next_obs"]).reshape(n + 1, -1)
-        columns: dict[str, Any] = {
+        n = len(self._head)
+        layout = self.writer.layout
+        packed = not self._odd
+        if packed:
+            d, a = layout.obs_width, layout.action_width
+            rows = np.empty((n, layout.width))
             # Steps count from the env's reset, so a piece cut by flush_partial() and the
             # piece after it keep their true place in the episode.
-            "step": np.arange(self._t - n, self._t, dtype=np.int64),
-            "obs": observations[:-1],
-            "action": np.stack(rows["action"]).astype(np.float64, copy=False).reshape(n, -1),
-            "reward": np.asarray(rows["reward"]),
-            "next_obs": observations[1:],
-            "terminated": np.asarray(rows["terminated"]),
-            "truncated": np.asarray(rows["truncated"]),
-        }
-        if self.keep_info:
-            columns["info"] = rows["info"]
+            rows[:, :4] = self._head
+            # concatenate, not stack (which indexes each array in Python): every array
+            # was checked in step() to have the space's shape.
+            observations = np.concatenate([self._first, *self._next], axis=None)
+            observations = observations.reshape(n + 1, d)
+            rows[:, layout.obs] = observations[:-1]
+            rows[:, layout.action] = np.concatenate(self._actions, axis=None).reshape(n, a)
+            rows[:, layout.next_obs] = observations[1:]
         try:
-            self.writer.add_episode(columns)
+            if packed:
+                self.writer.add_packed(rows, self._info if self.keep_info else None)
+            else:
+                self.writer.add_episode(self._columns())
         finally:
             # A refused episode (the env returned NaN, say) is not offered again.
             self._clear()
         self.recorded_steps += n
         self.recorded_episodes += 1
         return n
+
+    def _columns(self) -> dict[str, Any]:
+        """The piece in progress as plain columns (for the writer's column-by-column checks)."""
+        head = list(zip(*self._head, strict=True))
+        columns: dict[str, Any] = {
+            "step": np.asarray(head[0], dtype=np.int64),
+            "obs": [self._first, *self._next[:-1]],
+            "action": self._actions,
+            "reward": np.asarray(head[3]),
+            "next_obs": self._next,
+            "terminated": np.asarray(head[1]),
+            "truncated": np.asarray(head[2]),
+        }
+        if self.keep_info:
+            columns["info"] = self._info
+        return columns
 
     def close(self) -> None:
         self.flush_partial()

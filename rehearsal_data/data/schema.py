@@ -26,6 +26,7 @@ __all__ = [
     "VECTOR_COLUMNS",
     "Columns",
     "arrow_schema",
+    "box_limits",
     "columns_from_arrow",
     "columns_to_arrow",
     "columns_to_batch",
@@ -120,7 +121,8 @@ def _check_finite(name: str, arr: np.ndarray, where: str) -> None:
 _BOX_LIMITS: dict[int, tuple[spaces.Box, Any]] = {}
 
 
-def _box_limits(space: spaces.Box) -> Any:
+def box_limits(space: spaces.Box) -> Any:
+    """(low, high, lowest allowed, highest allowed) of a Box as flat float64, or None if unbounded."""
     cached = _BOX_LIMITS.get(id(space))
     if cached is not None and cached[0] is space:
         return cached[1]
@@ -139,7 +141,7 @@ def _box_limits(space: spaces.Box) -> Any:
 
 
 def _check_box(name: str, arr: np.ndarray, space: spaces.Box, where: str) -> None:
-    limits = _box_limits(space)
+    limits = box_limits(space)
     if limits is None:
         return
     low, high, lowest, highest = limits

@@ -129,3 +129,77 @@ def test_recovery_does_not_commit_twice(store: TransitionStore) -> None:
     assert TransitionStore.open(store.path).recover() == []
     assert TransitionStore.open(store.path).count() == (4, 1)
     assert not path.exists()
+
+
+def test_packed_batches_are_what_pyarrow_writes(store: TransitionStore) -> None:
+    """The journal writes n-row batches from a header template; pyarrow reads them back."""
+    import pyarrow as pa
+
+    w = store.writer({"kind": "test"})
+    assert w._header is not None  # the template was found and checked
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 5, 17, 300):
+        rows = w.layout.pack(
+            {
+                "step": np.arange(n),
+                "terminated": np.zeros(n, bool),
+                "truncated": np.arange(n) == n - 1,
+                "reward": rng.normal(size=n),
+                "obs": rng.normal(size=(n, w.layout.obs_width)),
+                "action": rng.uniform(-1, 1, size=(n, w.layout.action_width)),
+                "next_obs": rng.normal(size=(n, w.layout.obs_width)),
+            }
+        )
+        assert w._header(n) + rows.tobytes() == w._message(rows)
+        w.add_packed(rows)
+    w._file.flush()
+    with pa.ipc.open_stream(pa.memory_map(str(w.journal_path))) as reader:
+        assert [b.num_rows for b in reader] == [1, 2, 5, 17, 300]
+    w.close()
+    assert TransitionStore.open(store.path).count() == (325, 5)
+
+
+def test_packed_rows_are_checked_like_columns(store: TransitionStore) -> None:
+    with store.writer({"kind": "test"}) as w:
+        good = w.layout.pack(_episode(0))
+        w.add_packed(good)
+        bad = good.copy()
+        bad[2, w.layout.action.start] = 5.0  # outside the Box action space
+        with pytest.raises(InputError, match="column 'action' row 2"):
+            w.add_packed(bad)
+        bad = good.copy()
+        bad[1, w.layout.next_obs.start] = np.inf
+        with pytest.raises(InputError, match="column 'next_obs' holds NaN or inf"):
+            w.add_packed(bad)
+        bad = good.copy()
+        bad[3, 0] = 1.0  # steps not rising
+        with pytest.raises(InputError, match="has step 1 more than once"):
+            w.add_packed(bad)
+    assert TransitionStore.open(store.path).count() == (4, 1)
+
+
+def test_journal_in_the_earlier_layout_is_recovered(store: TransitionStore) -> None:
+    """Journals written before the packed layout (the store's columns) still recover."""
+    import json
+
+    import pyarrow as pa
+
+    from rehearsal_data.data.schema import arrow_schema, columns_to_batch, validate_columns
+
+    directory = store.path / "_rehearsal" / "journal"
+    directory.mkdir(parents=True)
+    schema = arrow_schema(with_info=True).with_metadata(
+        {b"rehearsal.source": json.dumps({"kind": "old"}).encode(), b"rehearsal.journal": b"j1"}
+    )
+    with pa.OSFile(str(directory / "j1.arrows"), "wb") as fh, pa.ipc.new_stream(fh, schema) as s:
+        for i in range(2):
+            cols = {**_episode(i), "episode_id": np.full(4, i)}
+            valid = validate_columns(cols, OBS_SPACE, ACT_SPACE)
+            s.write_batch(columns_to_batch(valid, "", with_info=True))
+    assert store.recover() == [1]
+    data = TransitionStore.open(store.path).read_numpy()
+    np.testing.assert_allclose(data["obs"][4:], _episode(1)["obs"])
+    assert TransitionStore.open(store.path).history()[1].source == {
+        "kind": "old",
+        "recovered": True,
+    }
