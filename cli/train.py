@@ -156,6 +156,13 @@ def train_command(
             "--recompile/--no-recompile", help="Recompile after each real phase [default: on]."
         ),
     ] = None,
+    refit_growth: Annotated[
+        float | None,
+        typer.Option(
+            help="Refit the cells at a recompile once the data has grown this many times "
+            "since they were fitted [0: never].",
+        ),
+    ] = None,
     eval_episodes: Annotated[
         int | None,
         typer.Option(
@@ -219,7 +226,7 @@ def train_command(
             n_envs=n_envs, device=device, normalize=normalize, normalize_reward=normalize_reward,
             normalizer_update=normalizer_update, normalizer_init=normalizer_init,
             sim_options={k: v for k, v in sim_options.items() if v is not None} or None,
-            recompile=recompile, eval_episodes=eval_episodes, eval_every=eval_every,
+            recompile=recompile, refit_growth=refit_growth, eval_episodes=eval_episodes, eval_every=eval_every,
             sim_eval_episodes=sim_eval_episodes, well_covered=well_covered, bc_init=bc_init, bc_top=bc_top,
             bc_epochs=bc_epochs,
         )  # fmt: skip

@@ -84,15 +84,19 @@ def sha256_file(path: Path, chunk: int = 1 << 22) -> str:
     return digest.hexdigest()
 
 
-def artifact_id_for(dataset_fingerprint: str, config: dict[str, Any], parent_id: str | None) -> str:
+def artifact_id_for(
+    dataset_fingerprint: str, config: dict[str, Any], parent_id: str | None, *, refit: bool = False
+) -> str:
     """The artifact id: sha256 of the inputs that determine the artifact's content."""
-    payload = {
+    payload: dict[str, Any] = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "dataset_fingerprint": dataset_fingerprint,
         "config": config,
         "parent": parent_id,
     }
+    if refit:  # only then, so the ids of plain and warm-started compiles stay as they were
+        payload["refit"] = True
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
 

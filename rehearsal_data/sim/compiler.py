@@ -152,6 +152,7 @@ def compile_sim(
     config: CompileConfig | None = None,
     parent: SimArtifact | str | Path | None = None,
     *,
+    refit: bool = False,
     batch_size: int = BATCH_ROWS,
     progress: Progress | None = None,
 ) -> SimArtifact:
@@ -165,6 +166,9 @@ def compile_sim(
         config: how to compile (default :class:`CompileConfig()`).
         parent: a parent artifact (or its path) to warm-start from: its scaling and
             discretizer are reused, and its id is recorded.
+        refit: with a parent, fit the scaling and the discretizer anew on this data
+            (with the parent's compile options) instead of reusing them; the parent is
+            still recorded. For a dataset that has outgrown the parent's cells.
         batch_size: rows per streamed batch.
         progress: called with the number of rows read, batch by batch.
 
@@ -197,7 +201,7 @@ def compile_sim(
         fingerprint=store.fingerprint(resolved),
         dataset={"path": str(Path(store.path).resolve()), "version": int(resolved)},
     )
-    return _compile(source, Path(out_dir), config or CompileConfig(), parent, progress)
+    return _compile(source, Path(out_dir), config or CompileConfig(), parent, progress, refit)
 
 
 def compile_arrays(
@@ -256,6 +260,7 @@ def _compile(
     config: CompileConfig,
     parent: SimArtifact | str | Path | None,
     progress: Progress | None,
+    refit: bool = False,
 ) -> SimArtifact:
     check_supported(source.observation_space, source.action_space)
     if isinstance(parent, str | Path):
@@ -271,10 +276,15 @@ def _compile(
     if parent is not None:
         _check_parent(parent, source)
         # Warm start inherits the parent's compile options: its scaling and discretizer
-        # are reused as they are, so the manifest must describe those, not the flags.
+        # are reused as they are (or, with refit, fitted anew with the same options), so
+        # the manifest must describe those, not the flags.
         config = CompileConfig.from_dict(parent.manifest["config"])
+    refit = bool(refit and parent is not None)
     artifact_id = artifact_id_for(
-        source.fingerprint, config.to_dict(), parent.artifact_id if parent else None
+        source.fingerprint,
+        config.to_dict(),
+        parent.artifact_id if parent else None,
+        refit=refit,
     )
     existing = _existing_artifact(out_dir, artifact_id)
     if existing is not None:
@@ -284,9 +294,11 @@ def _compile(
     cols = _read_all(source, progress)
     discrete = isinstance(source.action_space, spaces.Discrete)
     # 2. scaling and discretizer: fitted here, or the parent's.
-    if parent is not None:
+    if parent is not None and not refit:
         scaler, discretizer = parent.scaler, parent.discretizer
+        fit_transitions = int(parent.manifest.get("fit_transitions", parent.manifest["transitions"]))
     else:
+        fit_transitions = source.n
         scaler = Scaler(method=config.scaling, discrete_actions=discrete)
         for start in range(0, source.n, BATCH_ROWS):
             stop = start + BATCH_ROWS
@@ -338,6 +350,8 @@ def _compile(
         "env_id": source.env_id,
         "max_episode_steps": _max_episode_steps(source.env_id),
         "parent": parent.artifact_id if parent else None,
+        "refit": refit,
+        "fit_transitions": fit_transitions,
         "cells": n_cells,
         "transitions": source.n,
         "empty_cells": empty,

@@ -88,6 +88,9 @@ class TrainConfig:
             :data:`SIM_OPTION_FIELDS`, over :data:`DEFAULT_SIM_OPTIONS` (the merged
             options are what the config holds and ``config.json`` records).
         recompile: recompile the simulator after every real phase (warm-started).
+        refit_growth: at a recompile, fit the scaling and cells anew (instead of reusing
+            the parent's) once the dataset holds this many times the transitions they
+            were fitted on; 0: never (always warm-start).
         eval_episodes: deterministic episodes per evaluation on a separate real env.
         eval_every: evaluate when at least this many real steps passed since the last
             evaluation (0: after every cycle); the end of the run is always evaluated.
@@ -119,6 +122,7 @@ class TrainConfig:
     normalizer_init: bool = True
     sim_options: dict[str, Any] = field(default_factory=dict)
     recompile: bool = True
+    refit_growth: float = 0.0
     eval_episodes: int = 10
     eval_every: int = 0
     sim_eval_episodes: int = 5
@@ -152,6 +156,13 @@ class TrainConfig:
         _int_at_least("--sim-eval-episodes", self.sim_eval_episodes, 0)
         _int_at_least("--well-covered", self.well_covered, 1)
         _int_at_least("--bc-epochs", self.bc_epochs, 1)
+        growth = self.refit_growth
+        if not (isinstance(growth, int | float) and not isinstance(growth, bool)) or not (
+            growth == 0 or 1.0 < growth < float("inf")
+        ):
+            raise InputError(
+                f"--refit-growth: expected 0 (never) or a finite factor > 1, got {growth!r}"
+            )
         if not (isinstance(self.bc_top, int | float) and 0.0 < self.bc_top <= 1.0):
             raise InputError(f"--bc-top: expected a fraction in (0, 1], got {self.bc_top!r}")
         if self.normalizer_update not in NORMALIZER_UPDATES:

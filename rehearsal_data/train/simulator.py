@@ -77,6 +77,10 @@ class Simulator:
     def recompile(self, store: TransitionStore, out_dir: Path) -> float:
         """Compile the dataset's latest version into ``out_dir`` with this artifact as parent.
 
+        Warm-started (the parent's scaling and cells reused), unless the dataset has grown
+        to ``refit_growth`` times the transitions those were fitted on: then they are
+        fitted anew (:meth:`needs_refit`), so cells keep pace with the data.
+
         Returns:
             The compile time in seconds.
         """
@@ -84,9 +88,23 @@ class Simulator:
 
         started = time.monotonic()
         compile_config = CompileConfig.from_dict(self.artifact.manifest["config"])
-        self.artifact = compile_sim(store, None, out_dir, compile_config, parent=self.artifact)
+        refit = self.needs_refit(store.count()[0])
+        self.artifact = compile_sim(
+            store, None, out_dir, compile_config, parent=self.artifact, refit=refit
+        )
         self._close_envs()
         return time.monotonic() - started
+
+    @property
+    def fit_transitions(self) -> int:
+        """Transitions the current artifact's scaling and cells were fitted on."""
+        m = self.artifact.manifest
+        return int(m.get("fit_transitions", m["transitions"]))
+
+    def needs_refit(self, transitions: int) -> bool:
+        """Whether a recompile over ``transitions`` rows should fit its cells anew."""
+        growth = self.config.refit_growth
+        return growth > 0 and transitions >= growth * self.fit_transitions
 
     def set_last_real_tag(self, store: TransitionStore, tag: str | None) -> None:
         """Remember the states the last real phase visited (for ``start="states"``)."""

@@ -383,9 +383,10 @@ class Trainer:
             self.state.artifacts_compiled += 1
             self.state.artifact_id = self.sim.artifact_id
             self.state.artifact_path = str(self.sim.path)
+            refit = " (cells refitted)" if self.sim.artifact.manifest.get("refit") else ""
             self.log(
                 f"recompiled the simulator in {seconds:.1f} s: {self.sim.artifact_id} "
-                f"({self.sim.transitions} transitions)"
+                f"({self.sim.transitions} transitions){refit}"
             )
         self.state.last_real_tag = phase_tag
         self.sim.set_last_real_tag(self.store, phase_tag)

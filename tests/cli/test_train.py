@@ -161,6 +161,10 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
             "--algo: expected one of ['ppo', 'a2c', 'sac'], got 'dqn'",
         ),
         (
+            ["--env", "CartPole-v1", "--refit-growth", "0.5"],
+            "--refit-growth: expected 0 (never) or a finite factor > 1, got 0.5",
+        ),
+        (
             ["--env", "CartPole-v1", "--schedule", "real:2048;sim:8192"],
             "--schedule 'real:2048;sim:8192':",
         ),

@@ -8,6 +8,7 @@ import pytest
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.artifact import SimArtifact
+from rehearsal_data.train.config import TrainConfig
 from rehearsal_data.train.run import RunFolder
 from rehearsal_data.train.trainer import Trainer, train
 from tests.train.trainer_helpers import make_sim, run_transitions, tiny_config
@@ -179,3 +180,31 @@ def test_halt_terminations_are_counted_per_sim_phase(tmp_path) -> None:
     sims = [r for r in RunFolder(tmp_path / "run").read_metrics() if r["kind"] == "sim"]
     assert [int(r["halts"]) for r in sims] == [64, 64]  # one-step episodes, each one a HALT
     assert all(float(r["train_return"]) <= 0.0 for r in sims)
+
+
+def test_refit_growth_refits_the_cells_once_the_data_outgrows_them(tmp_path) -> None:
+    _, sim = make_sim(tmp_path)  # 1500 transitions
+    cfg = tiny_config(
+        tmp_path / "run",
+        sim=sim,
+        real_budget=400,
+        schedule="real:200,sim:64",
+        refit_growth=1.2,
+    )
+    train(cfg)
+    first, second = (
+        SimArtifact.load(tmp_path / "run" / "artifacts" / name) for name in ("0001", "0002")
+    )
+    # 1700 < 1.2 × 1500: warm start, the first artifact's cells kept.
+    assert (first.manifest["refit"], first.manifest["fit_transitions"]) == (False, 1500)
+    assert first.manifest["cells"] == SimArtifact.load(sim).manifest["cells"]
+    # 1900 ≥ 1.2 × 1500: fitted anew on all 1900, and still the child of the last.
+    assert (second.manifest["refit"], second.manifest["fit_transitions"]) == (True, 1900)
+    assert second.manifest["parent"] == first.artifact_id
+
+
+def test_refit_growth_is_checked() -> None:
+    with pytest.raises(
+        InputError, match="--refit-growth: expected 0 \\(never\\) or a finite factor > 1"
+    ):
+        TrainConfig(env_id="Pendulum-v1", out="r", sim="s", refit_growth=0.5).validate()
