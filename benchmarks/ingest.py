@@ -91,10 +91,13 @@ def bare_loop(steps: int, seed: int) -> tuple[float, float]:
     """(wall, cpu) seconds for ``steps`` random steps on the plain env (the baseline)."""
     start = _clock()
     env = gym.make(ENV_UNDER_TEST)
-    env.action_space.seed(seed)
+    # The action space read once, as the ingest's random policy does (each
+    # ``env.action_space`` read walks the wrapper chain; ~1 us a step on this machine).
+    space = env.action_space
+    space.seed(seed)
     env.reset(seed=seed)
     for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        _, _, terminated, truncated, _ = env.step(space.sample())
         if terminated or truncated:
             env.reset()
     env.close()
@@ -165,11 +168,13 @@ def breakdown(episode_len: int = 18, episodes: int = 300) -> dict:
     """Microseconds each recording layer costs, on a do-nothing env with Hopper's spaces.
 
     A random Hopper-v5 episode lasts ~18 steps, so per-episode costs weigh heavily. Layers:
-    the Recorder wrapper per step (with a writer that drops episodes), the journal's
-    ``add_episode`` per episode, and its two parts, ``validate_columns`` and ``columns_to_arrow``.
+    the Recorder wrapper per step (with a writer that drops episodes; includes packing
+    each episode into the journal's row layout), the journal's ``add_packed`` per
+    episode, and its check of the rows against the spaces. Hot loops: in the real loop,
+    between MuJoCo steps, the same calls cost 2-4x more (cold caches).
     """
+    from rehearsal_data.data.journal import PackedLayout
     from rehearsal_data.data.recorder import Recorder
-    from rehearsal_data.data.schema import columns_to_arrow, validate_columns
     from rehearsal_data.data.store import TransitionStore
 
     hopper = gym.make(ENV_ID)
@@ -191,9 +196,10 @@ def breakdown(episode_len: int = 18, episodes: int = 300) -> dict:
     class DropWriter:
         def __init__(self, store):
             self.store = store
+            self.layout = PackedLayout(store.observation_space, store.action_space)
 
-        def add_episode(self, columns):
-            self.last = columns
+        def add_packed(self, rows, info=None):
+            self.last = rows.copy()
 
         def on_close(self, callback):
             pass
@@ -214,27 +220,21 @@ def breakdown(episode_len: int = 18, episodes: int = 300) -> dict:
         drop = DropWriter(store)
         bare = min(loop(Idle()) for _ in range(3))
         recorder = min(loop(Recorder(Idle(), drop)) for _ in range(3)) - bare
-        columns = dict(drop.last)
+        rows = drop.last
         with store.writer({"kind": "bench"}) as writer:
             start = time.perf_counter()
             for _ in range(episodes):
-                writer.add_episode(columns)
+                writer.add_packed(rows)
             add = (time.perf_counter() - start) / episodes * 1e6
-        columns["episode_id"] = np.zeros(episode_len, np.int64)
         start = time.perf_counter()
         for _ in range(episodes):
-            valid = validate_columns(columns, obs_space, act_space)
-        validate = (time.perf_counter() - start) / episodes * 1e6
-        start = time.perf_counter()
-        for _ in range(episodes):
-            columns_to_arrow(valid, "", with_info=True)
-        to_arrow = (time.perf_counter() - start) / episodes * 1e6
+            drop.layout.ok(rows)
+        check = (time.perf_counter() - start) / episodes * 1e6
     return {
         "episode_len": episode_len,
         "recorder_us_per_step": recorder,
-        "add_episode_us_per_episode": add,
-        "validate_columns_us_per_episode": validate,
-        "columns_to_arrow_us_per_episode": to_arrow,
+        "add_packed_us_per_episode": add,
+        "check_us_per_episode": check,
         "recording_us_per_step": recorder + add / episode_len,
     }
 
@@ -351,9 +351,8 @@ def main() -> None:
         b = report["breakdown"] = breakdown()
         print(
             f"(a) where it goes ({b['episode_len']}-step episodes): Recorder {b['recorder_us_per_step']:.1f} us/step; "
-            f"journal add_episode {b['add_episode_us_per_episode']:.0f} us/episode "
-            f"(validate_columns {b['validate_columns_us_per_episode']:.0f}, "
-            f"columns_to_arrow {b['columns_to_arrow_us_per_episode']:.0f}); "
+            f"journal add_packed {b['add_packed_us_per_episode']:.0f} us/episode "
+            f"(of which the check against the spaces {b['check_us_per_episode']:.0f}); "
             f"together {b['recording_us_per_step']:.1f} us/step",
             file=sys.stderr,
         )

@@ -205,6 +205,10 @@ class _HeaderTemplate:
         return cached
 
 
+#: The header template of each row width (None where pyarrow's messages did not fit one).
+_TEMPLATES: dict[int, _HeaderTemplate | None] = {}
+
+
 class EpisodeWriter:
     """Durable per-episode writer for one source; use as a context manager.
 
@@ -273,10 +277,15 @@ class EpisodeWriter:
         # into Python once per buffer (a dozen per episode), which shows in the recording cost.
         self._file.write(schema.serialize())
         self._stream = schema
-        self._header = (
-            None if self.keep_info else _HeaderTemplate.make(self._message, self.layout.width)
-        )
-        self._sync(force=True)
+        width = self.layout.width
+        if not self.keep_info and width not in _TEMPLATES:
+            # The message depends on the width alone (schema metadata is not part of it).
+            _TEMPLATES[width] = _HeaderTemplate.make(self._message, width)
+        self._header = None if self.keep_info else _TEMPLATES[width]
+        # Handed to the OS, not fsync-ed: the file holds no episode yet, so a power cut
+        # now loses nothing; the next fsync is due ``sync_seconds`` from here, as before.
+        self._file.flush()
+        self._last_sync = time.monotonic()
 
     def _sync(self, force: bool = False) -> None:
         self._file.flush()
@@ -481,8 +490,8 @@ def _journal_columns(
             f"{widths['action']} does not fit the dataset's spaces"
         )
     lengths = np.array([b.num_rows for b in batches], dtype=np.int64)
-    flat = [b.column(0).flatten().to_numpy() for b in batches]
-    rows = np.concatenate(flat).reshape(-1, layout.width)
+    packed = pa.Table.from_batches(batches, schema=schema).column("rows").combine_chunks()
+    rows = packed.flatten().to_numpy().reshape(-1, layout.width)
     cols = layout.columns(rows)
     cols["episode_id"] = np.repeat(np.arange(len(batches), dtype=np.int64), lengths)
     if "info" in schema.names:

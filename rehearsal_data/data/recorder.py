@@ -26,6 +26,19 @@ from rehearsal_data.data.journal import EpisodeWriter
 
 __all__ = ["Recorder"]
 
+#: The ufunc behind ``np.clip`` (one C call, ~0.3 us; ``np.clip`` ~1.5 us, the two
+#: ufuncs ``np.minimum(np.maximum(...))`` ~0.9 us), where this numpy has it.
+_umath_clip = getattr(getattr(np, "_core", None), "umath", None)
+_umath_clip = getattr(_umath_clip, "clip", None)
+
+
+def _clip(a: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    return np.minimum(np.maximum(a, low), high)
+
+
+if isinstance(_umath_clip, np.ufunc):
+    _clip = _umath_clip  # type: ignore[assignment]
+
 
 def _jsonable(value: Any) -> Any:
     if isinstance(value, np.ndarray):
@@ -108,10 +121,10 @@ class Recorder(gym.Wrapper[Any, Any, Any, Any]):
             raise gym.error.ResetNeeded("call reset() before step()")
         if self._box is not None:
             # The cached bounds: each ``self.action_space`` read walks the whole wrapper
-            # chain, and np.clip's dispatch costs more than the two ufuncs.
+            # chain, and np.clip's Python dispatch costs more than the clip ufunc itself.
             low, high, dtype = self._box
             # A new array (never the caller's), so it is kept as is until the episode is written.
-            action = np.minimum(np.maximum(np.asarray(action, dtype=dtype), low), high)
+            action = _clip(np.asarray(action, dtype=dtype), low, high)
             kept = action
         else:
             kept = np.array(action, dtype=np.float64)  # a copy, never the caller's array

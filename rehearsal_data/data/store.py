@@ -152,6 +152,8 @@ class TransitionStore:
         self.env_id: str | None = header.get("env_id")
         self.spaces_inferred: bool = bool(header.get("spaces_inferred", False))
         self._history: list[VersionInfo] | None = None
+        #: The rehearsal record of versions this object committed (saves reading the log).
+        self._known_meta: dict[int, dict[str, Any]] = {}
 
     # -- making and opening ---------------------------------------------------------------
 
@@ -306,6 +308,9 @@ class TransitionStore:
         return self._history
 
     def _meta(self, version: int) -> dict[str, Any]:
+        known = self._known_meta.get(version)
+        if known is not None:  # written by this object: a version's record never changes
+            return dict(known)
         for entry in self._table.history(limit=max(1, self.version - version + 1)):
             if int(entry["version"]) == version:
                 return json.loads(entry.get(_META_KEY, "{}"))
@@ -380,14 +385,18 @@ class TransitionStore:
         """Commit already-validated columns (renumbering episodes) under the append lock."""
         order, new_ids, n_episodes = _group_by_episode(valid["episode_id"])
         with self._append_lock():
-            # Re-read the log under the lock: another writer may have committed meanwhile.
-            self._table = DeltaTable(self.path)
+            # Re-read the log under the lock: another writer may have committed meanwhile
+            # (an incremental update reads only the new log entries; a reopen reads all).
+            self._table.update_incremental()
             prev = self._meta(self.version)
             base = int(prev.get("next_episode_id", 0))
-            rows = {
-                k: (v[order] if isinstance(v, np.ndarray) else [v[i] for i in order])
-                for k, v in valid.items()
-            }
+            if order is None:  # already grouped (a journal's episodes): no reordered copy
+                rows = dict(valid)
+            else:
+                rows = {
+                    k: (v[order] if isinstance(v, np.ndarray) else [v[i] for i in order])
+                    for k, v in valid.items()
+                }
             rows["episode_id"] = new_ids + base
             table = columns_to_arrow(rows, source_tag(source), with_info=True)
             meta = {
@@ -406,9 +415,12 @@ class TransitionStore:
                 mode="append",
                 commit_properties=CommitProperties(custom_metadata={_META_KEY: json.dumps(meta)}),
             )
-            self._table = DeltaTable(self.path)
+            # Writing through the table object moves it to the new version (no reopen).
+            self._table.update_incremental()
             self._history = None
-            return self.version
+            version = self.version
+            self._known_meta[version] = json.loads(json.dumps(meta))
+            return version
 
     @contextmanager
     def _append_lock(self) -> Iterator[None]:
@@ -531,8 +543,18 @@ class TransitionStore:
         return f"TransitionStore({str(self.path)!r}, version={self.version})"
 
 
-def _group_by_episode(episode_id: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """Row order grouping rows by episode (first appearance; stable within) and 0-based new ids."""
+def _group_by_episode(episode_id: np.ndarray) -> tuple[np.ndarray | None, np.ndarray, int]:
+    """Row order grouping rows by episode (first appearance; stable within) and 0-based new ids.
+
+    The order is None when the rows are grouped already (ids never decrease), as a
+    journal's are.
+    """
+    if episode_id.shape[0] and bool((episode_id[1:] >= episode_id[:-1]).all()):
+        starts = np.empty(episode_id.shape[0], dtype=bool)
+        starts[0] = True
+        np.not_equal(episode_id[1:], episode_id[:-1], out=starts[1:])
+        dense = np.cumsum(starts, dtype=np.int64) - 1
+        return None, dense, int(dense[-1]) + 1
     _, first, inverse = np.unique(episode_id, return_index=True, return_inverse=True)
     rank_of_unique = np.argsort(np.argsort(first))  # rank by first appearance
     dense = rank_of_unique[inverse]

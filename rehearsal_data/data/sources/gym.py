@@ -230,7 +230,7 @@ def collect(
             ) from exc
     finally:
         env.close()
-    store = TransitionStore.open(dataset)
+    # The writer's commit moved ``store`` to the new version: no need to reopen it.
     transitions, n_episodes = store.count()
     return IngestResult(
         dataset=str(dataset),
