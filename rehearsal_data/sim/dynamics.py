@@ -35,6 +35,11 @@ __all__ = ["END_REASONS", "SimDynamics", "StepBatch"]
 
 #: Why an episode ended, by code (index): "" means it goes on.
 END_REASONS = ("", "terminated", "halted", "dead_end", "horizon", "time_limit")
+#: Candidate rows one pass of the segment lookup (joint, Discrete, k > 1) may lay end to
+#: end; a batch whose cells hold more is split. Bounds the temporaries to a few hundred MB
+#: however large the cells (4096 queries into cells of 20k rows would otherwise be
+#: 8·10^7 rows × obs_dim float64s).
+MAX_SEGMENT_ROWS = 1 << 21
 _TERMINATED, _HALTED, _DEAD_END, _HORIZON, _TIME_LIMIT = 1, 2, 3, 4, 5
 
 
@@ -190,9 +195,36 @@ class SimDynamics:
                 pick = np.minimum((uniforms * valid).astype(np.int64), valid - 1)
                 rows = found[np.arange(len(cells)), pick].astype(np.int64)
         else:
-            rows, fallback = self._segment_lookup(cells, obs, query, scaled, uniforms)
+            rows, fallback = self._bounded_segment_lookup(cells, obs, query, scaled, uniforms)
         distance = np.linalg.norm(t.scaled_action[rows] - scaled, axis=1)
         return rows, distance, fallback
+
+    def _bounded_segment_lookup(
+        self,
+        cells: np.ndarray,
+        obs: np.ndarray,
+        query: np.ndarray,
+        scaled: np.ndarray,
+        uniforms: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_segment_lookup` over consecutive sub-batches of at most
+        :data:`MAX_SEGMENT_ROWS` candidate rows each (a lone query may exceed it)."""
+        ends = np.cumsum(self.tables.counts[cells])
+        if len(cells) <= 1 or ends[-1] <= MAX_SEGMENT_ROWS:
+            return self._segment_lookup(cells, obs, query, scaled, uniforms)
+        rows, fallback = [], []
+        start = 0
+        while start < len(cells):
+            base = ends[start - 1] if start else 0
+            stop = max(int(np.searchsorted(ends, base + MAX_SEGMENT_ROWS, side="right")), start + 1)
+            part = slice(start, stop)
+            r, f = self._segment_lookup(
+                cells[part], obs[part], query[part], scaled[part], uniforms[part]
+            )
+            rows.append(r)
+            fallback.append(f)
+            start = stop
+        return np.concatenate(rows), np.concatenate(fallback)
 
     def _segment_lookup(
         self,

@@ -93,6 +93,31 @@ def test_discrete_matches_single_envs() -> None:
             assert vrew[i] == pytest.approx(rew)
 
 
+@pytest.mark.parametrize("options", [{"lookup": "joint"}, {"k": 3}, "discrete"])
+def test_segment_lookup_split_into_bounded_passes_gives_the_same_steps(
+    line, monkeypatch, options
+) -> None:
+    from rehearsal_data.sim import dynamics
+
+    tables, options = (discrete_line(), {}) if options == "discrete" else (line, options)
+
+    def trajectory() -> list[np.ndarray]:
+        venv = RehearsalVectorEnv(16, artifact=tables, start="any", **options)
+        venv.reset(seed=5)
+        rng, rows = np.random.default_rng(2), []
+        for _ in range(12):
+            if isinstance(venv.single_action_space, spaces.Discrete):
+                actions = rng.integers(0, 3, 16)
+            else:
+                actions = rng.uniform(-1, 1, (16, 1)).astype(np.float32)
+            rows.append(venv.step(actions)[4]["row"].copy())
+        return rows
+
+    whole = trajectory()
+    monkeypatch.setattr(dynamics, "MAX_SEGMENT_ROWS", 3)  # every pass a query or two
+    np.testing.assert_array_equal(trajectory(), whole)
+
+
 def test_one_index_query_per_batch(line, monkeypatch) -> None:
     venv = RehearsalVectorEnv(64, artifact=line, start="any")
     calls = []
