@@ -16,7 +16,9 @@ baseline, and (``--kmeans-baseline``) FAISS k-means against scikit-learn's
 
 Each row also reports what ``--cells auto`` chose: the cells, the median transitions a
 cell, the share of transitions in cells with at least 2 distinct actions (the auto
-rule's criterion, here on the full data), and every candidate the rule tried.
+rule's criterion, from the artifact's coverage, i.e. on the full data), and every
+candidate the rule tried (its cells, its share, and "capped" when ``--max-cells`` or the
+fit sample's size cut it below transitions // per-cell cells).
 
 Usage::
 
@@ -153,10 +155,15 @@ def child(
             "cells": art.n_cells,
             "empty_cells": int((counts == 0).sum()),
             "median_per_cell": float(np.median(counts)),
-            # The auto rule's criterion, on the full data rather than its fit sample.
+            # The auto rule's criterion, from the coverage (all the rows).
             "share_in_cells_2plus_actions": round(float(counts[usable].sum() / counts.sum()), 3),
             "auto_search": [
-                {"cells": s["cells"], "share": s["share"] and round(s["share"], 3)} for s in search
+                {
+                    "cells": s["cells"],
+                    "share": s["share"] and round(s["share"], 3),
+                    "capped": bool(s.get("capped", False)),
+                }
+                for s in search
             ]
             if search
             else None,
@@ -322,9 +329,8 @@ def main() -> None:
     for r in results:
         if r["auto_search"]:
             tried = ", ".join(
-                f"{s['cells']:,} cells → {s['share']:.1%}"
-                if s["share"] is not None
-                else f"{s['cells']:,}"
+                f"{s['cells']:,} cells{' (capped)' if s['capped'] else ''}"
+                + (f" → {s['share']:.1%}" if s["share"] is not None else "")
                 for s in r["auto_search"]
             )
             print(f"auto search, {r['n']:,} {r['config']}: {tried}")

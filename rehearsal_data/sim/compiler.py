@@ -6,8 +6,10 @@ The steps (each seeded, so the same inputs give the same artifact):
    tables and pyarrow buffers are never held whole);
 2. fit the per-dimension scaling (exact, over all rows) and the discretizer (on a
    seeded subsample of at most ``fit_sample`` rows, weighted so cell sizes count real
-   transitions) — or reuse both from a parent artifact (warm start);
-3. assign the cells of ``obs`` and ``next_obs`` in batches;
+   transitions; with ``cells="auto"`` every candidate granularity is scored on all the
+   rows, assigned in batches) — or reuse both from a parent artifact (warm start);
+3. assign the cells of ``obs`` (kept from the auto rule's scoring of the chosen
+   candidate, when it ran) and ``next_obs`` in batches;
 4. sort the rows by cell (stable, so rows keep dataset order within a cell);
 5. build the action index and the per-cell coverage arrays, and write the artifact.
 
@@ -55,7 +57,7 @@ from rehearsal_data.sim.artifact import (
     read_manifest,
     write_artifact,
 )
-from rehearsal_data.sim.discretizers import DISCRETIZERS, make_discretizer
+from rehearsal_data.sim.discretizers import DISCRETIZERS, AutoDiscretizer, make_discretizer
 from rehearsal_data.sim.scaling import SCALING_METHODS, Scaler
 
 __all__ = ["CompileConfig", "compile_arrays", "compile_sim"]
@@ -296,7 +298,9 @@ def _compile(
     # 2. scaling and discretizer: fitted here, or the parent's.
     if parent is not None and not refit:
         scaler, discretizer = parent.scaler, parent.discretizer
-        fit_transitions = int(parent.manifest.get("fit_transitions", parent.manifest["transitions"]))
+        fit_transitions = int(
+            parent.manifest.get("fit_transitions", parent.manifest["transitions"])
+        )
     else:
         fit_transitions = source.n
         scaler = Scaler(method=config.scaling, discrete_actions=discrete)
@@ -304,15 +308,15 @@ def _compile(
             stop = start + BATCH_ROWS
             scaler.partial_fit(cols["obs"][start:stop], cols["action"][start:stop])
         scaler.finish()
-        discretizer = _fit_discretizer(cols, scaler, config, source.n)
+        discretizer, obs_cells = _fit_discretizer(cols, scaler, config, source.n)
+        if obs_cells is not None:
+            cols["cell"] = obs_cells
+        del obs_cells
     # 3. cells of obs and next_obs.
     for name, target in (("obs", "cell"), ("next_obs", "next_cell")):
-        cols[target] = np.empty(source.n, dtype=np.int64)
-        for start in range(0, source.n, BATCH_ROWS):
-            stop = start + BATCH_ROWS
-            cols[target][start:stop] = discretizer.transform(
-                scaler.transform_obs(cols[name][start:stop])
-            )
+        if target in cols:
+            continue
+        cols[target] = _assign_all(discretizer, scaler, cols[name])
     # 4. sort by cell, one column at a time to bound the extra memory to one column.
     order = np.argsort(cols["cell"], kind="stable")
     for name in TRANSITION_COLUMNS:
@@ -373,7 +377,14 @@ def _compile(
 
 def _fit_discretizer(
     cols: dict[str, np.ndarray], scaler: Scaler, config: CompileConfig, n: int
-) -> Any:
+) -> tuple[Any, np.ndarray | None]:
+    """Fit the discretizer; also returns the cells of every ``obs`` if they were computed.
+
+    The fit sees at most ``fit_sample`` rows. With ``cells="auto"`` each candidate is
+    scored on all ``n`` rows (each assigned once per candidate, in batches), so the rule
+    counts distinct actions on the full data, not on the sample; the chosen candidate's
+    cells are returned for reuse.
+    """
     discretizer = make_discretizer(
         config.discretizer,
         config.cells,
@@ -388,8 +399,31 @@ def _fit_discretizer(
     else:
         rows, weight = np.arange(n), None
     x = scaler.transform_obs(cols["obs"][rows])
-    y = scaler.transform_action(cols["action"][rows])
-    return discretizer.fit(x, y, sample_weight=weight)
+    if not isinstance(discretizer, AutoDiscretizer):
+        return discretizer.fit(x, sample_weight=weight), None
+    last: list[tuple[Any, np.ndarray]] = []
+
+    def score_cells(candidate: Any) -> np.ndarray:
+        last.clear()  # one candidate's cells at a time
+        cells = _assign_all(candidate, scaler, cols["obs"])
+        last.append((candidate, cells))
+        return cells
+
+    # Distinct actions are counted on the stored actions, as the coverage counts them.
+    discretizer.fit(x, sample_weight=weight, score_cells=score_cells, score_y=cols["action"])
+    del x
+    if last and last[0][0] is discretizer.discretizer_:
+        return discretizer, last[0][1]
+    return discretizer, None
+
+
+def _assign_all(discretizer: Any, scaler: Scaler, obs: np.ndarray) -> np.ndarray:
+    """Cell ids of every row of ``obs`` (unscaled), scaled and assigned in batches."""
+    cells = np.empty(len(obs), dtype=np.int64)
+    for start in range(0, len(obs), BATCH_ROWS):
+        stop = start + BATCH_ROWS
+        cells[start:stop] = discretizer.transform(scaler.transform_obs(obs[start:stop]))
+    return cells
 
 
 def _read_all(source: _Source, progress: Progress | None) -> dict[str, np.ndarray]:

@@ -229,17 +229,21 @@ def test_config_validation_names_the_flag() -> None:
         CompileConfig.from_dict({"cels": 5})
 
 
-def test_subsampled_fit_weights_cells_by_real_transitions(tmp_path: Path) -> None:
+def uniform_columns(n: int = 20_000) -> dict[str, Any]:
+    """n transitions with 2-D observations uniform in the unit square, continuous actions."""
     rng = np.random.default_rng(0)
-    n = 20_000
     obs = rng.uniform(0, 1, (n, 2))
-    cols = {
+    return {
         "obs": obs,
         "action": rng.uniform(-1, 1, (n, 1)),
         "reward": np.zeros(n),
         "next_obs": obs,
         "terminated": np.zeros(n, bool),
     }
+
+
+def test_subsampled_fit_weights_cells_by_real_transitions(tmp_path: Path) -> None:
+    cols = uniform_columns()
     cfg = CompileConfig(discretizer="grid", cells="auto", fit_sample=2000, min_transitions=20)
     art = compile_arrays(
         cols, tmp_path / "sim", cfg, observation_space=spaces.Box(0, 1, (2,)), action_space=ACT
@@ -247,6 +251,58 @@ def test_subsampled_fit_weights_cells_by_real_transitions(tmp_path: Path) -> Non
     # About 20 transitions a cell of the full data, though the grid saw only 2000 rows.
     assert 20_000 / 20 * 0.9 <= art.n_cells <= 20_000 / 20
     assert 10 <= np.median(art.coverage["transitions"]) <= 40
+
+
+def test_auto_rule_counts_distinct_actions_on_all_rows_not_the_fit_sample(
+    tmp_path: Path,
+) -> None:
+    # 20,000 transitions, the discretizer fitted on 2,000: the 2,000-cell candidate holds
+    # one sampled row a cell but ~10 transitions, so it is kept (scored on the sample, it
+    # read 0% and the rule fell back to 1,000 cells).
+    n = 20_000
+    cols = uniform_columns(n)
+    cfg = CompileConfig(discretizer="grid", cells="auto", fit_sample=2000)
+    box = spaces.Box(0, 1, (2,))
+    art = compile_arrays(cols, tmp_path / "sim", cfg, observation_space=box, action_space=ACT)
+    search = art.discretizer.search_
+    assert art.n_cells == 2000 and [s["cells"] for s in search] == [2000]
+    counts, distinct = art.coverage["transitions"], art.coverage["distinct_actions"]
+    assert 5 <= np.median(counts) <= 15
+    # The rule's share is the artifact's own coverage figure on all 20,000 rows.
+    assert search[0]["share"] == pytest.approx(counts[distinct >= 2].sum() / n)
+    # The obs cells kept from the scoring pass are the discretizer's cells.
+    np.testing.assert_array_equal(art.cell, art.assign_cells(art.obs))
+    # Deterministic: the same inputs give the same id and the same files.
+    again = compile_arrays(cols, tmp_path / "again", cfg, observation_space=box, action_space=ACT)
+    assert again.artifact_id == art.artifact_id
+    assert again.manifest["files"] == art.manifest["files"]
+
+
+def test_auto_rule_on_discrete_actions_with_a_small_fit_sample(tmp_path: Path) -> None:
+    # A near-deterministic policy: the action is a function of the observation's band
+    # (100 bands of 200 transitions). Cells of ~10 transitions hold one action; the rule
+    # must coarsen until half the transitions lie in cells straddling two bands.
+    n = 20_000
+    obs = np.linspace(0, 1, n)[:, None]
+    cols = {
+        "obs": obs,
+        "action": np.minimum(np.floor(obs[:, 0] * 100), 99) % 3,
+        "reward": np.zeros(n),
+        "next_obs": obs,
+        "terminated": np.zeros(n, bool),
+    }
+    cfg = CompileConfig(discretizer="grid", cells="auto", fit_sample=2000)
+    art = compile_arrays(
+        cols,
+        tmp_path / "sim",
+        cfg,
+        observation_space=spaces.Box(0, 1, (1,)),
+        action_space=spaces.Discrete(3),
+    )
+    search = art.discretizer.search_
+    assert search[0]["share"] < 0.5 <= search[-1]["share"]
+    counts, distinct = art.coverage["transitions"], art.coverage["distinct_actions"]
+    assert search[-1]["share"] == pytest.approx(counts[distinct >= 2].sum() / n)
 
 
 def test_compile_sim_streams_a_store(tmp_path: Path) -> None:

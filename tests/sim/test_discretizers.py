@@ -163,7 +163,9 @@ def test_auto_without_actions_keeps_the_finest() -> None:
 
 def test_auto_kmeans_respects_the_cap() -> None:
     x = np.random.default_rng(0).uniform(0, 1, (1000, 2))
-    assert AutoDiscretizer(base="kmeans", max_cells=16).fit(x).n_cells_ == 16
+    d = AutoDiscretizer(base="kmeans", max_cells=16).fit(x)
+    assert d.n_cells_ == 16
+    assert d.search_ == [{"cells": 16, "per_cell": 10.0, "share": None, "capped": True}]
 
 
 @pytest.mark.parametrize(
@@ -222,3 +224,61 @@ def test_load_refuses_unknown_types(tmp_path: Path) -> None:
     (tmp_path / "discretizer.json").write_text(json.dumps(state))
     with pytest.raises(InputError, match="unknown discretizer type 'voronoi'"):
         Discretizer.load(tmp_path)
+
+
+def _subsample(n: int, m: int, seed: int = 0) -> np.ndarray:
+    return np.sort(np.random.default_rng(seed).choice(n, size=m, replace=False))
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_auto_scores_candidates_on_the_full_data_not_the_fit_sample(discrete: bool) -> None:
+    # 20,000 transitions, the grid fitted on 2,000 of them (each standing for 10).
+    rng = np.random.default_rng(0)
+    n, m = 20_000, 2_000
+    x = rng.uniform(0, 1, (n, 2))
+    actions = rng.integers(0, 3, (n, 1)).astype(float) if discrete else rng.uniform(-1, 1, (n, 1))
+    rows = _subsample(n, m)
+    weight = np.full(m, n / m)
+
+    def score_cells(candidate: Discretizer) -> np.ndarray:
+        return candidate.transform(x)
+
+    d = AutoDiscretizer(base="grid", target_per_cell=10).fit(
+        x[rows], sample_weight=weight, score_cells=score_cells, score_y=actions
+    )
+    # The first candidate, n // 10 cells (one sampled row each, ~10 transitions each), is
+    # kept: on the full data most transitions share their cell with other actions.
+    assert [s["cells"] for s in d.search_] == [2000] and d.n_cells_ == 2000
+    cells = d.transform(x)
+    usable = distinct_per_cell(cells, actions, d.n_cells_)[cells] >= 2
+    assert d.search_[0]["share"] == pytest.approx(usable.mean()) and usable.mean() > 0.8
+    assert 5 <= np.median(np.bincount(cells, minlength=d.n_cells_)) <= 15
+    # Scored on the sample alone, each cell shows one action and the candidate is refused.
+    sample_only = AutoDiscretizer(base="grid", target_per_cell=10).fit(
+        x[rows], actions[rows], sample_weight=weight
+    )
+    assert sample_only.search_[0]["share"] == 0.0 and sample_only.n_cells_ < 2000
+
+
+def test_auto_full_data_scoring_still_coarsens_for_a_deterministic_policy() -> None:
+    n, m = 20_000, 2_000
+    x = np.linspace(0, 1, n)[:, None]
+    actions = np.floor(x * 200)  # 200 bands of 100 transitions, one action each
+    rows = _subsample(n, m)
+    d = AutoDiscretizer(base="grid", target_per_cell=10, min_share=0.9).fit(
+        x[rows],
+        sample_weight=np.full(m, n / m),
+        score_cells=lambda c: c.transform(x),
+        score_y=actions,
+    )
+    shares = [s["share"] for s in d.search_]
+    assert shares[0] < 0.9 <= shares[-1]
+    assert d.n_cells_ < 2000
+
+
+def test_auto_score_arguments_go_together() -> None:
+    x = np.random.default_rng(0).uniform(0, 1, (100, 2))
+    with pytest.raises(ValueError, match="score_cells and score_y go together"):
+        AutoDiscretizer().fit(x, score_y=np.zeros(100))
+    with pytest.raises(ValueError, match=r"score_cells returned shape \(100,\); expected \(50,\)"):
+        AutoDiscretizer().fit(x, score_cells=lambda c: c.transform(x), score_y=np.zeros(50))

@@ -6,21 +6,34 @@ every proposed action with the same transition. The paper left the choice of gra
 to hand-tuning and listed picking it automatically as future work. The rule here:
 
 1. Candidates, finest first: ``target_per_cell × 2**i`` transitions per cell on average
-   (``i = 0 … max_coarsening``), i.e. ``n_cells = total_weight // per_cell``, capped by
-   ``max_cells``.
-2. For each candidate, fit the base discretizer and measure the share of transitions that
-   lie in a cell with at least ``min_distinct`` distinct actions (actions compared
-   exactly, after scaling; a Discrete action is its integer).
+   (``i = 0 … max_coarsening``), i.e. ``n_cells = n // per_cell`` where ``n`` is the
+   number of transitions scored (below), capped by ``max_cells`` and by the rows of
+   ``X`` (a grid cell or a centroid needs at least one fitting row). A candidate whose
+   cap makes it a repeat of the previous one is skipped.
+2. For each candidate, fit the base discretizer on ``X`` and measure the share of
+   transitions that lie in a cell with at least ``min_distinct`` distinct actions
+   (actions compared exactly; a Discrete action is its integer). The transitions
+   measured are *all* of them when ``fit`` is given ``score_cells`` and ``score_y``
+   (the compiler always passes them: every row is assigned once per candidate), else
+   the rows of ``X`` weighted by ``sample_weight`` — which undercounts distinct actions
+   when ``X`` is a subsample (a cell holding one sampled row looks like it has one
+   action), so pass the full data whenever ``X`` is a subsample.
 3. Keep the first (finest) candidate whose share reaches ``min_share``; if none does, the
-   coarsest, with a warning. Without actions (``y=None``) the finest candidate is kept.
+   coarsest, with a warning. Without actions (``y=None``, no ``score_y``) the finest
+   candidate is kept.
 
 The defaults (about 10 transitions a cell, ≥ 2 distinct actions for half the transitions)
-follow the paper's best setting. Every candidate's figures are kept in ``search_``.
+follow the paper's best setting. With continuous actions every stored action is
+distinct, so "at least 2 distinct actions" is the same as "at least 2 transitions": the
+rule then keeps its first candidate (a cell averaging 10 transitions rarely holds one),
+and the coarsening only happens with Discrete or repeated actions (e.g. a
+near-deterministic policy). Every candidate's figures are kept in ``search_``.
 """
 
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from numbers import Integral, Real
 from typing import Any
 
@@ -41,12 +54,16 @@ KMEANS_MAX_CELLS = 4096
 def distinct_per_cell(cells: np.ndarray, actions: np.ndarray, n_cells: int) -> np.ndarray:
     """Number of distinct actions stored in each cell.
 
-    Actions are compared exactly, in their own dtype (``-0.0 == 0.0``). Rows are grouped by (cell, a 64-bit
-    hash of the action) with one two-key sort, then neighbours are compared in full, so
-    the count is exact unless two different actions of one cell share a 64-bit hash.
+    Actions are compared exactly, in their own dtype (``-0.0 == 0.0``): each row gets
+    one 64-bit key, its cell id in the top bits and a hash of the action's bytes in the
+    rest (FNV-1a over the words, then the splitmix64 finalizer), and the distinct keys
+    are counted after one sort of the keys (no argsort, no gather of the actions: 10M
+    rows take ~1 s). So the count is exact unless two different actions of one cell
+    share their ``64 - bits(n_cells)``-bit hash (≥ 44 bits up to 1M cells: at 10M rows
+    a few chances in a million per call of undercounting one cell by one).
 
     Args:
-        cells: (n,) int cell ids.
+        cells: (n,) int cell ids in ``[0, n_cells)``.
         actions: (n,) or (n, act_dim) actions.
         n_cells: the number of cells.
 
@@ -61,14 +78,23 @@ def distinct_per_cell(cells: np.ndarray, actions: np.ndarray, n_cells: int) -> n
     if len(cells) == 0:
         return np.zeros(n_cells, dtype=np.int64)
     words = actions.view(np.uint32 if dtype == np.float32 else np.uint64)
-    digest = np.full(len(cells), 0xCBF29CE484222325, dtype=np.uint64)  # FNV-1a over the words
+    key = np.full(len(cells), 0xCBF29CE484222325, dtype=np.uint64)  # FNV-1a over the words
     for j in range(words.shape[1]):
-        digest = (digest ^ words[:, j].astype(np.uint64)) * np.uint64(0x100000001B3)
-    order = np.lexsort((digest, cells))
-    c, a = cells[order], actions[order]
-    new = np.ones(len(c), dtype=bool)
-    new[1:] = (c[1:] != c[:-1]) | np.any(a[1:] != a[:-1], axis=1)
-    return np.bincount(c[new], minlength=n_cells).astype(np.int64)
+        key ^= words[:, j].astype(np.uint64)
+        key *= np.uint64(0x100000001B3)
+    del words, actions
+    for shift, mult in ((30, 0xBF58476D1CE4E5B9), (27, 0x94D049BB133111EB)):  # splitmix64
+        key ^= key >> np.uint64(shift)
+        key *= np.uint64(mult)
+    key ^= key >> np.uint64(31)
+    cell_bits = np.uint64(max(1, int(n_cells - 1).bit_length()))
+    key >>= cell_bits
+    key |= cells.astype(np.uint64) << (np.uint64(64) - cell_bits)
+    key.sort()
+    first = np.ones(len(key), dtype=bool)
+    np.not_equal(key[1:], key[:-1], out=first[1:])
+    owner = (key[first] >> (np.uint64(64) - cell_bits)).astype(np.int64)
+    return np.bincount(owner, minlength=n_cells).astype(np.int64)
 
 
 class AutoDiscretizer(Discretizer):
@@ -88,8 +114,9 @@ class AutoDiscretizer(Discretizer):
         n_cells_: its number of cells.
         cell_centers_: its cell centers, (n_cells, n_features_in_).
         search_: one dict per candidate tried: ``cells``, ``per_cell`` (target mean
-            transitions a cell) and ``share`` (share of transitions in usable cells, or
-            None without actions).
+            transitions a cell), ``share`` (share of the scored transitions in usable
+            cells, or None without actions) and ``capped`` (whether ``max_cells`` or the
+            rows of ``X`` cut the candidate below ``n // per_cell`` cells).
         n_features_in_: observation width seen in ``fit``.
     """
 
@@ -124,42 +151,73 @@ class AutoDiscretizer(Discretizer):
         self.max_cells = max_cells
         self.random_state = random_state
 
-    def fit(self, X: Any, y: Any = None, sample_weight: Any = None) -> AutoDiscretizer:
+    def fit(
+        self,
+        X: Any,
+        y: Any = None,
+        sample_weight: Any = None,
+        *,
+        score_cells: Callable[[Discretizer], np.ndarray] | None = None,
+        score_y: Any = None,
+    ) -> AutoDiscretizer:
         """Try the candidates and keep the chosen one.
 
         Args:
-            X: (n, dim) scaled observations.
-            y: (n,) or (n, act_dim) the actions taken from them (scaled), or None.
+            X: (n, dim) scaled observations to fit the candidates on (all the data, or a
+                subsample of it).
+            y: (n,) or (n, act_dim) the actions taken from them, or None. Used to score
+                the candidates when ``score_cells`` is not given.
             sample_weight: (n,) weights, e.g. ``n_total / n_sample`` on a subsample.
+            score_cells: called with each fitted candidate, returns the (N,) cell ids of
+                the observations of all N transitions to score on (e.g. the full data,
+                assigned in batches). Given with ``score_y``, candidates are scored on
+                those N transitions instead of on ``X``, and sized as ``N // per_cell``.
+            score_y: (N,) or (N, act_dim) the actions of those N transitions.
 
         Returns:
             self.
+
+        Raises:
+            ValueError: when only one of ``score_cells`` and ``score_y`` is given, or
+                ``score_cells`` returns the wrong number of cells.
         """
         self._validate_params()
         X, weights = self._validate_fit_input(X, sample_weight)
-        actions = None if y is None else np.asarray(y).reshape(len(X), -1)
+        if (score_cells is None) != (score_y is None):
+            raise ValueError("score_cells and score_y go together: give both or neither")
+        if score_y is not None:
+            actions = np.asarray(score_y)
+            actions = actions.reshape(len(actions), -1)
+            total = float(len(actions))
+        else:
+            actions = None if y is None else np.asarray(y).reshape(len(X), -1)
+            total = float(weights.sum())
         cap = self.max_cells
         if cap is None:
             cap = KMEANS_MAX_CELLS if self.base == "kmeans" else len(X)
         cap = min(cap, len(X))
-        total = float(weights.sum())
 
         self.search_: list[dict[str, Any]] = []
         chosen: Discretizer | None = None
         accepted = False
         for i in range(self.max_coarsening + 1):
             per_cell = float(self.target_per_cell) * 2**i
-            n_cells = int(max(1, min(cap, total // per_cell)))
+            wanted = int(max(1, total // per_cell))
+            n_cells = min(cap, wanted)
             if chosen is not None and n_cells == chosen.n_cells_:
                 continue  # the cap or the data size made this candidate a repeat
             chosen = self._make_base(n_cells).fit(X, sample_weight=weights)
             share = None
             if actions is not None:
-                cells = chosen.transform(X)
-                distinct = distinct_per_cell(cells, actions, chosen.n_cells_)
-                usable = distinct[cells] >= self.min_distinct
-                share = float(weights[usable].sum() / total) if total > 0 else 0.0
-            self.search_.append({"cells": chosen.n_cells_, "per_cell": per_cell, "share": share})
+                share = self._share(chosen, X, weights, actions, score_cells)
+            self.search_.append(
+                {
+                    "cells": chosen.n_cells_,
+                    "per_cell": per_cell,
+                    "share": share,
+                    "capped": bool(n_cells < wanted),
+                }
+            )
             if share is None or share >= self.min_share:
                 accepted = True
                 break
@@ -176,6 +234,32 @@ class AutoDiscretizer(Discretizer):
         self.n_cells_ = int(chosen.n_cells_)
         self.cell_centers_ = chosen.cell_centers_
         return self
+
+    def _share(
+        self,
+        candidate: Discretizer,
+        X: np.ndarray,
+        weights: np.ndarray,
+        actions: np.ndarray,
+        score_cells: Callable[[Discretizer], np.ndarray] | None,
+    ) -> float:
+        """Share of the scored transitions lying in cells with ``min_distinct`` actions."""
+        if score_cells is None:
+            cells = candidate.transform(X)
+            row_weight: np.ndarray | None = weights
+        else:
+            cells = np.asarray(score_cells(candidate))
+            if cells.shape != (len(actions),):
+                raise ValueError(
+                    f"score_cells returned shape {cells.shape}; expected ({len(actions)},)"
+                )
+            row_weight = None
+        distinct = distinct_per_cell(cells, actions, candidate.n_cells_)
+        usable = distinct[cells] >= self.min_distinct
+        if row_weight is None:
+            return float(np.count_nonzero(usable) / len(usable)) if len(usable) else 0.0
+        total = float(row_weight.sum())
+        return float(row_weight[usable].sum() / total) if total > 0 else 0.0
 
     def _make_base(self, n_cells: int) -> Discretizer:
         if self.base == "kmeans":
