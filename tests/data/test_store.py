@@ -198,3 +198,19 @@ def test_crash_during_commit_leaves_last_version(store: TransitionStore, monkeyp
     monkeypatch.undo()
     reopened = TransitionStore.open(store.path)
     assert reopened.version == 1 and reopened.count() == (3, 1)
+
+
+def test_already_grouped_ids_keep_their_order() -> None:
+    """Rows grouped already (a journal's) are not reordered, and get the same dense ids."""
+    from rehearsal_data.data.store import _group_by_episode
+
+    rng = np.random.default_rng(0)
+    for ids in (np.array([0, 0, 1, 1, 1, 5, 9, 9]), np.sort(rng.integers(0, 50, 300)), [7]):
+        ids = np.asarray(ids)
+        order, dense, n = _group_by_episode(ids)
+        assert order is None
+        # Sorted ids: first appearance is sorted order, so the dense ids are np.unique's.
+        assert dense.tolist() == np.unique(ids, return_inverse=True)[1].tolist()
+        assert n == len(np.unique(ids))
+    order, dense, n = _group_by_episode(np.array([3, 1, 3, 2]))  # the general path
+    assert order.tolist() == [0, 2, 1, 3] and dense.tolist() == [0, 0, 1, 2] and n == 3
