@@ -40,6 +40,21 @@ END_REASONS = ("", "terminated", "halted", "dead_end", "horizon", "time_limit")
 #: however large the cells (4096 queries into cells of 20k rows would otherwise be
 #: 8·10^7 rows × obs_dim float64s).
 MAX_SEGMENT_ROWS = 1 << 21
+
+
+def bounded_slices(lens: np.ndarray, max_rows: int) -> list[slice]:
+    """Consecutive slices of ``lens`` whose sums stay within ``max_rows`` (a single
+    element larger than that gets a slice of its own)."""
+    ends = np.cumsum(lens)
+    slices, start = [], 0
+    while start < len(lens):
+        base = ends[start - 1] if start else 0
+        stop = max(int(np.searchsorted(ends, base + max_rows, side="right")), start + 1)
+        slices.append(slice(start, stop))
+        start = stop
+    return slices
+
+
 _TERMINATED, _HALTED, _DEAD_END, _HORIZON, _TIME_LIMIT = 1, 2, 3, 4, 5
 
 
@@ -209,22 +224,14 @@ class SimDynamics:
     ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`_segment_lookup` over consecutive sub-batches of at most
         :data:`MAX_SEGMENT_ROWS` candidate rows each (a lone query may exceed it)."""
-        ends = np.cumsum(self.tables.counts[cells])
-        if len(cells) <= 1 or ends[-1] <= MAX_SEGMENT_ROWS:
+        lens = self.tables.counts[cells]
+        if len(cells) <= 1 or lens.sum() <= MAX_SEGMENT_ROWS:
             return self._segment_lookup(cells, obs, query, scaled, uniforms)
-        rows, fallback = [], []
-        start = 0
-        while start < len(cells):
-            base = ends[start - 1] if start else 0
-            stop = max(int(np.searchsorted(ends, base + MAX_SEGMENT_ROWS, side="right")), start + 1)
-            part = slice(start, stop)
-            r, f = self._segment_lookup(
-                cells[part], obs[part], query[part], scaled[part], uniforms[part]
-            )
-            rows.append(r)
-            fallback.append(f)
-            start = stop
-        return np.concatenate(rows), np.concatenate(fallback)
+        parts = [
+            self._segment_lookup(cells[p], obs[p], query[p], scaled[p], uniforms[p])
+            for p in bounded_slices(lens, MAX_SEGMENT_ROWS)
+        ]
+        return np.concatenate([r for r, _ in parts]), np.concatenate([f for _, f in parts])
 
     def _segment_lookup(
         self,

@@ -34,7 +34,8 @@ from typing import Any
 import numpy as np
 
 from rehearsal_data.errors import InputError
-from rehearsal_data.sim.dynamics import SimDynamics
+from rehearsal_data.sim import dynamics
+from rehearsal_data.sim.dynamics import SimDynamics, bounded_slices
 from rehearsal_data.sim.options import SimEnvConfig
 from rehearsal_data.sim.tables import SimTables
 
@@ -42,7 +43,7 @@ __all__ = ["DEFAULT_HORIZONS", "HOLDOUT_COLUMNS", "evaluate_fidelity", "fidelity
 
 DEFAULT_HORIZONS = (1, 5, 10, 25, 50, 100, 250, 1000)
 HOLDOUT_COLUMNS = ("episode_id", "step", "obs", "action", "reward", "next_obs", "terminated")
-_CHUNK = 4096  # queries per batch for the cell-mean baseline (bounds memory on big cells)
+_CHUNK = 4096  # queries per one-step lookup batch (the lookup bounds its own rows)
 
 
 def fidelity_from_store(
@@ -199,7 +200,7 @@ def _one_step(
             acts[lo : lo + _CHUNK],
             uniforms[lo : lo + _CHUNK],
         )
-        for lo in range(0, idx.size, _CHUNK)  # chunks bound the joint lookup's memory
+        for lo in range(0, idx.size, _CHUNK)
     ]
     rows, distance, fallback = (np.concatenate(p) for p in zip(*parts, strict=True))
     true_next = tables.scale_obs(
@@ -231,8 +232,9 @@ def _one_step(
 def _mean_cell_distance(tables: SimTables, cells: np.ndarray, scaled: np.ndarray) -> np.ndarray:
     """(m,) mean scaled distance from each query action to every stored action of its cell."""
     out = np.empty(len(cells))
-    for lo in range(0, len(cells), _CHUNK):
-        c, q = cells[lo : lo + _CHUNK], scaled[lo : lo + _CHUNK]
+    # Passes of at most MAX_SEGMENT_ROWS candidate rows: big cells would blow up memory.
+    for part in bounded_slices(tables.counts[cells], dynamics.MAX_SEGMENT_ROWS):
+        c, q = cells[part], scaled[part]
         lens = tables.counts[c]
         ends = np.cumsum(lens)
         seg = np.repeat(np.arange(len(c)), lens)
@@ -242,7 +244,7 @@ def _mean_cell_distance(tables: SimTables, cells: np.ndarray, scaled: np.ndarray
             + np.repeat(tables.cell_offsets[c], lens)
         )
         d = np.linalg.norm(tables.scaled_action[flat] - q[seg], axis=1)
-        out[lo : lo + _CHUNK] = np.bincount(seg, weights=d, minlength=len(c)) / lens
+        out[part] = np.bincount(seg, weights=d, minlength=len(c)) / lens
     return out
 
 

@@ -9,6 +9,7 @@ from gymnasium import spaces
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.fidelity import evaluate_fidelity, fidelity_from_store
+from rehearsal_data.sim.options import SimEnvConfig
 from rehearsal_data.sim.tables import SimTables
 from tests.sim.simenv_helpers import compiled, line_tables, walk
 
@@ -106,3 +107,10 @@ def test_chunked_lookups_give_the_same_report(monkeypatch) -> None:
     whole = evaluate_fidelity(tables, holdout_of(TRAIN), horizon=3)
     monkeypatch.setattr(fidelity, "_CHUNK", 2)
     assert evaluate_fidelity(tables, holdout_of(TRAIN), horizon=3) == whole
+    # Row-bounded passes (the lookup's and the cell-mean baseline's) change nothing either.
+    for lookup in ("action", "joint"):
+        config = SimEnvConfig(lookup=lookup)
+        monkeypatch.setattr(fidelity.dynamics, "MAX_SEGMENT_ROWS", 1 << 21)
+        unbounded = evaluate_fidelity(tables, holdout_of(TRAIN), horizon=3, config=config)
+        monkeypatch.setattr(fidelity.dynamics, "MAX_SEGMENT_ROWS", 2)
+        assert evaluate_fidelity(tables, holdout_of(TRAIN), horizon=3, config=config) == unbounded
