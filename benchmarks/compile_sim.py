@@ -133,13 +133,15 @@ def child(
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         profiler = cProfile.Profile() if profile else None
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         if profiler is not None:
             profiler.enable()
         art = compile_sim(store, None, Path(tmp) / "sim", cfg)
         if profiler is not None:
             profiler.disable()
         compile_s = time.perf_counter() - t
+        # CPU seconds of every thread: less sensitive than wall time to other load.
+        compile_cpu_s = time.process_time() - cpu
         if profiler is not None:
             stats = pstats.Stats(profiler, stream=sys.stderr)
             stats.sort_stats("cumulative").print_stats(30)
@@ -169,6 +171,7 @@ def child(
             else None,
             "scan_s": round(scan_s, 2),
             "compile_s": round(compile_s, 2),
+            "compile_cpu_s": round(compile_cpu_s, 2),
             "ratio_to_scan": round(compile_s / scan_s, 1),
             "base_rss_mb": round(base_rss),
             "peak_rss_mb": round(_maxrss_mb()),
@@ -287,9 +290,10 @@ def main() -> None:
     configs = [c for c in CONFIGS if c[0] in args.configs]
     print(
         "| transitions | config | cells | empty | median rows/cell | rows in cells with ≥2 actions "
-        "| scan s | compile s | compile / scan | peak RSS MB | artifact MB | warm start s | load avg |"
+        "| scan s | compile s | compile CPU s | compile / scan | peak RSS MB | artifact MB | warm start s "
+        "| load avg |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     results = []
     for n in args.sizes:
         for name, disc, cells in configs:
@@ -314,7 +318,7 @@ def main() -> None:
                 print(f"--- profile {n:,} {name} ---\n{proc.stderr}", file=sys.stderr, flush=True)
             if proc.returncode != 0:
                 last = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
-                print(f"| {n:,} | {name} | failed: {last} |||||||||||")
+                print(f"| {n:,} | {name} | failed: {last} ||||||||||||")
                 continue
             r = json.loads(proc.stdout.strip().splitlines()[-1])
             r.update(config=name, load_avg=round(load, 1))
@@ -322,6 +326,7 @@ def main() -> None:
             print(
                 f"| {n:,} | {name} | {r['cells']:,} | {r['empty_cells']:,} | {r['median_per_cell']:g} | "
                 f"{r['share_in_cells_2plus_actions']:.1%} | {r['scan_s']} | {r['compile_s']} | "
+                f"{r['compile_cpu_s']} | "
                 f"{r['ratio_to_scan']}× | {r['peak_rss_mb']:,} (base {r['base_rss_mb']}) | "
                 f"{r['artifact_mb']:,} | {r.get('warm_start_s', '—')} | {r['load_avg']} |",
                 flush=True,
