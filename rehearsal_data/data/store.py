@@ -44,7 +44,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.dataset as pads
-from deltalake import CommitProperties, DeltaTable, write_deltalake
+from deltalake import (
+    ColumnProperties,
+    CommitProperties,
+    DeltaTable,
+    WriterProperties,
+    write_deltalake,
+)
 from deltalake.exceptions import TableNotFoundError
 from gymnasium import spaces
 
@@ -76,6 +82,17 @@ FORMAT_VERSION = 1
 _META_KEY = "rehearsal"
 #: Side files of the store (journal, lock) live here; Delta ignores directories starting with "_".
 SIDE_DIR = "_rehearsal"
+
+
+#: Dictionary encoding only where values repeat (the source tag, episode ids, infos): on
+#: the float and step columns it is tried and given up per page, and costs ~40% of a
+#: small write (a 5,000-row Hopper commit 10.0 -> 5.9 ms CPU, 1.30 -> 1.05 MB; 1M rows
+#: 1.11 -> 0.81 s, 211 -> 209 MB).
+_DICTIONARY = ColumnProperties(dictionary_enabled=True)
+_WRITER_PROPERTIES = WriterProperties(
+    default_column_properties=ColumnProperties(dictionary_enabled=False),
+    column_properties={"source": _DICTIONARY, "episode_id": _DICTIONARY, "info": _DICTIONARY},
+)
 
 
 def parse_ref(ref: str | os.PathLike[str]) -> tuple[Path, int | None]:
@@ -413,6 +430,7 @@ class TransitionStore:
                 self._table,
                 table,
                 mode="append",
+                writer_properties=_WRITER_PROPERTIES,
                 commit_properties=CommitProperties(custom_metadata={_META_KEY: json.dumps(meta)}),
             )
             # Writing through the table object moves it to the new version (no reopen).
