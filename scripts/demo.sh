@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The README's main job (`make demo`): start from the shipped Hopper-v5 dataset, collect a
 # little more real data, compile a simulator, look at its coverage, train with rehearsals
-# for a short real budget, and say what happened. About 5 minutes on 2 cores.
+# for a short real budget, and say what happened. 2 minutes on 2 cores after set-up.
 #
 #   DEMO_DIR=demo DEMO_BUDGET=12288 bash scripts/demo.sh
 #
