@@ -114,7 +114,8 @@ def train_command(
         ),
     ] = None,
     sim_lookup: Annotated[
-        str | None, typer.Option(help="action (default) or joint.", rich_help_panel=_SIM)
+        str | None,
+        typer.Option(help="joint (default) or action (the paper's).", rich_help_panel=_SIM),
     ] = None,
     sim_k: Annotated[
         int | None, typer.Option(help="Draw among the k nearest.", rich_help_panel=_SIM)

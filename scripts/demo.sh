@@ -43,7 +43,7 @@ step "4/5 Train: PPO, behaviour-cloned on the data, rehearsing between real phas
 # --bc-top 0.02: clone the best 2% of the episodes by return, which are the 5 shipped
 # ones (returns near 1000; the random policy's 217 episodes return at most ~130).
 # Rehearsals use the trainer's defaults: 50-step rollouts from the most recent real
-# states, 8192 simulated steps per 2048 real ones (docs/training.md).
+# states with the joint lookup, 8192 simulated steps per 2048 real ones (docs/training.md).
 rehearsal train --sim "$DEMO_DIR/sim" --env Hopper-v5 --preset zoo-ppo-hopper \
     --bc-init --bc-top 0.02 --real-budget "$BUDGET" --eval-episodes 5 --eval-every 5000 \
     --seed "$SEED" --out "$DEMO_DIR/run" --json >"$DEMO_DIR/summary.json"

@@ -53,7 +53,12 @@ def test_json_summary_with_a_simulator(tmp_path: Path) -> None:
     )
     config = json.loads((tmp_path / "run" / "config.json").read_text())
     # The flags given, over the trainer's defaults, recorded resolved.
-    assert config["sim_options"] == {"horizon": 20, "start": "recent", "recent_n": 20_000}
+    assert config["sim_options"] == {
+        "horizon": 20,
+        "start": "recent",
+        "recent_n": 20_000,
+        "lookup": "joint",
+    }
     assert config["dataset"] is None and out["dataset"] == str(data.resolve())
 
 
@@ -78,7 +83,12 @@ def test_sim_option_defaults_and_horizon_zero_means_none(tmp_path: Path) -> None
     )
     assert result.exit_code == 0, result.stderr
     config = json.loads((tmp_path / "run" / "config.json").read_text())
-    assert config["sim_options"] == {"horizon": None, "start": "episode_starts", "recent_n": 20_000}
+    assert config["sim_options"] == {
+        "horizon": None,
+        "start": "episode_starts",
+        "recent_n": 20_000,
+        "lookup": "joint",
+    }
     from rehearsal_data.train.config import DEFAULT_SIM_OPTIONS, TrainConfig
 
     assert TrainConfig(env_id="Pendulum-v1", out="r").sim_options == DEFAULT_SIM_OPTIONS
