@@ -55,6 +55,25 @@ def bounded_slices(lens: np.ndarray, max_rows: int) -> list[slice]:
     return slices
 
 
+def cell_segments(tables: SimTables, cells: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The stored rows of each query's cell laid end to end, one segment per query.
+
+    Returns:
+        ``(lens, seg_start, seg, flat)``: rows per query, where each segment starts, the
+        query each laid-out row belongs to, and the table row it is.
+    """
+    lens = tables.counts[cells]
+    ends = np.cumsum(lens)
+    seg_start = ends - lens
+    seg = np.repeat(np.arange(len(cells)), lens)
+    flat = (
+        np.arange(ends[-1] if len(ends) else 0)
+        - np.repeat(seg_start, lens)
+        + np.repeat(tables.cell_offsets[cells], lens)
+    )
+    return lens, seg_start, seg, flat
+
+
 _TERMINATED, _HALTED, _DEAD_END, _HORIZON, _TIME_LIMIT = 1, 2, 3, 4, 5
 
 
@@ -244,15 +263,7 @@ class SimDynamics:
         # All rows of all the batch's cells laid end to end, one segment per query, so
         # the whole batch is a few numpy passes instead of a Python loop.
         t, cfg = self.tables, self.config
-        lens = t.counts[cells]
-        ends = np.cumsum(lens)
-        seg_start = ends - lens
-        seg = np.repeat(np.arange(len(cells)), lens)
-        flat = (
-            np.arange(ends[-1])
-            - np.repeat(seg_start, lens)
-            + np.repeat(t.cell_offsets[cells], lens)
-        )
+        lens, seg_start, seg, flat = cell_segments(t, cells)
         if self.discrete:
             d2 = (t.action[flat, 0] - query[seg, 0]) ** 2
         else:

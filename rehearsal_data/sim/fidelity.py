@@ -35,7 +35,7 @@ import numpy as np
 
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim import dynamics
-from rehearsal_data.sim.dynamics import SimDynamics, bounded_slices
+from rehearsal_data.sim.dynamics import SimDynamics, bounded_slices, cell_segments
 from rehearsal_data.sim.options import SimEnvConfig
 from rehearsal_data.sim.tables import SimTables
 
@@ -235,14 +235,7 @@ def _mean_cell_distance(tables: SimTables, cells: np.ndarray, scaled: np.ndarray
     # Passes of at most MAX_SEGMENT_ROWS candidate rows: big cells would blow up memory.
     for part in bounded_slices(tables.counts[cells], dynamics.MAX_SEGMENT_ROWS):
         c, q = cells[part], scaled[part]
-        lens = tables.counts[c]
-        ends = np.cumsum(lens)
-        seg = np.repeat(np.arange(len(c)), lens)
-        flat = (
-            np.arange(ends[-1])
-            - np.repeat(ends - lens, lens)
-            + np.repeat(tables.cell_offsets[c], lens)
-        )
+        lens, _, seg, flat = cell_segments(tables, c)
         d = np.linalg.norm(tables.scaled_action[flat] - q[seg], axis=1)
         out[part] = np.bincount(seg, weights=d, minlength=len(c)) / lens
     return out
