@@ -55,6 +55,31 @@ def bounded_slices(lens: np.ndarray, max_rows: int) -> list[slice]:
     return slices
 
 
+def squared_distances(
+    columns: np.ndarray, rows: slice | np.ndarray, queries: np.ndarray, seg: np.ndarray | None
+) -> np.ndarray:
+    """Squared L2 distance of table rows to queries, accumulated column by column.
+
+    Args:
+        columns: (n, d) float64 table, column-major (each column contiguous).
+        rows: the rows compared (a slice of a cell, or laid-out row indices).
+        queries: (m, d) queries; ``seg`` maps each compared row to its query, or None
+            when there is one query (``queries[0]``) for all rows.
+
+    One contiguous pass per dimension is several times faster than a reduction over a
+    short row axis; and every path (one query or a layout of many) adds the same terms
+    in the same order, so they agree to the last bit.
+    """
+    d2: np.ndarray | None = None
+    for j in range(columns.shape[1]):
+        q = queries[0, j] if seg is None else queries[seg, j]
+        x = columns[rows, j] - q
+        x *= x
+        d2 = x if d2 is None else np.add(d2, x, out=d2)
+    assert d2 is not None
+    return d2
+
+
 def cell_segments(tables: SimTables, cells: np.ndarray) -> tuple[np.ndarray, ...]:
     """The stored rows of each query's cell laid end to end, one segment per query.
 
@@ -243,14 +268,50 @@ class SimDynamics:
     ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`_segment_lookup` over consecutive sub-batches of at most
         :data:`MAX_SEGMENT_ROWS` candidate rows each (a lone query may exceed it)."""
+        if len(cells) == 1:
+            return self._single_lookup(int(cells[0]), obs, query, scaled, float(uniforms[0]))
         lens = self.tables.counts[cells]
-        if len(cells) <= 1 or lens.sum() <= MAX_SEGMENT_ROWS:
+        if lens.sum() <= MAX_SEGMENT_ROWS:
             return self._segment_lookup(cells, obs, query, scaled, uniforms)
         parts = [
             self._segment_lookup(cells[p], obs[p], query[p], scaled[p], uniforms[p])
             for p in bounded_slices(lens, MAX_SEGMENT_ROWS)
         ]
         return np.concatenate([r for r, _ in parts]), np.concatenate([f for _, f in parts])
+
+    def _single_lookup(
+        self, cell: int, obs: np.ndarray, query: np.ndarray, scaled: np.ndarray, uniform: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_segment_lookup` for one query, on views of its cell's contiguous rows.
+
+        A single sub-env (SB3 with one env, ``gym.make``) steps one query at a time, and
+        laying out a crowded cell's rows cost more than the distances; same answer, tie
+        for tie, as the segment layout.
+        """
+        t, cfg = self.tables, self.config
+        lo = int(t.cell_offsets[cell])
+        hi = lo + int(t.counts[cell])
+        rows = slice(lo, hi)
+        if self.discrete:
+            d2 = (t.action[rows, 0] - query[0, 0]) ** 2
+        else:
+            d2 = squared_distances(t.scaled_action, rows, scaled, None)
+            if cfg.joint_obs_weight > 0:
+                d2_obs = squared_distances(t.scaled_obs, rows, t.scale_obs(obs), None)
+                d2 = d2 + cfg.joint_obs_weight * d2_obs
+        fallback = np.zeros(1, dtype=bool)
+        if self.discrete or cfg.k == 1:
+            best = d2.min()
+            if self.discrete:
+                tied = np.flatnonzero(d2 == best)
+                fallback[0] = best > 0
+                pick = min(int(uniform * len(tied)), len(tied) - 1)
+                return np.array([lo + tied[pick]], dtype=np.int64), fallback
+            return np.array([lo + int(np.argmin(d2))], dtype=np.int64), fallback
+        ties = min(hi - lo, cfg.k)
+        pick = min(int(uniform * ties), ties - 1)
+        order = np.argsort(d2, kind="stable")  # by distance, then row: the segment order
+        return np.array([lo + order[pick]], dtype=np.int64), fallback
 
     def _segment_lookup(
         self,
@@ -267,10 +328,10 @@ class SimDynamics:
         if self.discrete:
             d2 = (t.action[flat, 0] - query[seg, 0]) ** 2
         else:
-            d2 = ((t.scaled_action[flat] - scaled[seg]) ** 2).sum(axis=1)
+            d2 = squared_distances(t.scaled_action, flat, scaled, seg)
             if cfg.joint_obs_weight > 0:
-                qo = t.scale_obs(obs)
-                d2 = d2 + cfg.joint_obs_weight * ((t.scaled_obs[flat] - qo[seg]) ** 2).sum(axis=1)
+                d2_obs = squared_distances(t.scaled_obs, flat, t.scale_obs(obs), seg)
+                d2 = d2 + cfg.joint_obs_weight * d2_obs
         if self.discrete or cfg.k == 1:
             # One linear pass: each segment's minimum, then the pick-th tied row (in row
             # order) found through a running count of ties — no sort.

@@ -112,9 +112,10 @@ class SimTables:
         self.dead_end = ~valid_next | (
             self.counts[np.clip(self.next_cell, 0, self.n_cells - 1)] == 0
         )
-        #: (n, act_dim) float64 and (n, obs_dim) float64 scaled actions and observations.
-        self.scaled_action = self.scale_action(self.action)
-        self.scaled_obs = self.scale_obs(self.obs)
+        #: (n, act_dim) float64 and (n, obs_dim) float64 scaled actions and observations,
+        #: column-major: the lookups compute distances one contiguous column at a time.
+        self.scaled_action = np.asfortranarray(self.scale_action(self.action))
+        self.scaled_obs = np.asfortranarray(self.scale_obs(self.obs))
 
     def scale_obs(self, obs: np.ndarray) -> np.ndarray:
         """(m, obs_dim) raw → (m, obs_dim) float64 scaled observations."""

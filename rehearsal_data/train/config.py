@@ -229,6 +229,8 @@ class TrainConfig:
             raise InputError(
                 f"config.json: unknown fields {unknown} (written by another version of rehearsal?)"
             )
+        if "sim_options" in data:
+            data = {**data, "sim_options": _as_written(data["sim_options"] or {})}
         return cls(**data)
 
     def save(self, path: Path) -> None:
@@ -253,6 +255,21 @@ class TrainConfig:
         except json.JSONDecodeError as exc:
             raise InputError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
         return cls.from_dict(data)
+
+
+def _as_written(options: dict[str, Any]) -> dict[str, Any]:
+    """Stored sim options as the run used them.
+
+    A config written since :data:`DEFAULT_SIM_OPTIONS` holds every one of its keys (they
+    are merged in before saving). One written before lacks some, and then ran on the sim
+    env's own defaults: those fill the gaps, so a resumed old run does not change its
+    simulator halfway through.
+    """
+    from rehearsal_data.sim.options import SimEnvConfig
+
+    defaults = {f.name: f.default for f in dataclasses.fields(SimEnvConfig)}
+    missing = {key: defaults[key] for key in DEFAULT_SIM_OPTIONS if key not in options}
+    return {**missing, **options}
 
 
 def _int_at_least(flag: str, value: Any, minimum: int) -> None:

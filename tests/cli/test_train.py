@@ -92,6 +92,22 @@ def test_sim_option_defaults_and_horizon_zero_means_none(tmp_path: Path) -> None
     from rehearsal_data.train.config import DEFAULT_SIM_OPTIONS, TrainConfig
 
     assert TrainConfig(env_id="Pendulum-v1", out="r").sim_options == DEFAULT_SIM_OPTIONS
+    # What was written is what is read back: the resolved options, not today's defaults.
+    assert TrainConfig.from_dict(config).sim_options == config["sim_options"]
+
+
+def test_a_config_written_before_the_trainer_defaults_resumes_on_the_sim_envs() -> None:
+    from rehearsal_data.train.config import TrainConfig
+
+    # The sweep's early runs: options written as given, the rest left to the sim env.
+    old = TrainConfig(env_id="Hopper-v5", out="r").to_dict()
+    old["sim_options"] = {"start": "episode_starts"}
+    assert TrainConfig.from_dict(old).sim_options == {
+        "start": "episode_starts",
+        "recent_n": 20_000,
+        "horizon": None,
+        "lookup": "action",
+    }
 
 
 def test_human_summary_names_the_places_and_next_commands(tmp_path: Path) -> None:

@@ -118,6 +118,30 @@ def test_segment_lookup_split_into_bounded_passes_gives_the_same_steps(
     np.testing.assert_array_equal(trajectory(), whole)
 
 
+@pytest.mark.parametrize("options", [{"lookup": "joint"}, {"lookup": "joint", "k": 3}, "discrete"])
+def test_a_lone_query_gets_the_segment_layouts_answer(line, options) -> None:
+    # One sub-env takes a short cut through its cell's rows; it must pick the same row,
+    # ties and k-th nearest included, for every cell, action and uniform draw.
+    tables, options = (discrete_line(), {}) if options == "discrete" else (line, options)
+    dyn = RehearsalVectorEnv(1, artifact=tables, **options).dynamics
+    rng = np.random.default_rng(0)
+    cells = np.flatnonzero(tables.counts > 0)
+    for cell in cells:
+        for _ in range(20):
+            obs = tables.obs[rng.integers(len(tables.obs))][None] + rng.normal(0, 0.1)
+            if dyn.discrete:
+                query = rng.integers(0, 3, (1, 1)).astype(np.float64)
+            else:
+                query = rng.choice([-1.0, 0.0, 0.5, rng.uniform(-1, 1)], (1, 1))
+            scaled = tables.scale_action(query)
+            u = rng.random(1)
+            one = np.array([cell])
+            single = dyn._single_lookup(int(cell), obs, query, scaled, float(u[0]))
+            segment = dyn._segment_lookup(one, obs, query, scaled, u)
+            np.testing.assert_array_equal(single[0], segment[0])
+            np.testing.assert_array_equal(single[1], segment[1])
+
+
 def test_one_index_query_per_batch(line, monkeypatch) -> None:
     venv = RehearsalVectorEnv(64, artifact=line, start="any")
     calls = []
