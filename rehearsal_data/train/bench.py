@@ -460,6 +460,20 @@ def collect_results(grid: BenchGrid, sweep: Path) -> list[dict[str, Any]]:
     return rows
 
 
+def finished_runs(grid: BenchGrid, sweep: Path) -> list[tuple[Job, dict[str, Any]]]:
+    """Each finished run of the grid (it has a ``summary.json``) with its ``runs.csv`` row.
+
+    Read from the run folders, so it is current while the sweep is still running.
+    """
+    out = []
+    for job in plan_jobs(grid):
+        folder = job.folder(sweep)
+        summary_path = folder / "summary.json"
+        if summary_path.is_file():
+            out.append((job, _run_row(job, folder, "done", json.loads(summary_path.read_text()))))
+    return out
+
+
 def export_sweep(grid: BenchGrid, sweep: Path, dest: Path) -> dict[str, Any]:
     """Copy a sweep's results, without its data, to ``dest`` (small enough to commit).
 
@@ -479,17 +493,12 @@ def export_sweep(grid: BenchGrid, sweep: Path, dest: Path) -> dict[str, Any]:
     if (sweep / "plots").is_dir():
         shutil.copytree(sweep / "plots", dest / "plots", dirs_exist_ok=True)
     rows = []
-    for job in plan_jobs(grid):
-        folder = job.folder(sweep)
-        summary_path = folder / "summary.json"
-        if not summary_path.is_file():
-            continue
-        target = job.folder(dest)
+    for job, row in finished_runs(grid, sweep):
+        folder, target = job.folder(sweep), job.folder(dest)
         for rel in EXPORTED_RUN_FILES:
             if (folder / rel).is_file():
                 (target / rel).parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(folder / rel, target / rel)
-        row = _run_row(job, folder, "done", json.loads(summary_path.read_text()))
         row["run_dir"] = str(Path(row["run_dir"]).relative_to(sweep))
         rows.append(row)
     _write_csv(dest / "runs.csv", RUN_COLUMNS, rows)

@@ -4,6 +4,11 @@ The figure for a run at budget B is its last evaluation made at or before B real
 (runs evaluate after each cycle, so this is what a user stopping at B would have). A run
 that has not reached B yet contributes nothing to B's row, and the table says how many
 seeds each cell holds.
+
+One evaluation is a noisy figure of a run that may fall off a plateau and climb back, so
+the report also gives each finished run's **late mean**, the average of its evaluations
+over the last :data:`LATE_SHARE` of the budget, summarized over seeds the same way, and a
+table of every run.
 """
 
 from __future__ import annotations
@@ -15,10 +20,21 @@ from typing import Any
 
 import numpy as np
 
-from rehearsal_data.train.bench import BenchGrid, _safe
+from rehearsal_data.train.bench import BenchGrid, _safe, finished_runs
 from rehearsal_data.train.stats import Summary, bootstrap_ci, summarize
 
-__all__ = ["budget_table", "load_results", "plot_curves", "write_report"]
+__all__ = [
+    "LATE_SHARE",
+    "budget_table",
+    "late_table",
+    "load_results",
+    "plot_curves",
+    "run_table",
+    "write_report",
+]
+
+#: The late mean averages the evaluations made in the last 30% of a run's real budget.
+LATE_SHARE = 0.3
 
 
 def load_results(sweep: Path) -> list[dict[str, Any]]:
@@ -103,6 +119,154 @@ def budget_table(
                     }
                 )
     return table
+
+
+def _late(points: list[tuple[int, float, float | None]], budget: int) -> list[float]:
+    start = (1.0 - LATE_SHARE) * budget
+    return [p[1] for p in points if p[0] >= start and p[0] > 0]
+
+
+def late_table(
+    grid: BenchGrid,
+    rows: list[dict[str, Any]],
+    final_steps: dict[tuple[str, str, int], int] | None = None,
+) -> list[dict[str, Any]]:
+    """One row per (env, config): the across-seed summary of finished runs' late means.
+
+    Args:
+        grid: the sweep's grid.
+        rows: :func:`load_results` rows.
+        final_steps: real steps each run has spent (only runs that spent the whole
+            budget count); default: the largest evaluated real step of each run.
+    """
+    curves = _curves(rows)
+    reached = final_steps if final_steps is not None else {k: p[-1][0] for k, p in curves.items()}
+    table = []
+    for env in grid.envs:
+        for config in grid.configs:
+            values = []
+            for seed in grid.seeds:
+                key = (env.env_id, config, seed)
+                if key in curves and _reached(reached, key, env.real_budget):
+                    late = _late(curves[key], env.real_budget)
+                    if late:
+                        values.append(float(np.mean(late)))
+            table.append(
+                {
+                    "env": env.env_id,
+                    "config": config,
+                    "summary": summarize(values, threshold=env.plateau),
+                    "values": values,
+                }
+            )
+    return table
+
+
+def run_table(
+    grid: BenchGrid,
+    rows: list[dict[str, Any]],
+    runs: dict[tuple[str, str, int], dict[str, Any]],
+) -> list[dict[str, Any]]:
+    """One row per finished run: its return at each budget, late mean, best, wall time.
+
+    Args:
+        grid: the sweep's grid.
+        rows: :func:`load_results` rows.
+        runs: ``runs.csv`` rows of finished runs by (env, config, seed).
+    """
+    curves = _curves(rows)
+    table = []
+    for env in grid.envs:
+        budgets = sorted({b for b in grid.budgets if b <= env.real_budget} | {env.real_budget})
+        for config in grid.configs:
+            for seed in grid.seeds:
+                key = (env.env_id, config, seed)
+                if key not in runs or key not in curves:
+                    continue
+                points = curves[key]
+                at = [next((p[1] for p in reversed(points) if p[0] <= b), None) for b in budgets]
+                late = _late(points, env.real_budget)
+                evaluated = [p[1] for p in points if p[0] > 0]
+                wall = runs[key].get("wall_seconds")
+                table.append(
+                    {
+                        "env": env.env_id,
+                        "config": config,
+                        "seed": seed,
+                        "budgets": budgets,
+                        "returns": at,
+                        "late_mean": float(np.mean(late)) if late else None,
+                        "best": max(evaluated) if evaluated else None,
+                        "velocity": points[-1][2],
+                        "wall_seconds": float(wall) if wall not in (None, "") else None,
+                    }
+                )
+    return table
+
+
+def late_markdown(table: list[dict[str, Any]]) -> str:
+    """The late-mean table as Markdown (one table per env)."""
+    out: list[str] = []
+    by_env: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for row in table:
+        by_env[row["env"]].append(row)
+    for env, rows in by_env.items():
+        has_plateau = any(r["summary"].share_above is not None for r in rows)
+        head = ["config", "finished seeds", "mean [95% CI]", "IQM [95% CI]", "per seed"]
+        if has_plateau:
+            head.append("share above plateau")
+        out += [
+            f"### {env}: late mean (evaluations in the last {LATE_SHARE:.0%} of the budget)",
+            "",
+            "| " + " | ".join(head) + " |",
+            "|" + " --- |" * len(head),
+        ]
+        for r in rows:
+            s: Summary = r["summary"]
+            mean, iq = _cell(s)
+            cells = [r["config"], str(s.n), mean, iq, ", ".join(f"{v:.0f}" for v in r["values"])]
+            if has_plateau:
+                cells.append("–" if s.share_above is None or s.n == 0 else f"{s.share_above:.0%}")
+            out.append("| " + " | ".join(c or "–" for c in cells) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+def runs_markdown(table: list[dict[str, Any]]) -> str:
+    """The per-run table as Markdown (one table per env)."""
+    out: list[str] = []
+    by_env: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for row in table:
+        by_env[row["env"]].append(row)
+    for env, rows in by_env.items():
+        budgets = " / ".join(f"{b:,}" for b in rows[0]["budgets"])
+        head = [
+            "config",
+            "seed",
+            f"return at {budgets} real steps",
+            "late mean",
+            "best",
+            "fwd velocity at the end",
+            "wall time",
+        ]
+        out += [f"### {env}: every finished run", "", "| " + " | ".join(head) + " |"]
+        out.append("|" + " --- |" * len(head))
+        for r in rows:
+            returns = " / ".join("–" if v is None else f"{v:.0f}" for v in r["returns"])
+            vel = r["velocity"]
+            wall = r["wall_seconds"]
+            cells = [
+                r["config"],
+                str(r["seed"]),
+                returns,
+                "–" if r["late_mean"] is None else f"{r['late_mean']:.0f}",
+                "–" if r["best"] is None else f"{r['best']:.0f}",
+                "–" if vel is None else f"{vel:.2f}",
+                "–" if wall is None else f"{wall / 60:.0f} min",
+            ]
+            out.append("| " + " | ".join(cells) + " |")
+        out.append("")
+    return "\n".join(out)
 
 
 def _fmt(x: float) -> str:
@@ -213,20 +377,22 @@ def plot_curves(grid: BenchGrid, rows: list[dict[str, Any]], folder: Path) -> li
 def write_report(grid: BenchGrid, sweep: Path) -> dict[str, Any]:
     """Write ``report.md`` and ``plots/`` in the sweep folder; return the table as JSON-ready dicts."""
     rows = load_results(sweep)
-    final_steps: dict[tuple[str, str, int], int] = {}
-    runs_csv = sweep / "runs.csv"
-    if runs_csv.is_file():
-        with open(runs_csv, newline="") as fh:
-            for r in csv.DictReader(fh):
-                if r["status"] == "done" and r["real_steps"]:
-                    final_steps[(r["env"], r["config"], int(r["seed"]))] = int(r["real_steps"])
+    finished = {
+        (r["env"], r["config"], r["seed"]): r
+        for _, r in finished_runs(grid, sweep)
+        if r["real_steps"] != ""
+    }
+    final_steps = {key: int(r["real_steps"]) for key, r in finished.items()}
     curves = _curves(rows)
     for key, pts in curves.items():
         final_steps.setdefault(key, pts[-1][0])
     table = budget_table(grid, rows, final_steps)
     plots = plot_curves(grid, rows, sweep / "plots") if rows else []
+    late = late_table(grid, rows, {k: final_steps[k] for k in finished})
+    per_run = run_table(grid, rows, finished)
     md = [f"# Sweep {grid.name}", "", f"Runs folder: `{sweep}`.", "", table_markdown(table)]
     md += [f"![{p.stem}](plots/{p.name})" for p in plots]
+    md += ["", late_markdown(late), runs_markdown(per_run)]
     (sweep / "report.md").write_text("\n".join(md) + "\n")
     return {
         "table": [
@@ -240,6 +406,16 @@ def write_report(grid: BenchGrid, sweep: Path) -> dict[str, Any]:
             }
             for r in table
         ],
+        "late": [
+            {
+                "env": r["env"],
+                "config": r["config"],
+                **r["summary"].to_dict(),
+                "values": r["values"],
+            }
+            for r in late
+        ],
+        "per_run": per_run,
         "plots": [str(p) for p in plots],
         "report": str(sweep / "report.md"),
     }

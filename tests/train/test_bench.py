@@ -8,7 +8,16 @@ import pytest
 
 from rehearsal_data.errors import InputError
 from rehearsal_data.train.bench import flags_to_args, load_grid, plan_jobs
-from rehearsal_data.train.report import budget_table, load_results, table_markdown, write_report
+from rehearsal_data.train.report import (
+    budget_table,
+    late_markdown,
+    late_table,
+    load_results,
+    run_table,
+    runs_markdown,
+    table_markdown,
+    write_report,
+)
 
 GRID = """
 name = "tiny"
@@ -144,3 +153,32 @@ def test_write_report_makes_markdown_and_plots(tmp_path: Path) -> None:
     assert Path(report["plots"][0]).stat().st_size > 1000
     assert "# Sweep tiny" in (tmp_path / "report.md").read_text()
     assert len(report["table"]) == 2 * 3
+
+
+def test_late_mean_and_per_run_tables_count_finished_runs_only(tmp_path: Path) -> None:
+    grid = load_grid(_grid(tmp_path))
+    _fake_results(tmp_path)
+    rows = load_results(tmp_path)
+    finished = {
+        ("Pendulum-v1", c, s): {"wall_seconds": "120.0"}
+        for c in ("real", "rehearse")
+        for s in range(3)
+        if (c, s) != ("rehearse", 2)
+    }
+    steps = {k: 300 for k in finished}
+    late = {r["config"]: r for r in late_table(grid, rows, steps)}
+    # The last 30% of a 300-step budget holds only the evaluation at 300.
+    assert late["real"]["values"] == [-900.0, -899.0, -898.0]
+    assert late["rehearse"]["values"] == [-500.0, -499.0]
+    assert late["rehearse"]["summary"].share_above == 0.5
+    assert late_table(grid, rows, {})[0]["values"] == []  # nothing finished, nothing counted
+    per_run = run_table(grid, rows, finished)
+    assert [(r["config"], r["seed"]) for r in per_run] == [(c, s) for (_, c, s) in finished]
+    first = per_run[0]
+    assert first["budgets"] == [100, 200, 300]
+    assert first["returns"] == [-1100.0, -1000.0, -900.0]
+    assert first["best"] == -900.0 and first["late_mean"] == -900.0
+    md = runs_markdown(per_run)
+    assert "| real | 0 | -1100 / -1000 / -900 | -900 | -900 | – | 2 min |" in md
+    late_md = late_markdown(list(late.values()))
+    assert "| rehearse | 2 | -500 [-500, -499] |" in late_md and "last 30% of the budget" in late_md
