@@ -179,6 +179,8 @@ def test_late_mean_and_per_run_tables_count_finished_runs_only(tmp_path: Path) -
     assert first["returns"] == [-1100.0, -1000.0, -900.0]
     assert first["best"] == -900.0 and first["late_mean"] == -900.0
     md = runs_markdown(per_run)
-    assert "| real | 0 | -1100 / -1000 / -900 | -900 | -900 | – | 2 min |" in md
+    # No run reported a velocity (not a locomotion env), so that column is left out.
+    assert "| real | 0 | -1100 / -1000 / -900 | -900 | -900 | 2 min |" in md
+    assert "velocity" not in md
     late_md = late_markdown(list(late.values()))
     assert "| rehearse | 2 | -500 [-500, -499] |" in late_md and "last 30% of the budget" in late_md
