@@ -6,12 +6,18 @@ time with pre-drawn random actions (so only stepping is measured, resets include
 - the real env (``gym.make(ENV)``, a plain loop) — the baseline;
 - one ``rehearsal/Sim-v0`` env (the unwrapped RehearsalEnv, a plain loop);
 - the batched ``RehearsalVectorEnv`` at 64 and 1024 sub-envs (one lookup per batch);
-- the SB3 adapter (``SB3VecEnv``) at 64 sub-envs, what the trainer steps;
-- the same with ``lookup="joint"``.
+- the SB3 adapter (``SB3VecEnv``) at 64 sub-envs, and at 1 (what the trainer steps with
+  a one-env preset such as zoo-ppo-hopper);
+- the same with ``lookup="joint"`` (single env, adapter at 1, vector env at 1024).
 
 Run::
 
     .venv/bin/python benchmarks/sim_step.py --env Hopper-v5 --transitions 100000 --seconds 3
+
+or, on an artifact a training run left (``--artifact RUN/artifacts/0049``; the real env
+named by ``--env`` is still the baseline)::
+
+    .venv/bin/python benchmarks/sim_step.py --artifact RUN/artifacts/0049 --seconds 3
 
 Prints a table and, with ``--json``, one JSON object.
 """
@@ -32,6 +38,7 @@ import rehearsal_data  # noqa: F401  (registers rehearsal/Sim-v0)
 from rehearsal_data.data.sources.base import IngestOptions
 from rehearsal_data.data.sources.gym import collect
 from rehearsal_data.data.store import TransitionStore
+from rehearsal_data.sim.artifact import SimArtifact
 from rehearsal_data.sim.compiler import CompileConfig, compile_sim
 from rehearsal_data.sim.env import RehearsalEnv
 from rehearsal_data.sim.sb3_vec import SB3VecEnv
@@ -91,58 +98,47 @@ def main() -> None:
     parser.add_argument("--cells", default="auto", help="cells of the k-means discretizer, or auto")
     parser.add_argument("--seconds", type=float, default=3.0, help="wall time per measurement")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--artifact", type=Path, help="time this compiled artifact instead of a fresh one"
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        t0 = time.perf_counter()
-        collect(args.env, root / "data", IngestOptions(steps=args.transitions, seed=args.seed))
-        collect_s = time.perf_counter() - t0
-        cells = args.cells if args.cells == "auto" else int(args.cells)
-        t0 = time.perf_counter()
-        artifact = compile_sim(
-            TransitionStore.open(root / "data"),
-            None,
-            root / "sim",
-            CompileConfig(cells=cells, seed=args.seed),
-        )
-        compile_s = time.perf_counter() - t0
+        collect_s = compile_s = 0.0
+        if args.artifact is not None:
+            artifact = SimArtifact.load(args.artifact)
+        else:
+            t0 = time.perf_counter()
+            collect(args.env, root / "data", IngestOptions(steps=args.transitions, seed=args.seed))
+            collect_s = time.perf_counter() - t0
+            cells = args.cells if args.cells == "auto" else int(args.cells)
+            t0 = time.perf_counter()
+            artifact = compile_sim(
+                TransitionStore.open(root / "data"),
+                None,
+                root / "sim",
+                CompileConfig(cells=cells, seed=args.seed),
+            )
+            compile_s = time.perf_counter() - t0
 
+        s, seed = args.seconds, args.seed
         rows: list[tuple[str, int, float]] = []
-        real = time_single(gym.make(args.env), args.seconds, args.seed)
+        real = time_single(gym.make(args.env), s, seed)
         rows.append((f"real {args.env}", 1, real))
-        rows.append(
-            ("sim RehearsalEnv", 1, time_single(RehearsalEnv(artifact), args.seconds, args.seed))
-        )
-        for n in (64, 1024):
-            rows.append(
-                (
-                    "sim RehearsalVectorEnv",
-                    n,
-                    time_vector(RehearsalVectorEnv(n, artifact=artifact), args.seconds, args.seed),
+        for lookup in ("action", "joint"):
+            tag = "" if lookup == "action" else " lookup=joint"
+            single = RehearsalEnv(artifact, lookup=lookup)
+            rows.append((f"sim RehearsalEnv{tag}", 1, time_single(single, s, seed)))
+            for n in (1, 64):
+                adapter = SB3VecEnv.from_artifact(artifact, n, lookup=lookup)
+                rows.append(
+                    (f"sim SB3VecEnv adapter{tag}", n, time_vector(adapter, s, seed, sb3=True))
                 )
-            )
-        rows.append(
-            (
-                "sim SB3VecEnv adapter",
-                64,
-                time_vector(
-                    SB3VecEnv.from_artifact(artifact, 64), args.seconds, args.seed, sb3=True
-                ),
-            )
-        )
-        rows.append(
-            (
-                "sim RehearsalVectorEnv lookup=joint",
-                1024,
-                time_vector(
-                    RehearsalVectorEnv(1024, artifact=artifact, lookup="joint"),
-                    args.seconds,
-                    args.seed,
-                ),
-            )
-        )
+            for n in (64, 1024) if lookup == "action" else (1024,):
+                venv = RehearsalVectorEnv(n, artifact=artifact, lookup=lookup)
+                rows.append((f"sim RehearsalVectorEnv{tag}", n, time_vector(venv, s, seed)))
         result = {
             "env": args.env,
             "transitions": artifact.n_transitions,

@@ -35,10 +35,10 @@ __all__ = ["END_REASONS", "SimDynamics", "StepBatch"]
 
 #: Why an episode ended, by code (index): "" means it goes on.
 END_REASONS = ("", "terminated", "halted", "dead_end", "horizon", "time_limit")
-#: Candidate rows one pass of the segment lookup (joint, Discrete, k > 1) may lay end to
-#: end; a batch whose cells hold more is split. Bounds the temporaries to a few hundred MB
-#: however large the cells (4096 queries into cells of 20k rows would otherwise be
-#: 8·10^7 rows × obs_dim float64s).
+#: Candidate rows one pass of a segment layout (the Discrete lookup, eval-sim's cell-mean
+#: baseline) may lay end to end; a batch whose cells hold more is split. Bounds the
+#: temporaries to a few hundred MB however large the cells (4096 queries into cells of
+#: 20k rows would otherwise be 8·10^7 rows of each temporary).
 MAX_SEGMENT_ROWS = 1 << 21
 
 
@@ -53,31 +53,6 @@ def bounded_slices(lens: np.ndarray, max_rows: int) -> list[slice]:
         slices.append(slice(start, stop))
         start = stop
     return slices
-
-
-def squared_distances(
-    columns: np.ndarray, rows: slice | np.ndarray, queries: np.ndarray, seg: np.ndarray | None
-) -> np.ndarray:
-    """Squared L2 distance of table rows to queries, accumulated column by column.
-
-    Args:
-        columns: (n, d) float64 table, column-major (each column contiguous).
-        rows: the rows compared (a slice of a cell, or laid-out row indices).
-        queries: (m, d) queries; ``seg`` maps each compared row to its query, or None
-            when there is one query (``queries[0]``) for all rows.
-
-    One contiguous pass per dimension is several times faster than a reduction over a
-    short row axis; and every path (one query or a layout of many) adds the same terms
-    in the same order, so they agree to the last bit.
-    """
-    d2: np.ndarray | None = None
-    for j in range(columns.shape[1]):
-        q = queries[0, j] if seg is None else queries[seg, j]
-        x = columns[rows, j] - q
-        x *= x
-        d2 = x if d2 is None else np.add(d2, x, out=d2)
-    assert d2 is not None
-    return d2
 
 
 def cell_segments(tables: SimTables, cells: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -245,8 +220,11 @@ class SimDynamics:
             query = np.asarray(actions, dtype=np.float64).reshape(len(cells), t.act_dim)
         scaled = t.scale_action(query)
         fallback = np.zeros(len(cells), dtype=bool)
-        if not self.discrete and cfg.lookup == "action":
-            found, _ = t.search(cells, scaled, cfg.k)
+        if not self.discrete:
+            if cfg.lookup == "action":
+                found, _ = t.search(cells, scaled, cfg.k)
+            else:
+                found, _ = t.joint_search(cells, scaled, obs, cfg.joint_obs_weight, cfg.k)
             if cfg.k == 1:
                 rows = found[:, 0].astype(np.int64)
             else:
@@ -254,104 +232,60 @@ class SimDynamics:
                 pick = np.minimum((uniforms * valid).astype(np.int64), valid - 1)
                 rows = found[np.arange(len(cells)), pick].astype(np.int64)
         else:
-            rows, fallback = self._bounded_segment_lookup(cells, obs, query, scaled, uniforms)
+            rows, fallback = self._bounded_discrete_lookup(cells, query, uniforms)
         distance = np.linalg.norm(t.scaled_action[rows] - scaled, axis=1)
         return rows, distance, fallback
 
-    def _bounded_segment_lookup(
-        self,
-        cells: np.ndarray,
-        obs: np.ndarray,
-        query: np.ndarray,
-        scaled: np.ndarray,
-        uniforms: np.ndarray,
+    def _bounded_discrete_lookup(
+        self, cells: np.ndarray, query: np.ndarray, uniforms: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`_segment_lookup` over consecutive sub-batches of at most
+        """:meth:`_discrete_lookup` over consecutive sub-batches of at most
         :data:`MAX_SEGMENT_ROWS` candidate rows each (a lone query may exceed it)."""
         if len(cells) == 1:
-            return self._single_lookup(int(cells[0]), obs, query, scaled, float(uniforms[0]))
+            return self._single_discrete_lookup(int(cells[0]), query, float(uniforms[0]))
         lens = self.tables.counts[cells]
         if lens.sum() <= MAX_SEGMENT_ROWS:
-            return self._segment_lookup(cells, obs, query, scaled, uniforms)
+            return self._discrete_lookup(cells, query, uniforms)
         parts = [
-            self._segment_lookup(cells[p], obs[p], query[p], scaled[p], uniforms[p])
+            self._discrete_lookup(cells[p], query[p], uniforms[p])
             for p in bounded_slices(lens, MAX_SEGMENT_ROWS)
         ]
         return np.concatenate([r for r, _ in parts]), np.concatenate([f for _, f in parts])
 
-    def _single_lookup(
-        self, cell: int, obs: np.ndarray, query: np.ndarray, scaled: np.ndarray, uniform: float
+    def _single_discrete_lookup(
+        self, cell: int, query: np.ndarray, uniform: float
     ) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`_segment_lookup` for one query, on views of its cell's contiguous rows.
-
-        A single sub-env (SB3 with one env, ``gym.make``) steps one query at a time, and
-        laying out a crowded cell's rows cost more than the distances; same answer, tie
-        for tie, as the segment layout.
-        """
-        t, cfg = self.tables, self.config
+        """:meth:`_discrete_lookup` for one query, on a view of its cell's contiguous rows
+        (a single sub-env's usual case; same answer, tie for tie)."""
+        t = self.tables
         lo = int(t.cell_offsets[cell])
-        hi = lo + int(t.counts[cell])
-        rows = slice(lo, hi)
-        if self.discrete:
-            d2 = (t.action[rows, 0] - query[0, 0]) ** 2
-        else:
-            d2 = squared_distances(t.scaled_action, rows, scaled, None)
-            if cfg.joint_obs_weight > 0:
-                d2_obs = squared_distances(t.scaled_obs, rows, t.scale_obs(obs), None)
-                d2 = d2 + cfg.joint_obs_weight * d2_obs
-        fallback = np.zeros(1, dtype=bool)
-        if self.discrete or cfg.k == 1:
-            best = d2.min()
-            if self.discrete:
-                tied = np.flatnonzero(d2 == best)
-                fallback[0] = best > 0
-                pick = min(int(uniform * len(tied)), len(tied) - 1)
-                return np.array([lo + tied[pick]], dtype=np.int64), fallback
-            return np.array([lo + int(np.argmin(d2))], dtype=np.int64), fallback
-        ties = min(hi - lo, cfg.k)
-        pick = min(int(uniform * ties), ties - 1)
-        order = np.argsort(d2, kind="stable")  # by distance, then row: the segment order
-        return np.array([lo + order[pick]], dtype=np.int64), fallback
+        d2 = (t.action[lo : lo + int(t.counts[cell]), 0] - query[0, 0]) ** 2
+        best = d2.min()
+        tied = np.flatnonzero(d2 == best)
+        pick = min(int(uniform * len(tied)), len(tied) - 1)
+        return np.array([lo + tied[pick]], dtype=np.int64), np.array([best > 0])
 
-    def _segment_lookup(
-        self,
-        cells: np.ndarray,
-        obs: np.ndarray,
-        query: np.ndarray,
-        scaled: np.ndarray,
-        uniforms: np.ndarray,
+    def _discrete_lookup(
+        self, cells: np.ndarray, query: np.ndarray, uniforms: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        # All rows of all the batch's cells laid end to end, one segment per query, so
-        # the whole batch is a few numpy passes instead of a Python loop.
-        t, cfg = self.tables, self.config
-        lens, seg_start, seg, flat = cell_segments(t, cells)
-        if self.discrete:
-            d2 = (t.action[flat, 0] - query[seg, 0]) ** 2
-        else:
-            d2 = squared_distances(t.scaled_action, flat, scaled, seg)
-            if cfg.joint_obs_weight > 0:
-                d2_obs = squared_distances(t.scaled_obs, flat, t.scale_obs(obs), seg)
-                d2 = d2 + cfg.joint_obs_weight * d2_obs
-        if self.discrete or cfg.k == 1:
-            # One linear pass: each segment's minimum, then the pick-th tied row (in row
-            # order) found through a running count of ties — no sort.
-            best = np.minimum.reduceat(d2, seg_start)
-            is_best = d2 == best[seg]
-            ties = (
-                np.add.reduceat(is_best.astype(np.int64), seg_start)
-                if self.discrete
-                else np.ones_like(lens)
-            )
-            fallback = best > 0 if self.discrete else np.zeros(len(cells), dtype=bool)
-            pick = np.minimum((uniforms * ties).astype(np.int64), ties - 1)
-            running = np.cumsum(is_best)
-            before = running[seg_start] - is_best[seg_start]
-            return flat[np.searchsorted(running, before + pick + 1)], fallback
-        order = np.lexsort((flat, d2, seg))  # by query, then distance, then row: deterministic ties
-        ties = np.minimum(lens, cfg.k)
-        fallback = np.zeros(len(cells), dtype=bool)
+        """Discrete actions: a uniform draw among the cell's rows with the proposed action,
+        else (``fallback``) among those with the nearest one.
+
+        All rows of all the batch's cells are laid end to end, one segment per query, so
+        the whole batch is a few numpy passes instead of a Python loop: each segment's
+        minimum, then the pick-th tied row (in row order) through a running count of
+        ties — no sort.
+        """
+        t = self.tables
+        _, seg_start, seg, flat = cell_segments(t, cells)
+        d2 = (t.action[flat, 0] - query[seg, 0]) ** 2
+        best = np.minimum.reduceat(d2, seg_start)
+        is_best = d2 == best[seg]
+        ties = np.add.reduceat(is_best.astype(np.int64), seg_start)
         pick = np.minimum((uniforms * ties).astype(np.int64), ties - 1)
-        return flat[order[seg_start + pick]], fallback
+        running = np.cumsum(is_best)
+        before = running[seg_start] - is_best[seg_start]
+        return flat[np.searchsorted(running, before + pick + 1)], best > 0
 
     # ------------------------------------------------------------------ step
     def step(

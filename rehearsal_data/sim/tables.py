@@ -112,10 +112,10 @@ class SimTables:
         self.dead_end = ~valid_next | (
             self.counts[np.clip(self.next_cell, 0, self.n_cells - 1)] == 0
         )
-        #: (n, act_dim) float64 and (n, obs_dim) float64 scaled actions and observations,
-        #: column-major: the lookups compute distances one contiguous column at a time.
-        self.scaled_action = np.asfortranarray(self.scale_action(self.action))
-        self.scaled_obs = np.asfortranarray(self.scale_obs(self.obs))
+        #: (n, act_dim) float64 and (n, obs_dim) float64 scaled actions and observations.
+        self.scaled_action = self.scale_action(self.action)
+        self.scaled_obs = self.scale_obs(self.obs)
+        self._joint_indexes: dict[float, Any] = {}
 
     def scale_obs(self, obs: np.ndarray) -> np.ndarray:
         """(m, obs_dim) raw → (m, obs_dim) float64 scaled observations."""
@@ -140,10 +140,36 @@ class SimTables:
             len(cells), k
         )
 
+    def joint_search(
+        self, cells: np.ndarray, scaled_actions: np.ndarray, obs: np.ndarray, weight: float, k: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The ``k`` stored transitions nearest in joint (action, observation) space.
+
+        Within each query's cell, by ``d² = |a - a_i|² + weight·|o - o_i|²`` on scaled
+        values, on a FAISS index of the joint vectors built on first use for this weight
+        (``n × (act_dim + obs_dim)`` float32; the cells are its inverted lists, as for the
+        action index). Rows -1 past the cell's size; distances are ``d`` (not squared).
+        """
+        index = self._joint_indexes.get(weight)
+        if index is None:
+            from rehearsal_data.sim.action_index import ActionIndex
+
+            stored = _joint_vectors(self.scaled_action, self.scaled_obs, weight)
+            index = self._joint_indexes[weight] = ActionIndex.build(stored, self.cell_offsets)
+        query = _joint_vectors(scaled_actions, self.scale_obs(obs), weight)
+        return index.search(np.asarray(cells, dtype=np.int64), query, k)
+
     @classmethod
     def from_artifact(cls, artifact: Any) -> SimTables:
         """Read the tables of a loaded :class:`~rehearsal_data.sim.artifact.SimArtifact`."""
         return cls(**_artifact_arrays(artifact))
+
+
+def _joint_vectors(scaled_action: np.ndarray, scaled_obs: np.ndarray, weight: float) -> np.ndarray:
+    """``[a, √w·o]`` rows, whose squared L2 distances are the joint lookup's ``d²``."""
+    if weight == 0:
+        return np.ascontiguousarray(scaled_action, dtype=np.float32)
+    return np.hstack([scaled_action, np.sqrt(weight) * scaled_obs]).astype(np.float32)
 
 
 def load_tables(artifact: Any) -> tuple[SimTables, Any]:

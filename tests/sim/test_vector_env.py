@@ -93,24 +93,17 @@ def test_discrete_matches_single_envs() -> None:
             assert vrew[i] == pytest.approx(rew)
 
 
-@pytest.mark.parametrize("options", [{"lookup": "joint"}, {"k": 3}, "discrete"])
-def test_segment_lookup_split_into_bounded_passes_gives_the_same_steps(
-    line, monkeypatch, options
-) -> None:
+def test_discrete_lookup_split_into_bounded_passes_gives_the_same_steps(monkeypatch) -> None:
     from rehearsal_data.sim import dynamics
 
-    tables, options = (discrete_line(), {}) if options == "discrete" else (line, options)
+    tables = discrete_line()
 
     def trajectory() -> list[np.ndarray]:
-        venv = RehearsalVectorEnv(16, artifact=tables, start="any", **options)
+        venv = RehearsalVectorEnv(16, artifact=tables, start="any")
         venv.reset(seed=5)
         rng, rows = np.random.default_rng(2), []
         for _ in range(12):
-            if isinstance(venv.single_action_space, spaces.Discrete):
-                actions = rng.integers(0, 3, 16)
-            else:
-                actions = rng.uniform(-1, 1, (16, 1)).astype(np.float32)
-            rows.append(venv.step(actions)[4]["row"].copy())
+            rows.append(venv.step(rng.integers(0, 3, 16))[4]["row"].copy())
         return rows
 
     whole = trajectory()
@@ -118,28 +111,43 @@ def test_segment_lookup_split_into_bounded_passes_gives_the_same_steps(
     np.testing.assert_array_equal(trajectory(), whole)
 
 
-@pytest.mark.parametrize("options", [{"lookup": "joint"}, {"lookup": "joint", "k": 3}, "discrete"])
-def test_a_lone_query_gets_the_segment_layouts_answer(line, options) -> None:
+def test_a_lone_discrete_query_gets_the_segment_layouts_answer() -> None:
     # One sub-env takes a short cut through its cell's rows; it must pick the same row,
-    # ties and k-th nearest included, for every cell, action and uniform draw.
-    tables, options = (discrete_line(), {}) if options == "discrete" else (line, options)
-    dyn = RehearsalVectorEnv(1, artifact=tables, **options).dynamics
+    # ties and fallbacks included, for every cell, action and uniform draw.
+    tables = discrete_line()
+    dyn = RehearsalVectorEnv(1, artifact=tables).dynamics
     rng = np.random.default_rng(0)
-    cells = np.flatnonzero(tables.counts > 0)
-    for cell in cells:
-        for _ in range(20):
-            obs = tables.obs[rng.integers(len(tables.obs))][None] + rng.normal(0, 0.1)
-            if dyn.discrete:
-                query = rng.integers(0, 3, (1, 1)).astype(np.float64)
-            else:
-                query = rng.choice([-1.0, 0.0, 0.5, rng.uniform(-1, 1)], (1, 1))
-            scaled = tables.scale_action(query)
-            u = rng.random(1)
-            one = np.array([cell])
-            single = dyn._single_lookup(int(cell), obs, query, scaled, float(u[0]))
-            segment = dyn._segment_lookup(one, obs, query, scaled, u)
-            np.testing.assert_array_equal(single[0], segment[0])
-            np.testing.assert_array_equal(single[1], segment[1])
+    for cell in np.flatnonzero(tables.counts > 0):
+        for action in range(3):
+            for u in rng.random(10):
+                query = np.array([[float(action)]])
+                single = dyn._single_discrete_lookup(int(cell), query, float(u))
+                segment = dyn._discrete_lookup(np.array([cell]), query, np.array([u]))
+                np.testing.assert_array_equal(single[0], segment[0])
+                np.testing.assert_array_equal(single[1], segment[1])
+
+
+@pytest.mark.parametrize("k", [1, 3])
+@pytest.mark.parametrize("weight", [1.0, 0.25, 0.0])
+def test_joint_lookup_is_the_nearest_in_scaled_state_and_action(line, k, weight) -> None:
+    # The FAISS joint index against the definition, d² = |a − aᵢ|² + w·|o − oᵢ|², brute force.
+    rng = np.random.default_rng(1)
+    n = 40
+    cells = rng.choice(np.flatnonzero(line.counts > 0), n)
+    obs = line.obs[rng.integers(len(line.obs), size=n)] + rng.normal(0, 0.2, (n, 1))
+    actions = rng.uniform(-1, 1, (n, 1))
+    rows, dist = line.joint_search(cells, line.scale_action(actions), obs, weight, k)
+    qa, qo = line.scale_action(actions), line.scale_obs(obs)
+    for i, c in enumerate(cells):
+        lo, hi = line.cell_offsets[c], line.cell_offsets[c + 1]
+        d2 = ((line.scaled_action[lo:hi] - qa[i]) ** 2).sum(1)
+        d2 += weight * ((line.scaled_obs[lo:hi] - qo[i]) ** 2).sum(1)
+        found = rows[i][rows[i] >= 0]
+        assert len(found) == min(k, hi - lo)
+        np.testing.assert_allclose(
+            dist[i][: len(found)], np.sort(np.sqrt(d2))[: len(found)], atol=1e-5
+        )
+        np.testing.assert_allclose(np.sqrt(d2[found - lo]), dist[i][: len(found)], atol=1e-5)
 
 
 def test_one_index_query_per_batch(line, monkeypatch) -> None:
