@@ -23,6 +23,12 @@ A grid is a TOML file (see ``benchmarks/grids/``)::
     schedule = "real:2048,sim:8192"
     sim_horizon = 50
 
+    [configs.ppo-rehearse-grid]
+    preset = "zoo-ppo-hopper"
+    schedule = "real:2048,sim:8192"
+    [configs.ppo-rehearse-grid.compile]   # this config's own compile flags, over [compile]
+    discretizer = "grid"                  # (its first artifact; recompiles keep its cells)
+
 Every run is one ``rehearsal train`` process, so a run in a sweep is exactly what a user
 would run by hand; up to ``jobs`` run at once (one per core by default). The sweep folder
 holds everything and makes the sweep resumable: a finished run (``summary.json``) is
@@ -128,6 +134,8 @@ class BenchGrid:
     compile: dict[str, Any] = field(default_factory=dict)
     budgets: tuple[int, ...] = ()
     source: str = ""
+    #: A config's own ``[configs.NAME.compile]`` flags, over ``compile`` for its runs.
+    config_compile: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -138,6 +146,8 @@ class Job:
     config: str
     seed: int
     flags: dict[str, Any]
+    #: ``rehearsal compile-sim`` flags of the run's first artifact.
+    compile: dict[str, Any] = field(default_factory=dict)
 
     def folder(self, sweep: Path) -> Path:
         return sweep / "runs" / _safe(self.env.env_id) / self.config / f"seed{self.seed}"
@@ -207,11 +217,20 @@ def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
     configs = _require(data, "configs", dict, where)
     if not configs:
         raise InputError(f"{where}: [configs] names no config")
+    config_compile: dict[str, dict[str, Any]] = {}
     for cname, flags in configs.items():
         if not isinstance(flags, dict):
             raise InputError(
                 f"{where} [configs.{cname}]: expected a table of `rehearsal train` flags"
             )
+        if "compile" in flags:
+            own = flags.pop("compile")
+            if not isinstance(own, dict):
+                raise InputError(
+                    f"{where} [configs.{cname}]: 'compile' must be a table of "
+                    "`rehearsal compile-sim` flags"
+                )
+            config_compile[cname] = dict(own)
         for reserved in ("env", "sim", "dataset", "out", "seed", "real_budget", "json", "resume"):
             if reserved in flags:
                 raise InputError(
@@ -227,6 +246,7 @@ def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
         envs=tuple(envs),
         configs={k: dict(v) for k, v in configs.items()},
         compile=dict(compile_flags),
+        config_compile=config_compile,
         budgets=budgets,
         source=text,
     )
@@ -238,7 +258,13 @@ def plan_jobs(grid: BenchGrid) -> list[Job]:
     Seed-major order means a sweep cut short still has every config at the first seeds.
     """
     return [
-        Job(env=env, config=cname, seed=seed, flags=flags)
+        Job(
+            env=env,
+            config=cname,
+            seed=seed,
+            flags=flags,
+            compile={**grid.compile, **grid.config_compile.get(cname, {})},
+        )
         for seed in grid.seeds
         for env in grid.envs
         for cname, flags in grid.configs.items()
@@ -352,7 +378,7 @@ def run_job(job: Job, sweep: Path, grid: BenchGrid) -> dict[str, Any]:
             ccmd = (
                 _cli()
                 + ["compile-sim", str(data), "--out", str(sim0), "--seed", str(job.seed), "--json"]
-                + flags_to_args(grid.compile)
+                + flags_to_args(job.compile)
             )
             if _run(ccmd, log, env).returncode != 0:
                 return _run_row(job, folder, "failed", {})

@@ -32,6 +32,9 @@ hp = ["n_steps=100", "batch_size=50", "n_epochs=1"]
 sim_horizon = 10
 eval_episodes = 1
 sim_eval_episodes = 0
+
+[configs.rehearse.compile]
+cells = 4
 """
 
 
@@ -57,6 +60,9 @@ def test_tiny_bench_runs_reports_and_resumes(tmp_path: Path) -> None:
             (out / "runs" / "Pendulum-v1" / config / "seed0" / "summary.json").read_text()
         )
         assert run["real_steps"] == 200
+    # The config's own compile flags won over the grid's.
+    sim0 = out / "runs" / "Pendulum-v1" / "rehearse" / "seed0" / "sim0" / "manifest.json"
+    assert json.loads(sim0.read_text())["cells"] == 4
     # A second call finds every run done and only rebuilds the report.
     again = CliRunner().invoke(app, ["bench", str(grid), "--out", str(out), "--json"])
     assert again.exit_code == 0

@@ -48,6 +48,20 @@ def _grid(tmp_path: Path, text: str = GRID) -> Path:
     return path
 
 
+def test_a_config_may_set_its_own_compile_flags(tmp_path: Path) -> None:
+    text = (
+        GRID
+        + '[configs.coarse]\nschedule = "real:100,sim:400"\n[configs.coarse.compile]\ncells = 2\ndiscretizer = "grid"\n'
+    )
+    jobs = {j.config: j for j in plan_jobs(load_grid(_grid(tmp_path, text)))}
+    assert jobs["rehearse"].compile == {"cells": 8}
+    assert jobs["coarse"].compile == {"cells": 2, "discretizer": "grid"}
+    assert "compile" not in jobs["coarse"].flags  # not a `rehearsal train` flag
+    bad = GRID + '[configs.coarse]\ncompile = "grid"\n'
+    with pytest.raises(InputError, match="'compile' must be a table"):
+        load_grid(_grid(tmp_path, bad))
+
+
 def test_load_and_plan(tmp_path: Path) -> None:
     grid = load_grid(_grid(tmp_path))
     assert grid.name == "tiny" and grid.seeds == (0, 1, 2)
