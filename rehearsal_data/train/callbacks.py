@@ -93,6 +93,7 @@ class PhaseStats(BaseCallback):
             covered; None on the real env.
         cell_key: the info key holding the cell id.
         distance_key: the info key holding the distance to the nearest stored action.
+        uncertainty_key: the info key holding the simulator's uncertainty u(s, a).
         velocity_key: an info key averaged when present (Hopper's ``x_velocity``).
     """
 
@@ -101,12 +102,14 @@ class PhaseStats(BaseCallback):
         covered: np.ndarray | None = None,
         cell_key: str = "cell",
         distance_key: str = "action_distance",
+        uncertainty_key: str = "uncertainty",
         velocity_key: str = "x_velocity",
     ) -> None:
         super().__init__()
         self.covered = covered
         self.cell_key = cell_key
         self.distance_key = distance_key
+        self.uncertainty_key = uncertainty_key
         self.velocity_key = velocity_key
         self.returns: list[float] = []
         self.lengths: list[int] = []
@@ -115,6 +118,8 @@ class PhaseStats(BaseCallback):
         self.cell_steps = 0
         self.distance_sum = 0.0
         self.distance_steps = 0
+        self.uncertainty_sum = 0.0
+        self.uncertainty_steps = 0
         self.halts = 0
         self.visited: set[int] = set()
 
@@ -139,6 +144,10 @@ class PhaseStats(BaseCallback):
             if distance is not None and np.isfinite(distance):
                 self.distance_sum += float(distance)
                 self.distance_steps += 1
+            u = info.get(self.uncertainty_key)
+            if u is not None and np.isfinite(u):
+                self.uncertainty_sum += float(u)
+                self.uncertainty_steps += 1
         return True
 
     @property
@@ -165,6 +174,11 @@ class PhaseStats(BaseCallback):
         """Mean scaled distance between proposed and stored actions."""
         return self.distance_sum / self.distance_steps if self.distance_steps else None
 
+    @property
+    def mean_uncertainty(self) -> float | None:
+        """Mean uncertainty u(s, a) of the simulated steps."""
+        return self.uncertainty_sum / self.uncertainty_steps if self.uncertainty_steps else None
+
     def summary(self) -> dict[str, Any]:
         """The phase's figures as plain JSON types."""
         return {
@@ -173,6 +187,7 @@ class PhaseStats(BaseCallback):
             "well_covered_share": self.well_covered_share,
             "visited_covered_share": self.visited_covered_share,
             "mean_action_distance": self.mean_action_distance,
+            "mean_uncertainty": self.mean_uncertainty,
             "visited_cells": len(self.visited),
             "halts": self.halts,
         }

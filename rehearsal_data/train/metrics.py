@@ -61,6 +61,7 @@ class RunMetrics:
                 "well_covered_share": stats.well_covered_share,
                 "visited_covered_share": stats.visited_covered_share,
                 "mean_action_distance": stats.mean_action_distance,
+                "mean_uncertainty": stats.mean_uncertainty,
                 "halts": stats.halts if phase.kind == "sim" else None,
                 "schedule_reason": reason,
                 "wall_seconds": round(state.wall_seconds, 1),

@@ -46,6 +46,7 @@ METRIC_COLUMNS = (
     "well_covered_share",
     "visited_covered_share",
     "mean_action_distance",
+    "mean_uncertainty",
     "halts",
     "schedule_reason",
     "wall_seconds",
@@ -188,8 +189,20 @@ class RunFolder:
     # -- metrics ----------------------------------------------------------------------------
 
     def append_metrics(self, row: dict[str, Any]) -> None:
-        """Add one row to ``metrics.csv`` (header on first write)."""
+        """Add one row to ``metrics.csv`` (header on first write).
+
+        A file written by a version with other columns is first rewritten with this
+        version's (missing values empty), so a resumed old run keeps one consistent table.
+        """
         new = not self.metrics_path.exists()
+        if not new:
+            with self.metrics_path.open(newline="") as fh:
+                header = next(csv.reader(fh), [])
+            if tuple(header) != METRIC_COLUMNS:
+                rows = self.read_metrics()
+                self.metrics_path.unlink()
+                for r in rows:
+                    self.append_metrics(r)
         with self.metrics_path.open("a", newline="") as fh:
             writer = csv.DictWriter(fh, fieldnames=METRIC_COLUMNS, extrasaction="ignore")
             if new:

@@ -11,13 +11,14 @@ Spec strings (``--schedule``):
   any number of ``real:N`` / ``sim:N`` items, e.g. ``sim:8192,real:2048`` rehearses first.
 - ``real-only`` or ``real-only:N`` — baselines: real phases of N steps (default 2048),
   which set how often the run checkpoints and evaluates.
-- ``adaptive`` or ``adaptive:real=2048,chunk=2048,max-sim=32768,patience=1,min-improve=0.01,min-covered=0,max-distance=inf``
+- ``adaptive`` or ``adaptive:real=2048,chunk=2048,max-sim=32768,patience=1,min-improve=0.01,min-covered=0,max-distance=inf,max-u=inf``
   — rehearse in chunks of ``chunk`` simulated steps while the mean return of the
   simulated episodes keeps improving (by at least ``min-improve`` relative to the best so
   far); go back to the real env for ``real`` steps after ``patience`` chunks without
   improvement, after ``max-sim`` simulated steps, or as soon as the policy drives into
   thin data: the share of visited cells that are well covered falls below
-  ``min-covered`` or the mean action distance in the simulator exceeds ``max-distance``.
+  ``min-covered``, the mean action distance in the simulator exceeds ``max-distance``, or
+  the mean uncertainty u(s, a) of its steps (``docs/simulator.md``) exceeds ``max-u``.
   It starts by rehearsing (the artifact already holds data).
 
 Example:
@@ -65,12 +66,14 @@ class PhaseFeedback:
             (None when none finished).
         well_covered_share: share of simulated steps taken from well-covered cells (sim only).
         mean_action_distance: mean distance to the nearest stored action (sim only).
+        mean_uncertainty: mean uncertainty u(s, a) of the simulated steps (sim only).
     """
 
     phase: Phase
     episode_return: float | None = None
     well_covered_share: float | None = None
     mean_action_distance: float | None = None
+    mean_uncertainty: float | None = None
 
 
 class Schedule(Protocol):
@@ -147,6 +150,7 @@ class AdaptiveSchedule:
         min_improve: float = 0.01,
         min_covered: float = 0.0,
         max_distance: float = math.inf,
+        max_u: float = math.inf,
     ) -> None:
         self.spec = spec
         self.real = real
@@ -156,6 +160,7 @@ class AdaptiveSchedule:
         self.min_improve = min_improve
         self.min_covered = min_covered
         self.max_distance = max_distance
+        self.max_u = max_u
         self.best: float | None = None
         self.stale = 0
         self.sim_in_stretch = 0
@@ -188,6 +193,8 @@ class AdaptiveSchedule:
             return f"thin data: {fb.well_covered_share:.2f} of steps in well-covered cells"
         if fb.mean_action_distance is not None and fb.mean_action_distance > self.max_distance:
             return f"thin data: mean action distance {fb.mean_action_distance:.3g}"
+        if fb.mean_uncertainty is not None and fb.mean_uncertainty > self.max_u:
+            return f"thin data: mean uncertainty {fb.mean_uncertainty:.3g}"
         if fb.episode_return is not None:
             if self.best is None or fb.episode_return > self.best + self.min_improve * abs(
                 self.best
@@ -226,6 +233,7 @@ _ADAPTIVE_KEYS = {
     "min-improve": float,
     "min-covered": float,
     "max-distance": float,
+    "max-u": float,
 }
 
 

@@ -280,7 +280,11 @@ class Trainer:
             self.policy_changed = True
             ran = Phase(phase.kind, steps)
             self.feedback = PhaseFeedback(
-                ran, stats.mean_return, stats.well_covered_share, stats.mean_action_distance
+                ran,
+                stats.mean_return,
+                stats.well_covered_share,
+                stats.mean_action_distance,
+                stats.mean_uncertainty,
             )
             state.phases_done += 1
             state.schedule_state = self.schedule.state_dict()

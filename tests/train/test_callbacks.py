@@ -61,8 +61,8 @@ def test_phase_stats_reads_episode_returns_and_coverage() -> None:
     stats = PhaseStats(covered=np.array([True, False, True]))
     stats.locals = {
         "infos": [
-            {"cell": 0, "action_distance": 0.5},
-            {"cell": 1, "action_distance": 1.5, "episode": {"r": 3.0, "l": 7}},
+            {"cell": 0, "action_distance": 0.5, "uncertainty": 0.2},
+            {"cell": 1, "action_distance": 1.5, "uncertainty": 0.6, "episode": {"r": 3.0, "l": 7}},
             {"cell": 1, "action_distance": float("nan"), "end_reason": "halted"},
         ]
     }
@@ -71,6 +71,8 @@ def test_phase_stats_reads_episode_returns_and_coverage() -> None:
     assert stats.well_covered_share == pytest.approx(1 / 3)
     assert stats.visited_covered_share == pytest.approx(1 / 2)
     assert stats.mean_action_distance == pytest.approx(1.0)
+    assert stats.mean_uncertainty == pytest.approx(0.4)
+    assert PhaseStats().mean_uncertainty is None  # the real env reports none
     assert stats.summary()["halts"] == 1
 
 

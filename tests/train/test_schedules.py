@@ -63,9 +63,13 @@ def test_bad_specs_name_the_flag_and_the_problem(spec: str, why: str) -> None:
 
 
 def _sim(
-    steps: int, ret: float | None, covered: float | None = None, dist: float | None = None
+    steps: int,
+    ret: float | None,
+    covered: float | None = None,
+    dist: float | None = None,
+    u: float | None = None,
 ) -> PhaseFeedback:
-    return PhaseFeedback(Phase("sim", steps), ret, covered, dist)
+    return PhaseFeedback(Phase("sim", steps), ret, covered, dist, u)
 
 
 def test_adaptive_rehearses_while_improving_then_returns_on_plateau() -> None:
@@ -89,10 +93,22 @@ def test_adaptive_goes_real_on_thin_data_and_at_max_sim() -> None:
     assert s.next_phase(_sim(40, 1.0, covered=0.9, dist=3.0)) == Phase("real", 10)
     assert "action distance" in s.reason
     s.next_phase(PhaseFeedback(Phase("real", 10)))
+    assert s.next_phase(_sim(40, 1.0, covered=0.9, dist=1.0, u=0.4)) == Phase("sim", 40)
+    s.next_phase(PhaseFeedback(Phase("real", 10)))
     assert s.next_phase(_sim(40, 1.0)) == Phase("sim", 40)
     assert s.next_phase(_sim(40, 2.0)) == Phase("sim", 20)  # the last chunk fills up to max-sim
     assert s.next_phase(_sim(20, 3.0)) == Phase("real", 10)
     assert s.reason.startswith("max-sim")
+
+
+def test_adaptive_goes_real_when_the_steps_are_uncertain() -> None:
+    s = parse_schedule("adaptive:real=10,chunk=40,max-u=0.5")
+    s.next_phase(None)
+    assert s.next_phase(_sim(40, 1.0, u=0.45)) == Phase("sim", 40)
+    assert s.next_phase(_sim(40, 2.0, u=0.55)) == Phase("real", 10)
+    assert s.reason == "thin data: mean uncertainty 0.55"
+    with pytest.raises(InputError, match="max-u expects a number >= 0"):
+        parse_schedule("adaptive:max-u=-1")
 
 
 def test_adaptive_state_round_trip() -> None:

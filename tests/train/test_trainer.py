@@ -208,3 +208,21 @@ def test_refit_growth_is_checked() -> None:
         InputError, match="--refit-growth: expected 0 \\(never\\) or a finite factor > 1"
     ):
         TrainConfig(env_id="Pendulum-v1", out="r", sim="s", refit_growth=0.5).validate()
+
+
+def test_metrics_of_an_older_version_are_rewritten_with_this_versions_columns(tmp_path) -> None:
+    from rehearsal_data.train.run import METRIC_COLUMNS
+
+    folder = RunFolder(tmp_path)
+    old_columns = [c for c in METRIC_COLUMNS if c != "mean_uncertainty"]
+    folder.metrics_path.write_text(
+        ",".join(old_columns)
+        + "\n"
+        + ",".join("1" if c == "phase" else "" for c in old_columns)
+        + "\n"
+    )
+    folder.append_metrics({"phase": 2, "kind": "sim", "mean_uncertainty": 0.3})
+    rows = folder.read_metrics()
+    assert list(rows[0]) == list(METRIC_COLUMNS)
+    assert [r["phase"] for r in rows] == ["1", "2"]
+    assert [r["mean_uncertainty"] for r in rows] == ["", "0.3"]
