@@ -10,9 +10,10 @@ from typing import Annotated
 import typer
 
 from cli._common import emit_json, handle_errors, progress
-from rehearsal_data.data.sources import IngestOptions, ingest
+from rehearsal_data.data.sources import ingest, resolve
 from rehearsal_data.data.sources.files import parse_mapping
-from rehearsal_data.data.sources.gym import DEFAULT_STEPS
+from rehearsal_data.data.sources.gym import DEFAULT_STEPS, GymIngestOptions
+from rehearsal_data.errors import InputError
 
 __all__ = ["register"]
 
@@ -62,10 +63,24 @@ def ingest_command(
     policy: Annotated[
         str,
         typer.Option(
-            metavar="random|MODEL.zip",
-            help="gym: 'random' or a saved stable-baselines3 model (.zip).",
+            metavar="random|MODEL.zip|RUN_DIR",
+            help="gym: 'random', a saved stable-baselines3 model (.zip), or a 'rehearsal "
+            "train' run folder (its last complete checkpoint). A normalizer.json beside the "
+            "model (as in every checkpoint) normalizes the observations the model sees, as "
+            "in training; the data keeps the raw ones.",
         ),
     ] = "random",
+    vecnormalize: Annotated[
+        Path | None,
+        typer.Option(
+            "--vecnormalize",
+            metavar="PATH",
+            help="gym: a stable-baselines3 VecNormalize pickle (rl-zoo3's vecnormalize.pkl) "
+            "whose observation statistics the model was trained with. It is unpickled: "
+            "give only a file you trust.",
+            show_default=False,
+        ),
+    ] = None,
     algo: Annotated[
         Algo | None,
         typer.Option(help="gym: the model's SB3 class (default: read from the zip)."),
@@ -107,7 +122,9 @@ def ingest_command(
     ] = False,
 ) -> None:
     """Ingest a source into a versioned dataset: one new version, or nothing on bad input."""
-    options = IngestOptions(
+    if vecnormalize is not None and resolve(source)[0].name != "gym":
+        raise InputError(f"--vecnormalize applies only to gym:ENV_ID sources, not to {source!r}")
+    options = GymIngestOptions(
         steps=steps,
         episodes=episodes,
         policy=policy,
@@ -117,6 +134,7 @@ def ingest_command(
         env_id=env,
         mapping=parse_mapping(mapping or []),
         keep_info=keep_info,
+        vecnormalize=str(vecnormalize) if vecnormalize is not None else None,
     )
     # gym advances once per step (or per episode); readers advance by rows, total unknown.
     total = None

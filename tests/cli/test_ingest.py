@@ -114,6 +114,114 @@ def test_model_policy(tmp_path: Path) -> None:
     assert (source["algo"], source["deterministic"]) == ("ppo", True)
 
 
+def test_model_policy_with_its_normalizer(tmp_path: Path) -> None:
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from rehearsal_data.train.normalize import SharedNormalizer
+    from rehearsal_data.train.run import RunFolder, RunState
+
+    model = PPO("MlpPolicy", "Pendulum-v1", seed=0, device="cpu")
+    model.save(tmp_path / "model.zip")
+    VecNormalize(DummyVecEnv([lambda: gym.make("Pendulum-v1")])).save(tmp_path / "vn.pkl")
+    folder = RunFolder(tmp_path / "run")
+    folder.create()
+    folder.write_checkpoint(
+        RunState("r", phases_done=3), model.save, SharedNormalizer((3,), 0.99).save
+    )
+    for args, kind, path in (
+        (["--policy", "model.zip", "--vecnormalize", "vn.pkl"], "vecnormalize", "vn.pkl"),
+        (["--policy", "run"], "rehearsal", "run/checkpoints/phase-0003/normalizer.json"),
+    ):
+        result = run("ingest", "gym:Pendulum-v1", "--dataset", "ds", "--steps", "5", *args)
+        assert result.exit_code == 0, result.stderr
+        source = TransitionStore.open(tmp_path / "ds").history()[-1].source
+        assert source["normalizer"] == {"kind": kind, "path": path, "norm_obs": True}
+
+
+def normalizer_inputs(tmp_path: Path) -> None:
+    """The files the bad-normalizer cases name, in the test's working folder."""
+    import pickle
+
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from rehearsal_data.train.normalize import SharedNormalizer
+
+    model = PPO("MlpPolicy", "Pendulum-v1", seed=0, device="cpu")
+    for name in ("plain", "ckpt", "bad_norm"):
+        (tmp_path / name).mkdir()
+        model.save(tmp_path / name / "model.zip")
+    SharedNormalizer((3,), 0.99).save(tmp_path / "ckpt" / "normalizer.json")
+    SharedNormalizer((4,), 0.99).save(tmp_path / "bad_norm" / "normalizer.json")
+    VecNormalize(DummyVecEnv([lambda: gym.make("Pendulum-v1")])).save(tmp_path / "vn.pkl")
+    VecNormalize(DummyVecEnv([lambda: gym.make("CartPole-v1")])).save(tmp_path / "cartpole.pkl")
+    (tmp_path / "other.pkl").write_bytes(pickle.dumps({"obs_rms": None}))
+    (tmp_path / "run" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "neither").mkdir()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            ["--policy", "plain/model.zip", "--vecnormalize", "missing.pkl"],
+            "--vecnormalize 'missing.pkl': no such file (expected a stable-baselines3 "
+            "VecNormalize pickle",
+        ),
+        (
+            ["--policy", "plain/model.zip", "--vecnormalize", "notes.txt"],
+            "--vecnormalize 'notes.txt': not a stable-baselines3 VecNormalize pickle",
+        ),
+        (
+            ["--policy", "plain/model.zip", "--vecnormalize", "other.pkl"],
+            "--vecnormalize 'other.pkl': not a stable-baselines3 VecNormalize pickle",
+        ),
+        (
+            ["--policy", "plain/model.zip", "--vecnormalize", "cartpole.pkl"],
+            "--vecnormalize 'cartpole.pkl': its observation space does not match the env's Box(3,)",
+        ),
+        (
+            ["--vecnormalize", "vn.pkl"],
+            "--vecnormalize applies only with --policy MODEL.zip, not the random policy",
+        ),
+        (
+            ["--policy", "ckpt/model.zip", "--vecnormalize", "vn.pkl"],
+            "the model 'ckpt/model.zip' has its own normalizer 'ckpt/normalizer.json'; "
+            "give one normalizer, not both",
+        ),
+        (
+            ["--policy", "bad_norm/model.zip"],
+            "normalizer beside the model, 'bad_norm/normalizer.json': its observation shape "
+            "(4,) does not match the env's (3,)",
+        ),
+        (["--policy", "run"], "--policy 'run': the run has no complete checkpoint yet"),
+        (
+            ["--policy", "neither"],
+            "--policy 'neither': a folder that is neither a rehearsal train run folder",
+        ),
+    ],
+)
+def test_bad_normalizer(tmp_path: Path, args: list[str], message: str) -> None:
+    normalizer_inputs(tmp_path)
+    (tmp_path / "notes.txt").write_text("x")
+    result = run("ingest", "gym:Pendulum-v1", "--dataset", "ds", "--steps", "5", *args)
+    assert_refused(result, message)
+    assert not (tmp_path / "ds").exists()
+
+
+def test_vecnormalize_for_another_source(tmp_path: Path) -> None:
+    write(pendulum_log(), tmp_path / "log.parquet")
+    (tmp_path / "vn.pkl").write_bytes(b"")
+    result = run("ingest", "log.parquet", "--dataset", "ds", "--vecnormalize", "vn.pkl")
+    assert_refused(
+        result, "--vecnormalize applies only to gym:ENV_ID sources, not to 'log.parquet'"
+    )
+    assert not (tmp_path / "ds").exists()
+
+
 def test_file_source(tmp_path: Path) -> None:
     file = write(pendulum_log(), tmp_path / "log.parquet")
     result = run("ingest", file, "--dataset", tmp_path / "ds", "--env", "Pendulum-v1", "--json")

@@ -200,6 +200,7 @@ def test_model_policy_algo_is_detected(tmp_path: Path, algo: str, env_id: str) -
     ingest(f"gym:{env_id}", tmp_path / "ds", IngestOptions(steps=20, seed=0, policy=str(model)))
     source = TransitionStore.open(tmp_path / "ds").history()[-1].source
     assert (source["policy"], source["algo"], source["deterministic"]) == (str(model), algo, False)
+    assert source["normalizer"] is None  # no normalizer.json beside it, no --vecnormalize
 
 
 def test_deterministic_model_actions_are_the_models(tmp_path: Path) -> None:
