@@ -10,10 +10,9 @@ from typing import Annotated
 import typer
 
 from cli._common import emit_json, handle_errors, progress
-from rehearsal_data.data.sources import ingest, resolve
+from rehearsal_data.data.sources import IngestOptions, ingest
 from rehearsal_data.data.sources.files import parse_mapping
-from rehearsal_data.data.sources.gym import DEFAULT_STEPS, GymIngestOptions
-from rehearsal_data.errors import InputError
+from rehearsal_data.data.sources.gym import DEFAULT_STEPS
 
 __all__ = ["register"]
 
@@ -122,9 +121,7 @@ def ingest_command(
     ] = False,
 ) -> None:
     """Ingest a source into a versioned dataset: one new version, or nothing on bad input."""
-    if vecnormalize is not None and resolve(source)[0].name != "gym":
-        raise InputError(f"--vecnormalize applies only to gym:ENV_ID sources, not to {source!r}")
-    options = GymIngestOptions(
+    options = IngestOptions(
         steps=steps,
         episodes=episodes,
         policy=policy,

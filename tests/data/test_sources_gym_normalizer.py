@@ -14,8 +14,7 @@ import pytest
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from rehearsal_data.data.sources import ingest
-from rehearsal_data.data.sources.gym import GymIngestOptions
+from rehearsal_data.data.sources import IngestOptions, ingest
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.train.normalize import SharedNormalizer
 from rehearsal_data.train.run import RunFolder, RunState
@@ -49,7 +48,7 @@ def collect(
     tmp_path: Path, policy: Path, steps: int = 40, deterministic: bool = True, **options
 ) -> tuple[dict[str, np.ndarray], dict]:
     """Ingest ``steps`` Pendulum-v1 steps by ``policy``; the recorded arrays and the source."""
-    options = GymIngestOptions(
+    options = IngestOptions(
         steps=steps, seed=0, policy=str(policy), deterministic=deterministic, **options
     )
     ingest("gym:Pendulum-v1", tmp_path / "ds", options)

@@ -63,7 +63,10 @@ SOURCES: dict[str, SourceKind] = {
         "gym",
         "gym:ENV_ID",
         f"{_PKG}.gym:collect",
-        frozenset({"steps", "episodes", "policy", "algo", "deterministic", "seed", "keep_info"}),
+        frozenset(
+            {"steps", "episodes", "policy", "algo", "deterministic", "vecnormalize", "seed"}
+            | {"keep_info"}
+        ),
     ),
     "minari": SourceKind(
         "minari", "minari:DATASET_ID", f"{_PKG}.minari:ingest", frozenset({"keep_info"})
@@ -85,6 +88,7 @@ _FLAGS = {
     "policy": "--policy",
     "algo": "--algo",
     "deterministic": "--deterministic",
+    "vecnormalize": "--vecnormalize",
     "seed": "--seed",
     "env_id": "--env",
     "mapping": "--map",

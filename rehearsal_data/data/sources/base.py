@@ -49,6 +49,9 @@ class IngestOptions:
         policy: gym only: ``"random"`` or the path of a saved stable-baselines3 model (.zip).
         algo: gym only: the SB3 class of ``policy`` (ppo, a2c, sac, td3, dqn); None detects it.
         deterministic: gym only: act with the model's deterministic (mode) action.
+        vecnormalize: gym only: the path of an SB3 ``VecNormalize`` pickle whose observation
+            statistics ``policy`` was trained with (rl-zoo3's ``vecnormalize.pkl``).
+            Loading it unpickles it: give only a file you trust.
         seed: gym only: seeds the first ``reset`` and the action space.
         env_id: files only: the Gymnasium env whose spaces the data must fit.
         mapping: files only: ``(file column(s), store field)`` pairs, see ``files.py``.
@@ -60,6 +63,7 @@ class IngestOptions:
     policy: str = "random"
     algo: str | None = None
     deterministic: bool = False
+    vecnormalize: str | None = None
     seed: int | None = None
     env_id: str | None = None
     mapping: tuple[tuple[str, str], ...] = ()

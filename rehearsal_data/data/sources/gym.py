@@ -28,7 +28,6 @@ from __future__ import annotations
 import json
 import zipfile
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -49,7 +48,6 @@ __all__ = [
     "ALGOS",
     "DEFAULT_STEPS",
     "NORMALIZER_FILE",
-    "GymIngestOptions",
     "collect",
     "detect_algo",
     "load_policy",
@@ -67,19 +65,6 @@ NORMALIZER_FILE = "normalizer.json"
 _NORMALIZER_KEYS = ("obs_mean", "obs_var", "obs_count", "norm_obs", "clip_obs")
 
 Policy = Callable[[np.ndarray], Any]
-
-
-@dataclass(frozen=True)
-class GymIngestOptions(IngestOptions):
-    """:class:`IngestOptions` with the options only a ``gym:ENV_ID`` source takes.
-
-    Attributes:
-        vecnormalize: the path of an SB3 ``VecNormalize`` pickle whose observation
-            statistics the ``policy`` model was trained with (rl-zoo3's
-            ``vecnormalize.pkl``). Loading it unpickles it: give only a file you trust.
-    """
-
-    vecnormalize: str | None = None
 
 
 def make_env(env_id: str, flag: str = "gym:") -> gym.Env[Any, Any]:
@@ -377,8 +362,7 @@ def collect(
         env_id: a registered Gymnasium id, e.g. ``"Hopper-v5"``.
         dataset: the dataset folder; created with the env's spaces and id on first ingest.
         options: ``steps`` or ``episodes`` (neither: :data:`DEFAULT_STEPS` steps), ``policy``,
-            ``algo``, ``deterministic``, ``seed``, ``keep_info``; a
-            :class:`GymIngestOptions` may add ``vecnormalize``.
+            ``algo``, ``deterministic``, ``vecnormalize``, ``seed``, ``keep_info``.
         advance: progress callback: one per step with ``steps``, one per episode with ``episodes``.
 
     Raises:
@@ -407,7 +391,7 @@ def collect(
             options.algo,
             options.deterministic,
             options.seed,
-            options.vecnormalize if isinstance(options, GymIngestOptions) else None,
+            options.vecnormalize,
         )
         if TransitionStore.exists(dataset):
             store = TransitionStore.open(dataset)
