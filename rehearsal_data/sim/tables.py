@@ -169,7 +169,13 @@ def _joint_vectors(scaled_action: np.ndarray, scaled_obs: np.ndarray, weight: fl
     """``[a, √w·o]`` rows, whose squared L2 distances are the joint lookup's ``d²``."""
     if weight == 0:
         return np.ascontiguousarray(scaled_action, dtype=np.float32)
-    return np.hstack([scaled_action, np.sqrt(weight) * scaled_obs]).astype(np.float32)
+    # Filled in place, in float32: no float64 copy of the table on the way.
+    act_dim = scaled_action.shape[1]
+    out = np.empty((len(scaled_action), act_dim + scaled_obs.shape[1]), dtype=np.float32)
+    out[:, :act_dim] = scaled_action
+    out[:, act_dim:] = scaled_obs
+    out[:, act_dim:] *= np.float32(np.sqrt(weight))
+    return out
 
 
 def load_tables(artifact: Any) -> tuple[SimTables, Any]:
