@@ -1,4 +1,5 @@
-"""``rehearsal inspect ARTIFACT`` (coverage) and ``rehearsal eval-sim ARTIFACT`` (fidelity)."""
+"""``rehearsal inspect ARTIFACT`` (coverage) and ``rehearsal eval-sim ARTIFACT`` (fidelity on
+held-out data, and whether a policy exploits the simulator)."""
 
 from __future__ import annotations
 
@@ -20,6 +21,14 @@ class Lookup(StrEnum):
 
     action = "action"
     joint = "joint"
+
+
+class Start(StrEnum):
+    """Where ``eval-sim --policy`` starts simulated episodes (``SimEnvConfig.start``)."""
+
+    episode_starts = "episode_starts"
+    recent = "recent"
+    any = "any"
 
 
 def _loaded(artifact: Path) -> tuple[Any, Any]:
@@ -88,41 +97,154 @@ def eval_sim_command(
         Path, typer.Argument(help="An artifact directory made by 'rehearsal compile-sim'.")
     ],
     holdout: Annotated[
-        str, typer.Option("--holdout", help="Held-out real transitions: a dataset PATH[@VERSION].")
-    ],
+        str | None,
+        typer.Option(
+            "--holdout",
+            metavar="PATH[@VERSION]",
+            help="Held-out real transitions (a dataset): one-step and open-loop fidelity.",
+        ),
+    ] = None,
+    policy: Annotated[
+        str | None,
+        typer.Option(
+            "--policy",
+            metavar="random|MODEL.zip|RUN_DIR",
+            help="A policy to run in the simulator (as for 'ingest --policy'; a model acts "
+            "deterministically, with its normalizer): returns and the uncertainty u it sees.",
+        ),
+    ] = None,
+    env: Annotated[
+        str | None,
+        typer.Option(
+            "--env",
+            metavar="ENV_ID",
+            help="--policy: also run it in this real Gymnasium env (the artifact's spaces) "
+            "and report the u the simulator would assign to each real step.",
+        ),
+    ] = None,
+    episodes: Annotated[
+        int | None,
+        typer.Option(
+            "--episodes", metavar="N", help="--policy: episodes in each env. [default: 5]"
+        ),
+    ] = None,
+    start: Annotated[
+        Start | None,
+        typer.Option(
+            "--start", help="--policy: where simulated episodes start. [default: episode_starts]"
+        ),
+    ] = None,
+    horizon_steps: Annotated[
+        int | None,
+        typer.Option(
+            "--horizon-steps",
+            metavar="H",
+            help="--policy: end simulated and real episodes after H steps (default: the "
+            "source env's episode limit).",
+        ),
+    ] = None,
+    algo: Annotated[
+        str | None,
+        typer.Option(
+            "--algo", help="--policy: the model's SB3 class (default: read from the zip)."
+        ),
+    ] = None,
+    vecnormalize: Annotated[
+        Path | None,
+        typer.Option(
+            "--vecnormalize",
+            metavar="PATH",
+            help="--policy: an SB3 VecNormalize pickle the model was trained with "
+            "(unpickled: only a file you trust).",
+        ),
+    ] = None,
     json_out: Annotated[
         bool, typer.Option("--json", help="Print one JSON object on stdout.")
     ] = False,
     horizon: Annotated[
-        int, typer.Option("--horizon", help="Longest open-loop horizon, in steps.")
+        int, typer.Option("--horizon", help="--holdout: longest open-loop horizon, in steps.")
     ] = 100,
     lookup: Annotated[
         Lookup, typer.Option("--lookup", help="The simulator's lookup rule.")
     ] = Lookup.action,
     k: Annotated[int, typer.Option("--k", help="Draw among the k nearest stored actions.")] = 1,
     seed: Annotated[
-        int, typer.Option("--seed", help="Seed of the draws among tied transitions.")
+        int,
+        typer.Option(
+            "--seed",
+            help="Seed of the draws among tied transitions; --policy: episode i is reset "
+            "with seed + i.",
+        ),
     ] = 0,
 ) -> None:
-    """Fidelity of a simulator on held-out real transitions, each figure beside a trivial baseline."""
-    from rehearsal_data.sim.fidelity import fidelity_from_store
+    """How faithful a simulator is: on held-out real transitions (--holdout), each figure
+    beside a trivial baseline, and for a policy (--policy) in the simulator and the real env."""
     from rehearsal_data.sim.options import SimEnvConfig
 
+    if holdout is None and policy is None:
+        raise InputError("eval-sim: expected --holdout PATH[@VERSION] and/or --policy POLICY")
+    if policy is None:
+        for flag, value in (
+            ("--env", env),
+            ("--episodes", episodes),
+            ("--start", start),
+            ("--horizon-steps", horizon_steps),
+            ("--algo", algo),
+            ("--vecnormalize", vecnormalize),
+        ):
+            if value is not None:
+                raise InputError(f"{flag} applies only with --policy")
     if horizon < 1:
         raise InputError(f"--horizon: expected an integer >= 1, got {horizon}")
+    if episodes is not None and episodes < 1:
+        raise InputError(f"--episodes: expected an integer >= 1, got {episodes}")
+    if horizon_steps is not None and horizon_steps < 1:
+        raise InputError(f"--horizon-steps: expected an integer >= 1, got {horizon_steps}")
     config = SimEnvConfig(lookup=lookup.value, k=k)
     tables, loaded = _loaded(artifact)
-    report = fidelity_from_store(
-        tables,
-        holdout,
-        horizon=horizon,
-        config=config,
-        seed=seed,
-        compiled_from=loaded.manifest.get("dataset") if loaded is not None else None,
-    )
+    report: dict[str, Any] = {"artifact_id": tables.artifact_id, "path": str(artifact)}
+    if holdout is not None:
+        from rehearsal_data.sim.fidelity import fidelity_from_store
+
+        report.update(
+            fidelity_from_store(
+                tables,
+                holdout,
+                horizon=horizon,
+                config=config,
+                seed=seed,
+                compiled_from=loaded.manifest.get("dataset") if loaded is not None else None,
+            )
+        )
+    if policy is not None:
+        from rehearsal_data.sim.policy_check import DEFAULT_EPISODES, policy_check
+
+        check = policy_check(
+            tables,
+            policy,
+            env_id=env,
+            episodes=DEFAULT_EPISODES if episodes is None else episodes,
+            config=SimEnvConfig(
+                lookup=lookup.value,
+                k=k,
+                start=(start or Start.episode_starts).value,
+                horizon=horizon_steps,
+            ),
+            seed=seed,
+            algo=algo,
+            vecnormalize=None if vecnormalize is None else str(vecnormalize),
+        )
+        report["policy"] = check.to_dict()
     if json_out:
         emit_json(report)
         return
+    if holdout is not None:
+        _print_fidelity(report)
+    if policy is not None:
+        _print_policy(report["policy"])
+
+
+def _print_fidelity(report: dict[str, Any]) -> None:
     one = report["one_step"]
     stdout.print(
         f"artifact {report['artifact_id']} on {report['holdout']['path']}@{report['holdout']['version']}: "
@@ -170,6 +292,56 @@ def eval_sim_command(
             _num(row["return_error"]["baseline"]),
         )
     stdout.print(loop)
+
+
+def _print_policy(p: dict[str, Any]) -> None:
+    parts = [("simulator", p["sim"])] + ([("real", p["real"])] if p["real"] is not None else [])
+    stdout.print(
+        f"policy {p['source'].get('policy', '?')}: {p['episodes']} episodes each of at most "
+        f"{p['max_steps']} steps, simulated from {p['start']} with the {p['lookup']} lookup"
+        + (f", real in {p['env_id']}" if p["env_id"] else "")
+        + f"; episode i reset with seed {p['seed']} + i",
+        soft_wrap=True,
+    )
+    table = Table(title="policy in the simulator" + (" and the real env" if p["real"] else ""))
+    table.add_column("figure")
+    for name, _ in parts:
+        table.add_column(name)
+
+    def row(label: str, get: Any) -> None:
+        table.add_row(label, *(get(part) for _, part in parts))
+
+    row("return mean (min / max)", lambda s: _spread(s["return"]))
+    row("length mean (min / max)", lambda s: _spread(s["length"]))
+    row("u median", lambda s: _u(s, "median"))
+    row("u 90th percentile", lambda s: _u(s, "p90"))
+    row("u 99th percentile", lambda s: _u(s, "p99"))
+    row("u max", lambda s: _u(s, "max"))
+    for tau in p["thresholds"]:
+        key = f"{tau:g}"
+        row(
+            f"u > {key}: steps (episodes)",
+            lambda s, key=key: (
+                "-"
+                if s["above"][key] is None
+                else f"{100 * s['above'][key]:.1f}% ({100 * s['episodes_above'][key]:.0f}%)"
+            ),
+        )
+    row("mean action distance", lambda s: _num(s["action_distance"]["mean"]))
+    if p["real"] is not None:
+        row("uncovered steps (no u)", lambda s: str(s["uncovered_steps"]))
+    row("episode ends", lambda s: ", ".join(f"{r} {n}" for r, n in s["end_reasons"].items()))
+    stdout.print(table)
+    stdout.print(p["verdict"], soft_wrap=True)
+
+
+def _spread(stats: dict[str, Any]) -> str:
+    return f"{_num(stats['mean'])} ({_num(stats['min'])} / {_num(stats['max'])})"
+
+
+def _u(summary: dict[str, Any], key: str) -> str:
+    u = summary["uncertainty"]
+    return "-" if u is None else f"{u[key]:.3f}"
 
 
 def _num(x: float | None) -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -127,4 +128,104 @@ def test_eval_sim_on_the_artifacts_own_dataset_holds_out_only_newer_data(tmp_pat
     holdout = json.loads(result.stdout)["holdout"]
     assert (
         holdout["after_version"] == 1 and holdout["version"] == 2 and holdout["transitions"] == 250
+    )
+
+
+# ------------------------------------------------------------------ eval-sim --policy
+@pytest.fixture(scope="module")
+def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+
+    path = tmp_path_factory.mktemp("cli-policy") / "ppo.zip"
+    PPO("MlpPolicy", gym.make("Pendulum-v1"), n_steps=64, batch_size=64, seed=2, device="cpu").save(
+        path
+    )
+    return path
+
+
+def test_eval_sim_policy_json_is_the_policy_check(setup, model) -> None:
+    from rehearsal_data.sim.options import SimEnvConfig
+    from rehearsal_data.sim.policy_check import policy_check
+
+    args = ("--episodes", "2", "--horizon-steps", "40", "--start", "any", "--seed", "3")
+    result = run(
+        "eval-sim", setup["artifact"], "--policy", model, "--env", "Pendulum-v1", *args, "--json"
+    )
+    assert result.exit_code == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert "one_step" not in report  # no --holdout, no fidelity part
+    p = report["policy"]
+    expected = policy_check(
+        setup["artifact"],
+        str(model),
+        env_id="Pendulum-v1",
+        episodes=2,
+        config=SimEnvConfig(start="any", horizon=40),
+        seed=3,
+    ).to_dict()
+    assert p == json.loads(json.dumps(expected))
+    for part in ("sim", "real"):
+        assert p[part]["length"]["per_episode"] == [40.0, 40.0]
+        assert set(p[part]["above"]) == {"0.5", "0.7", "1"}
+        assert p[part]["uncertainty"]["median"] <= p[part]["uncertainty"]["p90"]
+    assert p["source"]["deterministic"] is True and p["start"] == "any"
+    assert p["verdict"].startswith("simulated return ")
+
+
+def test_eval_sim_holdout_and_policy_in_one_report(setup, model) -> None:
+    result = run(
+        "eval-sim", setup["artifact"], "--holdout", setup["holdout"], "--horizon", "5",
+        "--policy", model, "--episodes", "1", "--json",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["holdout"]["transitions"] == 400 and "one_step" in report
+    assert report["policy"]["real"] is None and report["policy"]["sim"]["episodes"] == 1
+    # Without --env: no real part; Pendulum's 200-step limit comes with the artifact.
+    assert report["policy"]["max_steps"] == 200
+    assert report["policy"]["sim"]["length"]["per_episode"] == [200.0]
+
+
+def test_eval_sim_policy_table_for_people(setup, model) -> None:
+    result = run(
+        "eval-sim", setup["artifact"], "--policy", model, "--env", "Pendulum-v1",
+        "--episodes", "1", "--horizon-steps", "20",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    out = " ".join(result.stdout.split())
+    assert "u 90th percentile" in out and "u > 0.7" in out
+    # The verdict is one line of its own (not wrapped to the terminal).
+    assert any(
+        re.fullmatch(
+            r"simulated return -?[\d.]+ vs real -?[\d.]+ \(episodes of 20 vs 20 steps\): .+", line
+        )
+        for line in result.stdout.splitlines()
+    ), result.stdout
+
+
+def test_eval_sim_policy_refusals(setup, model) -> None:
+    art = setup["artifact"]
+    one_line_error(run("eval-sim", art), 2, "expected --holdout PATH[@VERSION] and/or --policy")
+    one_line_error(run("eval-sim", art, "--policy", "nope.zip"), 2, "no such model file")
+    one_line_error(
+        run("eval-sim", art, "--policy", model, "--env", "CartPole-v1"),
+        2,
+        "--env CartPole-v1: the env's observation space Box(4,)",
+    )
+    one_line_error(
+        run("eval-sim", art, "--policy", model, "--episodes", "0"),
+        2,
+        "--episodes: expected an integer >= 1, got 0",
+    )
+    one_line_error(
+        run("eval-sim", art, "--policy", model, "--env", "NoSuchEnv-v0"), 2, "--env NoSuchEnv-v0"
+    )
+    one_line_error(
+        run("eval-sim", art, "--holdout", setup["holdout"], "--env", "Pendulum-v1"),
+        2,
+        "--env applies only with --policy",
+    )
+    one_line_error(
+        run("eval-sim", art, "--policy", model, "--horizon-steps", "0"), 2, "--horizon-steps"
     )
