@@ -27,6 +27,7 @@ __all__ = [
     "action_dim",
     "check_supported",
     "describe_space",
+    "first_mismatch",
     "obs_dim",
     "space_from_dict",
     "space_to_dict",
@@ -128,6 +129,18 @@ def spaces_match(a: spaces.Space[Any], b: spaces.Space[Any]) -> bool:
             and np.allclose(a.high, b.high, rtol=1e-6, atol=1e-6, equal_nan=True)
         )
     return False
+
+
+def first_mismatch(
+    mine: tuple[spaces.Space[Any], spaces.Space[Any]],
+    theirs: tuple[spaces.Space[Any], spaces.Space[Any]],
+) -> tuple[str, spaces.Space[Any], spaces.Space[Any]] | None:
+    """The first of ``(observation, action)`` spaces that differ, as ``(name, mine,
+    theirs)``, or None when both match (:func:`spaces_match`); callers word the refusal."""
+    for name, a, b in zip(("observation", "action"), mine, theirs, strict=True):
+        if not spaces_match(a, b):
+            return name, a, b
+    return None
 
 
 def describe_space(space: spaces.Space[Any]) -> str:

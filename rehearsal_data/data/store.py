@@ -65,10 +65,10 @@ from rehearsal_data.data.spaces import (
     action_dim,
     check_supported,
     describe_space,
+    first_mismatch,
     obs_dim,
     space_from_dict,
     space_to_dict,
-    spaces_match,
 )
 from rehearsal_data.errors import InputError
 
@@ -285,15 +285,15 @@ class TransitionStore:
         self, observation_space: spaces.Space[Any], action_space: spaces.Space[Any], what: str
     ) -> None:
         """Refuse data whose spaces differ from the dataset's, naming both."""
-        for name, mine, theirs in (
-            ("observation", self.observation_space, observation_space),
-            ("action", self.action_space, action_space),
-        ):
-            if not spaces_match(mine, theirs):
-                raise InputError(
-                    f"{self.path}: {what} has {name} space {describe_space(theirs)}, "
-                    f"the dataset has {describe_space(mine)}"
-                )
+        bad = first_mismatch(
+            (self.observation_space, self.action_space), (observation_space, action_space)
+        )
+        if bad is not None:
+            name, mine, theirs = bad
+            raise InputError(
+                f"{self.path}: {what} has {name} space {describe_space(theirs)}, "
+                f"the dataset has {describe_space(mine)}"
+            )
 
     # -- versions -------------------------------------------------------------------------
 

@@ -43,9 +43,9 @@ from rehearsal_data.data.schema import REQUIRED_COLUMNS, columns_from_arrow
 from rehearsal_data.data.spaces import (
     action_dim,
     check_supported,
+    first_mismatch,
     obs_dim,
     space_to_dict,
-    spaces_match,
 )
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.action_index import ActionIndex
@@ -494,14 +494,15 @@ def _check_columns(columns: Mapping[str, np.ndarray], od: int, ad: int) -> dict[
 
 
 def _check_parent(parent: SimArtifact, source: _Source) -> None:
-    for what, mine, theirs in (
-        ("observation", source.observation_space, parent.observation_space),
-        ("action", source.action_space, parent.action_space),
-    ):
-        if not spaces_match(mine, theirs):
-            raise InputError(
-                f"--parent {parent.path}: its {what} space {theirs} differs from the dataset's {mine}"
-            )
+    bad = first_mismatch(
+        (source.observation_space, source.action_space),
+        (parent.observation_space, parent.action_space),
+    )
+    if bad is not None:
+        what, mine, theirs = bad
+        raise InputError(
+            f"--parent {parent.path}: its {what} space {theirs} differs from the dataset's {mine}"
+        )
 
 
 def _existing_artifact(out_dir: Path, artifact_id: str) -> SimArtifact | None:

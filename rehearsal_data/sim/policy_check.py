@@ -38,7 +38,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from rehearsal_data.data.spaces import describe_space, spaces_match
+from rehearsal_data.data.spaces import describe_space, first_mismatch
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.dynamics import END_REASONS, SimDynamics
 from rehearsal_data.sim.env import RehearsalEnv, check_actions
@@ -294,15 +294,16 @@ def check_env_spaces(tables: SimTables, env: gym.Env[Any, Any], what: str) -> No
     Raises:
         InputError: the observation or action spaces differ.
     """
-    for name, mine, theirs in (
-        ("observation", tables.observation_space, env.observation_space),
-        ("action", tables.action_space, env.action_space),
-    ):
-        if not spaces_match(mine, theirs):
-            raise InputError(
-                f"{what}: the env's {name} space {describe_space(theirs)} is not the "
-                f"artifact's {describe_space(mine)}"
-            )
+    bad = first_mismatch(
+        (tables.observation_space, tables.action_space),
+        (env.observation_space, env.action_space),
+    )
+    if bad is not None:
+        name, mine, theirs = bad
+        raise InputError(
+            f"{what}: the env's {name} space {describe_space(theirs)} is not the "
+            f"artifact's {describe_space(mine)}"
+        )
 
 
 def check_policy(

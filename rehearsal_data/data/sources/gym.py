@@ -35,7 +35,7 @@ import gymnasium as gym
 import numpy as np
 
 from rehearsal_data.data.sources.base import Advance, IngestOptions, IngestResult, no_progress
-from rehearsal_data.data.spaces import check_supported, describe_space, spaces_match
+from rehearsal_data.data.spaces import check_supported, describe_space, first_mismatch
 from rehearsal_data.errors import InputError, RehearsalError
 
 if TYPE_CHECKING:
@@ -185,15 +185,15 @@ def load_policy(
         raise InputError(
             f"--policy {policy!r}: cannot load as {name.upper()} ({type(exc).__name__}: {exc})"
         ) from None
-    for what, mine, theirs in (
-        ("observation", env.observation_space, model.observation_space),
-        ("action", env.action_space, model.action_space),
-    ):
-        if not spaces_match(mine, theirs):
-            raise InputError(
-                f"--policy {policy!r}: the model's {what} space {describe_space(theirs)} "
-                f"does not match the env's {describe_space(mine)}"
-            )
+    bad = first_mismatch(
+        (env.observation_space, env.action_space), (model.observation_space, model.action_space)
+    )
+    if bad is not None:
+        what, mine, theirs = bad
+        raise InputError(
+            f"--policy {policy!r}: the model's {what} space {describe_space(theirs)} "
+            f"does not match the env's {describe_space(mine)}"
+        )
     if vecnormalize is not None:
         normalizer, normalizer_info = _load_vecnormalize(Path(vecnormalize), env)
     elif beside.exists():
