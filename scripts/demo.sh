@@ -91,6 +91,7 @@ print("Next:")
 print(f"  rehearsal datasets show {s['dataset']}               # the real data, version by version")
 print(f"  rehearsal inspect {s['artifact_path']} --per-cell cells.csv")
 print(f"  rehearsal eval-sim {demo / 'sim'} --holdout {s['dataset']}   # fidelity on the transitions the run added")
+print(f"  rehearsal eval-sim {s['artifact_path']} --policy {s['run_dir']} --env Hopper-v5   # does the policy exploit the simulator?")
 print(f"  rehearsal train --resume --out {s['run_dir']}            # (finished runs stop at once)")
 print(f"  tensorboard --logdir {s['run_dir']}")
 PY
