@@ -46,6 +46,16 @@ def _parse_time_limit(text: str | None) -> int | str | None:
         ) from None
 
 
+def _parse_weights(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(w) for w in text.split(","))
+    except ValueError:
+        raise InputError(
+            f"--sim-uncertainty-weights: expected 3 or 4 comma-separated numbers "
+            f"(action distance, cell radius, few actions[, stitch distance]), got {text!r}"
+        ) from None
+
+
 @handle_errors
 def train_command(
     sim: Annotated[
@@ -151,6 +161,15 @@ def train_command(
     sim_halt_reward: Annotated[
         float | None, typer.Option(help="Reward of the HALT step.", rich_help_panel=_SIM)
     ] = None,
+    sim_uncertainty_weights: Annotated[
+        str | None,
+        typer.Option(
+            metavar="WA,WR,WN[,WS]",
+            help="Weights of u's parts: action distance, cell radius, few actions, and "
+            "stitch distance [default: 1,1,1,0].",
+            rich_help_panel=_SIM,
+        ),
+    ] = None,
     recompile: Annotated[
         bool | None,
         typer.Option(
@@ -219,6 +238,8 @@ def train_command(
         }  # fmt: skip
         if sim_time_limit is not None:
             sim_options["time_limit"] = _parse_time_limit(sim_time_limit)
+        if sim_uncertainty_weights is not None:
+            sim_options["uncertainty_weights"] = _parse_weights(sim_uncertainty_weights)
         config = resolve_config(
             preset,
             hp=_parse_hp(hp),

@@ -92,6 +92,8 @@ class StepBatch:
         end_reason: (n,) int8 codes into :data:`END_REASONS`.
         action_distance: (n,) float64 scaled L2 distance between the proposed and the
             stored action.
+        stitch_distance: (n,) float64 scaled L2 distance between the current observation
+            and the stored transition's observation.
         uncertainty: (n,) float64 the uncertainty signal u(s, a).
         penalty: (n,) float64 what was subtracted from the stored reward.
         fallback: (n,) bool a Discrete action the cell never saw (nearest used instead).
@@ -106,6 +108,7 @@ class StepBatch:
     truncated: np.ndarray
     end_reason: np.ndarray
     action_distance: np.ndarray
+    stitch_distance: np.ndarray
     uncertainty: np.ndarray
     penalty: np.ndarray
     fallback: np.ndarray
@@ -310,7 +313,8 @@ class SimDynamics:
         """
         t, cfg = self.tables, self.config
         rows, distance, fallback = self.lookup(cells, obs, actions, uniforms)
-        u = self.uncertainty(cells, distance)
+        stitch = np.linalg.norm(t.scale_obs(obs) - t.scaled_obs[rows], axis=1)
+        u = self.uncertainty(cells, distance, stitch)
         reward = t.reward[rows].astype(np.float64)
         penalty = np.zeros_like(reward)
         if cfg.pessimism == "penalty":
@@ -346,6 +350,7 @@ class SimDynamics:
             truncated=truncated,
             end_reason=reason,
             action_distance=distance,
+            stitch_distance=stitch,
             uncertainty=u,
             penalty=penalty,
             fallback=fallback,

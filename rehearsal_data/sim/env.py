@@ -117,7 +117,8 @@ class RehearsalEnv(gym.Env[np.ndarray, Any]):
             ``(obs, reward, terminated, truncated, info)``; ``info`` carries ``cell`` (the
             cell the step was taken in), ``next_cell``, ``row``, ``episode_id`` and
             ``step`` (the stored transition's provenance), ``action_distance`` (scaled
-            L2), ``uncertainty``, ``penalty``, ``dead_end``, ``halted``, ``halt_count``,
+            L2), ``stitch_distance`` (scaled L2 from the current observation to the stored
+            transition's), ``uncertainty``, ``penalty``, ``dead_end``, ``halted``, ``halt_count``,
             ``action_fallback`` (a Discrete action the cell never saw: the nearest stored
             action value was used) and ``end_reason`` ("" while the episode goes on).
 
@@ -157,6 +158,7 @@ def step_info(tables: SimTables, b: StepBatch, i: int) -> dict[str, Any]:
         "episode_id": int(tables.episode_id[row]),
         "step": int(tables.step[row]),
         "action_distance": float(b.action_distance[i]),
+        "stitch_distance": float(b.stitch_distance[i]),
         "uncertainty": float(b.uncertainty[i]),
         "penalty": float(b.penalty[i]),
         "dead_end": reason == "dead_end",

@@ -75,8 +75,9 @@ class SimEnvConfig:
         penalty_coef: λ of the reward penalty.
         halt_threshold: the uncertainty above which HALT ends the episode.
         halt_reward: the reward of the HALT step; None: the lowest stored reward.
-        uncertainty_weights: weights of the three parts of ``u`` (action distance, cell
-            radius, few distinct actions), see :class:`~rehearsal_data.sim.uncertainty.Uncertainty`.
+        uncertainty_weights: weights of the parts of ``u``: (action distance, cell radius,
+            few distinct actions) and optionally a fourth, the stitch distance (default 0),
+            see :class:`~rehearsal_data.sim.uncertainty.Uncertainty`.
     """
 
     lookup: Literal["action", "joint"] = "action"
@@ -91,7 +92,7 @@ class SimEnvConfig:
     penalty_coef: float = 1.0
     halt_threshold: float = 1.0
     halt_reward: float | None = None
-    uncertainty_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    uncertainty_weights: tuple[float, ...] = (1.0, 1.0, 1.0)
 
     def __post_init__(self) -> None:
         _choice("lookup", self.lookup, LOOKUPS)
@@ -110,13 +111,14 @@ class SimEnvConfig:
             _finite("halt_reward", self.halt_reward)
         weights = tuple(float(w) for w in self.uncertainty_weights)
         if (
-            len(weights) != 3
+            len(weights) not in (3, 4)
             or not all(math.isfinite(w) and w >= 0 for w in weights)
             or not sum(weights) > 0
         ):
             raise InputError(
-                "option uncertainty_weights: expected 3 finite weights >= 0 with a positive "
-                f"sum (action distance, cell radius, few actions), got {self.uncertainty_weights!r}"
+                "option uncertainty_weights: expected 3 or 4 finite weights >= 0 with a "
+                "positive sum (action distance, cell radius, few actions[, stitch "
+                f"distance]), got {self.uncertainty_weights!r}"
             )
         object.__setattr__(self, "uncertainty_weights", weights)
         if self.start == "states":

@@ -9,11 +9,16 @@ action ``a_i``:
 - how wide the cell is: its radius ``R_c`` (the largest distance of its scaled
   observations from their mean), since one cell stands for every state within it;
 - how few distinct actions the cell holds, ``n_c`` (one action means the policy's choice
-  does not matter there).
+  does not matter there);
+- how far the stored transition started from where the episode is, the **stitch
+  distance** ``g = |scale(o) - scale(o_i)|``: the simulator glues the stored transition
+  onto the current state, and the farther apart they are, the less the stored next state
+  says about this one. A policy that exploits the simulator drives it through loops of
+  such glued transitions (``docs/benchmarks.md``); weight 0 by default.
 
 Each is normalized so that ~1 means "as large as the data's own spread"::
 
-    u = (w_a · d / D_a  +  w_r · R_c / D_o  +  w_n · 1 / n_c) / (w_a + w_r + w_n)
+    u = (w_a · d / D_a  +  w_r · R_c / D_o  +  w_n · 1 / n_c  +  w_s · g / D_o) / (w_a + w_r + w_n + w_s)
 
 where ``D_a`` is the root-mean-square distance of the stored scaled actions from their
 mean and ``D_o`` the same for the stored scaled observations (both ≈ sqrt(dim) under
@@ -42,7 +47,8 @@ class Uncertainty:
 
     Args:
         tables: the artifact's tables.
-        weights: (w_a, w_r, w_n) weights of action distance, cell radius and few actions.
+        weights: (w_a, w_r, w_n) or (w_a, w_r, w_n, w_s): weights of action distance, cell
+            radius, few actions and (default 0) stitch distance.
 
     Attributes:
         action_scale: D_a. obs_scale: D_o.
@@ -50,13 +56,11 @@ class Uncertainty:
             ``(w_r · R_c / D_o + w_n / n_c) / Σw`` (NaN for an empty cell).
     """
 
-    def __init__(
-        self, tables: SimTables, weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    ) -> None:
-        w_a, w_r, w_n = (float(w) for w in weights)
-        total = w_a + w_r + w_n
+    def __init__(self, tables: SimTables, weights: tuple[float, ...] = (1.0, 1.0, 1.0)) -> None:
+        w_a, w_r, w_n, w_s = (*(float(w) for w in weights), 0.0)[:4]
+        total = w_a + w_r + w_n + w_s
         cov = cell_coverage(tables)
-        self.weights = (w_a, w_r, w_n)
+        self.weights = (w_a, w_r, w_n, w_s)
         self.action_scale = _spread(tables.scaled_action)
         self.obs_scale = _spread(tables.scaled_obs)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -65,17 +69,30 @@ class Uncertainty:
             )
             self.cell_term = (w_r * cov.radius / self.obs_scale + w_n * few) / total
         self._action_coef = w_a / (total * self.action_scale)
+        self._stitch_coef = w_s / (total * self.obs_scale)
 
-    def __call__(self, cells: np.ndarray, action_distance: np.ndarray) -> np.ndarray:
+    def __call__(
+        self,
+        cells: np.ndarray,
+        action_distance: np.ndarray,
+        stitch_distance: np.ndarray | None = None,
+    ) -> np.ndarray:
         """u for a batch.
 
         Args:
             cells: (n,) int64 cells the steps were taken in.
             action_distance: (n,) float64 scaled distance of the stored action used.
+            stitch_distance: (n,) float64 scaled distance between the current observation
+                and the stored transition's; needed when its weight is not 0.
 
         Returns:
             (n,) float64 uncertainty.
         """
-        return self.cell_term[cells] + self._action_coef * np.asarray(
+        u = self.cell_term[cells] + self._action_coef * np.asarray(
             action_distance, dtype=np.float64
         )
+        if self._stitch_coef:
+            if stitch_distance is None:
+                raise ValueError("uncertainty: the stitch weight is set, give stitch_distance")
+            u = u + self._stitch_coef * np.asarray(stitch_distance, dtype=np.float64)
+        return u

@@ -265,6 +265,7 @@ class RehearsalVectorEnv(VectorEnv):
             "episode_id": t.episode_id[b.rows],
             "step": t.step[b.rows],
             "action_distance": b.action_distance,
+            "stitch_distance": b.stitch_distance,
             "uncertainty": b.uncertainty,
             "penalty": b.penalty,
             "dead_end": reasons == "dead_end",

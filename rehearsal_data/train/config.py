@@ -48,6 +48,7 @@ SIM_OPTION_FIELDS = (
     "penalty_coef",
     "halt_threshold",
     "halt_reward",
+    "uncertainty_weights",
 )
 
 #: The trainer's simulator options unless a flag says otherwise: MBPO-style short

@@ -77,6 +77,8 @@ def test_sim_option_defaults_and_horizon_zero_means_none(tmp_path: Path) -> None
         0,
         "--sim-start",
         "episode_starts",
+        "--sim-uncertainty-weights",
+        "1,1,1,0.5",
         "--out",
         tmp_path / "run",
         *TINY,
@@ -88,6 +90,7 @@ def test_sim_option_defaults_and_horizon_zero_means_none(tmp_path: Path) -> None
         "start": "episode_starts",
         "recent_n": 20_000,
         "lookup": "joint",
+        "uncertainty_weights": [1.0, 1.0, 1.0, 0.5],
     }
     from rehearsal_data.train.config import DEFAULT_SIM_OPTIONS, TrainConfig
 
@@ -203,6 +206,14 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
         ),
         (["--resume"], "--resume: give the run folder with --out RUN_DIR"),
         ([], "--env: required"),
+        (
+            ["--env", "CartPole-v1", "--sim-uncertainty-weights", "1,x,1"],
+            "--sim-uncertainty-weights: expected 3 or 4 comma-separated numbers",
+        ),
+        (
+            ["--env", "CartPole-v1", "--sim-uncertainty-weights", "1,1", "--schedule", "real-only"],
+            "option uncertainty_weights: expected 3 or 4 finite weights",
+        ),
     ],
 )
 def test_bad_input_exits_2_with_one_line(tmp_path: Path, args: list[str], message: str) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rehearsal_data.errors import InputError
 from rehearsal_data.sim.env import RehearsalEnv
 from rehearsal_data.sim.uncertainty import Uncertainty
 from tests.sim.simenv_helpers import line_tables
@@ -93,3 +94,23 @@ def test_halt_ends_in_an_absorbing_unknown_state_above_the_threshold() -> None:
     default = RehearsalEnv(tables, pessimism="halt", halt_threshold=-1.0)
     default.reset(seed=0)
     assert default.step(np.array([0.0]))[1] == -3.0
+
+
+def test_stitch_distance_is_reported_and_weighs_in_only_when_asked() -> None:
+    # From obs 1.2 the action 0.9 is answered by the row that started at 0.8: the stored
+    # transition is glued 0.4 away from where the episode is.
+    tables = line_tables(DATA)
+    d_a, d_o = expected_scales()
+    start = {"start": "states", "start_states": np.array([[1.2]])}
+    plain = RehearsalEnv(tables, **start)
+    plain.reset(seed=0)
+    info = plain.step(np.array([0.9]))[4]
+    assert info["stitch_distance"] == pytest.approx(0.4)
+    assert info["uncertainty"] == pytest.approx((0.2 / d_o + 1 / 2) / 3 + 0.1 / (3 * d_a))
+    stitched = RehearsalEnv(tables, uncertainty_weights=(1.0, 1.0, 1.0, 2.0), **start)
+    stitched.reset(seed=0)
+    info = stitched.step(np.array([0.9]))[4]
+    want = (0.2 / d_o + 1 / 2 + 0.1 / d_a + 2.0 * 0.4 / d_o) / 5
+    assert info["uncertainty"] == pytest.approx(want)
+    with pytest.raises(InputError, match="expected 3 or 4 finite weights"):
+        RehearsalEnv(tables, uncertainty_weights=(1.0, 1.0))
