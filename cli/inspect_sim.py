@@ -328,6 +328,10 @@ def _print_policy(p: dict[str, Any]) -> None:
             ),
         )
     row("mean action distance", lambda s: _num(s["action_distance"]["mean"]))
+    row(
+        "stitch distance median / p90",
+        lambda s: f"{_num(s['stitch_distance']['median'])} / {_num(s['stitch_distance']['p90'])}",
+    )
     if p["real"] is not None:
         row("uncovered steps (no u)", lambda s: str(s["uncovered_steps"]))
     row("episode ends", lambda s: ", ".join(f"{r} {n}" for r, n in s["end_reasons"].items()))

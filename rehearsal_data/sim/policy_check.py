@@ -80,6 +80,9 @@ class Rollouts:
             every simulated step; every real step whose observation lies in a covered cell.
         action_distance: (steps,) float64 scaled L2 from the proposed to the stored action
             the lookup took, aligned with ``uncertainty``.
+        stitch_distance: (steps,) float64 scaled L2 from the current observation to the
+            stored transition's (how far the simulator glued it), aligned with
+            ``uncertainty``; empty when not measured.
         episode_of: (steps,) int64 the episode of each entry of ``uncertainty``.
         step_of: (steps,) int64 its step within the episode (0-based).
         uncovered: real steps whose observation lies in a cell with no stored transition
@@ -96,6 +99,7 @@ class Rollouts:
     action_distance: np.ndarray
     episode_of: np.ndarray
     step_of: np.ndarray
+    stitch_distance: np.ndarray = field(default_factory=lambda: np.zeros(0))
     uncovered: int = 0
     fallbacks: int = 0
     end_reasons: dict[str, int] = field(default_factory=dict)
@@ -120,6 +124,7 @@ class Rollouts:
             "episodes_above": {},
             "first_above": {},
             "action_distance": {"mean": float(self.action_distance.mean()) if u.size else None},
+            "stitch_distance": _stitch(self.stitch_distance),
             "uncovered_steps": int(self.uncovered),
             "uncovered_share": float(self.uncovered / steps) if steps else 0.0,
             "action_fallbacks": int(self.fallbacks),
@@ -383,9 +388,9 @@ def real_uncertainty(
             do not change u.
 
     Returns:
-        ``(covered, u, action_distance, fallback)``: (n,) bool whether the observation's
-        cell holds stored transitions, and for the covered pairs only, (m,) u, (m,)
-        action distances and (m,) Discrete fallbacks.
+        ``(covered, u, action_distance, fallback, stitch_distance)``: (n,) bool whether
+        the observation's cell holds stored transitions, and for the covered pairs only,
+        (m,) u, (m,) action distances, (m,) Discrete fallbacks and (m,) stitch distances.
     """
     t = dynamics.tables
     obs = np.asarray(obs, dtype=np.float64).reshape(-1, t.obs_dim)
@@ -395,7 +400,7 @@ def real_uncertainty(
     idx = np.flatnonzero(covered)
     if idx.size == 0:
         empty = np.zeros(0)
-        return covered, empty, empty, np.zeros(0, dtype=bool)
+        return covered, empty, empty, np.zeros(0, dtype=bool), empty
     b = dynamics.step(
         cells[idx],
         obs[idx],
@@ -403,7 +408,7 @@ def real_uncertainty(
         acts[idx],
         np.random.default_rng(seed).random(idx.size),
     )
-    return covered, b.uncertainty, b.action_distance, b.fallback
+    return covered, b.uncertainty, b.action_distance, b.fallback, b.stitch_distance
 
 
 # ---------------------------------------------------------------------------- rollouts
@@ -411,7 +416,7 @@ def _simulate(
     tables: SimTables, act: Policy, episodes: int, cfg: SimEnvConfig, seed: int
 ) -> Rollouts:
     env = RehearsalEnv(tables, config=cfg)
-    returns, lengths, u, dist, ep_of, step_of = [], [], [], [], [], []
+    returns, lengths, u, dist, ep_of, step_of, stitch = [], [], [], [], [], [], []
     reasons = dict.fromkeys(END_REASONS[1:], 0)
     fallbacks = 0
     for k in range(episodes):
@@ -422,6 +427,7 @@ def _simulate(
             total += reward
             u.append(info["uncertainty"])
             dist.append(info["action_distance"])
+            stitch.append(info["stitch_distance"])
             ep_of.append(k)
             step_of.append(steps)
             fallbacks += bool(info["action_fallback"])
@@ -437,6 +443,7 @@ def _simulate(
         action_distance=np.asarray(dist, dtype=np.float64),
         episode_of=np.asarray(ep_of, dtype=np.int64),
         step_of=np.asarray(step_of, dtype=np.int64),
+        stitch_distance=np.asarray(stitch, dtype=np.float64),
         fallbacks=fallbacks,
         end_reasons={r: n for r, n in reasons.items() if n},
     )
@@ -453,7 +460,7 @@ def _real(
 ) -> Rollouts:
     # The simulator's own rule, without its episode limits (only u is asked of it).
     dynamics = SimDynamics(tables, dataclasses.replace(cfg, time_limit=None, horizon=None))
-    returns, lengths, u, dist, ep_of, step_of = [], [], [], [], [], []
+    returns, lengths, u, dist, ep_of, step_of, stitch = [], [], [], [], [], [], []
     reasons = {"terminated": 0, "truncated": 0, "max_steps": 0}
     uncovered = fallbacks = 0
     for k in range(episodes):
@@ -467,13 +474,14 @@ def _real(
             obs, reward, terminated, truncated, _ = env.step(action)
             total += float(reward)
         reasons["terminated" if terminated else "truncated" if truncated else "max_steps"] += 1
-        covered, u_k, d_k, fb_k = real_uncertainty(
+        covered, u_k, d_k, fb_k, g_k = real_uncertainty(
             dynamics, np.stack(seen), np.stack(taken), seed=seed + k
         )
         uncovered += int((~covered).sum())
         fallbacks += int(fb_k.sum())
         u.append(u_k)
         dist.append(d_k)
+        stitch.append(g_k)
         ep_of.append(np.full(u_k.size, k, dtype=np.int64))
         step_of.append(np.flatnonzero(covered))
         returns.append(total)
@@ -485,6 +493,7 @@ def _real(
         action_distance=np.concatenate(dist).astype(np.float64),
         episode_of=np.concatenate(ep_of),
         step_of=np.concatenate(step_of).astype(np.int64),
+        stitch_distance=np.concatenate(stitch).astype(np.float64),
         uncovered=uncovered,
         fallbacks=fallbacks,
         end_reasons={r: n for r, n in reasons.items() if n},
@@ -494,6 +503,12 @@ def _real(
 def _check_episodes(episodes: int) -> None:
     if isinstance(episodes, bool) or not isinstance(episodes, int | np.integer) or episodes < 1:
         raise InputError(f"--episodes: expected an integer >= 1, got {episodes!r}")
+
+
+def _stitch(g: np.ndarray) -> dict[str, float | None]:
+    if not g.size:
+        return {"median": None, "p90": None}
+    return {"median": float(np.median(g)), "p90": float(np.percentile(g, 90))}
 
 
 def _stats(x: np.ndarray) -> dict[str, Any]:

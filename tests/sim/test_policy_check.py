@@ -64,6 +64,7 @@ def test_line_world_simulated_figures_by_hand() -> None:
     u = np.array([1 / 2, 1 / 3, 1 / 3, 1.0]) / 3
     np.testing.assert_allclose(check.sim.uncertainty, np.r_[u, u])
     np.testing.assert_array_equal(check.sim.action_distance, np.zeros(8))
+    np.testing.assert_array_equal(check.sim.stitch_distance, np.zeros(8))  # stored starts
     np.testing.assert_array_equal(check.sim.lengths, [4, 4])
     np.testing.assert_allclose(check.sim.returns, [1 + 11 + 21 + 31] * 2)
     assert check.sim.end_reasons == {"terminated": 2} and check.real is None
@@ -190,17 +191,19 @@ def test_simulated_figures_equal_stepping_the_env_by_hand(setups, env_id, option
     check = policy_check(artifact, str(model), episodes=3, config=SimEnvConfig(**options), seed=7)
     act = _model(model)
     env = RehearsalEnv(artifact, **options)
-    u, returns, lengths = [], [], []
+    u, returns, lengths, stitch = [], [], [], []
     for k in range(3):
         obs, _ = env.reset(seed=7 + k)
         done, total, steps = False, 0.0, 0
         while not done:
             obs, reward, terminated, truncated, info = env.step(act(obs))
             u.append(info["uncertainty"])
+            stitch.append(info["stitch_distance"])
             total, steps, done = total + reward, steps + 1, terminated or truncated
         returns.append(total)
         lengths.append(steps)
     np.testing.assert_array_equal(check.sim.uncertainty, u)
+    np.testing.assert_array_equal(check.sim.stitch_distance, stitch)
     np.testing.assert_allclose(check.sim.returns, returns)
     np.testing.assert_array_equal(check.sim.lengths, lengths)
     s = check.to_dict()["sim"]
@@ -208,6 +211,7 @@ def test_simulated_figures_equal_stepping_the_env_by_hand(setups, env_id, option
     assert s["uncertainty"]["p90"] == pytest.approx(np.percentile(u, 90))
     assert s["uncertainty"]["p99"] == pytest.approx(np.percentile(u, 99))
     assert s["uncertainty"]["max"] == pytest.approx(max(u))
+    assert s["stitch_distance"]["median"] == pytest.approx(np.median(stitch))
     for tau in (0.5, 0.7, 1.0):
         assert s["above"][f"{tau:g}"] == pytest.approx(np.mean(np.array(u) > tau))
     assert s["steps"] == sum(lengths) and check.sim.uncertainty.size == sum(lengths)
@@ -230,7 +234,7 @@ def test_real_steps_get_the_u_of_a_simulated_step_from_there(setups, env_id, loo
     )
     act = _model(model)
     real = gym.make(env_id)
-    u, returns, lengths, uncovered = [], [], [], 0
+    u, returns, lengths, uncovered, stitch = [], [], [], 0, []
     for k in range(2):
         obs, _ = real.reset(seed=5 + k)
         total, steps, done = 0.0, 0, False
@@ -244,13 +248,17 @@ def test_real_steps_get_the_u_of_a_simulated_step_from_there(setups, env_id, loo
                 uncovered += 1
             else:
                 sim.reset(seed=0)
-                u.append(sim.step(action)[4]["uncertainty"])
+                info = sim.step(action)[4]
+                u.append(info["uncertainty"])
+                stitch.append(info["stitch_distance"])
             obs, reward, terminated, truncated, _ = real.step(action)
             total, steps, done = total + float(reward), steps + 1, terminated or truncated
         returns.append(total)
         lengths.append(steps)
     assert check.real is not None and len(u) > 0
     np.testing.assert_allclose(check.real.uncertainty, u, rtol=0, atol=1e-12)
+    if lookup == "joint":  # (Discrete ties are drawn apart: the same u, other rows)
+        np.testing.assert_allclose(check.real.stitch_distance, stitch, rtol=0, atol=1e-12)
     assert check.real.uncovered == uncovered
     np.testing.assert_allclose(check.real.returns, returns)
     np.testing.assert_array_equal(check.real.lengths, lengths)
