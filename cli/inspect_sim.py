@@ -31,6 +31,21 @@ class Start(StrEnum):
     any = "any"
 
 
+def _run_sim_options(policy: str | None) -> dict[str, Any]:
+    """The simulator options a ``rehearsal train`` run trained with, when ``policy`` is
+    its run folder or one of its checkpoints (or a model zip in one); else ``{}``."""
+    if policy is None:
+        return {}
+    path = Path(policy)
+    candidates = [path, path.parent.parent, path.parent.parent.parent]
+    for run in candidates:
+        if (run / "config.json").is_file() and (run / "checkpoints").is_dir():
+            from rehearsal_data.train.config import TrainConfig
+
+            return dict(TrainConfig.load(run / "config.json").sim_options)
+    return {}
+
+
 def _loaded(artifact: Path) -> tuple[Any, Any]:
     """(tables, loaded artifact) of an artifact directory."""
     from rehearsal_data.sim.tables import load_tables
@@ -165,9 +180,17 @@ def eval_sim_command(
         int, typer.Option("--horizon", help="--holdout: longest open-loop horizon, in steps.")
     ] = 100,
     lookup: Annotated[
-        Lookup, typer.Option("--lookup", help="The simulator's lookup rule.")
-    ] = Lookup.action,
-    k: Annotated[int, typer.Option("--k", help="Draw among the k nearest stored actions.")] = 1,
+        Lookup | None,
+        typer.Option(
+            "--lookup",
+            help="The simulator's lookup rule [default: a --policy run's own, else the "
+            "trainer's default, joint].",
+        ),
+    ] = None,
+    k: Annotated[
+        int | None,
+        typer.Option("--k", help="Draw among the k nearest stored actions [default: 1]."),
+    ] = None,
     seed: Annotated[
         int,
         typer.Option(
@@ -200,7 +223,13 @@ def eval_sim_command(
         raise InputError(f"--episodes: expected an integer >= 1, got {episodes}")
     if horizon_steps is not None and horizon_steps < 1:
         raise InputError(f"--horizon-steps: expected an integer >= 1, got {horizon_steps}")
-    config = SimEnvConfig(lookup=lookup.value, k=k)
+    from rehearsal_data.train.config import DEFAULT_SIM_OPTIONS
+
+    # Measure the simulator as it is trained in: a run's own options, else the trainer's.
+    trained = _run_sim_options(policy)
+    lookup_rule = lookup.value if lookup else trained.get("lookup", DEFAULT_SIM_OPTIONS["lookup"])
+    k = k if k is not None else int(trained.get("k", 1))
+    config = SimEnvConfig(lookup=lookup_rule, k=k)
     tables, loaded = _loaded(artifact)
     report: dict[str, Any] = {"artifact_id": tables.artifact_id, "path": str(artifact)}
     if holdout is not None:
@@ -225,10 +254,10 @@ def eval_sim_command(
             env_id=env,
             episodes=DEFAULT_EPISODES if episodes is None else episodes,
             config=SimEnvConfig(
-                lookup=lookup.value,
+                lookup=lookup_rule,
                 k=k,
-                start=(start or Start.episode_starts).value,
-                horizon=horizon_steps,
+                start=start.value if start else _policy_start(trained),
+                horizon=horizon_steps if horizon_steps is not None else trained.get("horizon"),
             ),
             seed=seed,
             algo=algo,
@@ -242,6 +271,13 @@ def eval_sim_command(
         _print_fidelity(report)
     if policy is not None:
         _print_policy(report["policy"])
+
+
+def _policy_start(trained: dict[str, Any]) -> str:
+    # A run that started at its policy's last real states ("states") is measured from the
+    # most recent ones, the nearest thing without that phase's states.
+    start = str(trained.get("start", Start.episode_starts.value))
+    return Start.recent.value if start == "states" else start
 
 
 def _print_fidelity(report: dict[str, Any]) -> None:

@@ -161,16 +161,45 @@ def test_eval_sim_policy_json_is_the_policy_check(setup, model) -> None:
         str(model),
         env_id="Pendulum-v1",
         episodes=2,
-        config=SimEnvConfig(start="any", horizon=40),
+        config=SimEnvConfig(start="any", horizon=40, lookup="joint"),  # the trainer's
         seed=3,
     ).to_dict()
     assert p == json.loads(json.dumps(expected))
+    assert p["lookup"] == "joint"
     for part in ("sim", "real"):
         assert p[part]["length"]["per_episode"] == [40.0, 40.0]
         assert set(p[part]["above"]) == {"0.5", "0.7", "1"}
         assert p[part]["uncertainty"]["median"] <= p[part]["uncertainty"]["p90"]
     assert p["source"]["deterministic"] is True and p["start"] == "any"
     assert p["verdict"].startswith("simulated return ")
+
+
+def test_eval_sim_measures_a_run_with_the_options_it_trained_with(
+    setup, model, tmp_path: Path
+) -> None:
+    import shutil
+
+    from rehearsal_data.train.config import TrainConfig
+
+    run_dir = tmp_path / "run"
+    (run_dir / "checkpoints" / "phase-0001").mkdir(parents=True)
+    shutil.copy(model, run_dir / "checkpoints" / "phase-0001" / "model.zip")
+    (run_dir / "state.json").write_text(json.dumps({"checkpoint": "phase-0001"}))
+    options = {"lookup": "action", "start": "any", "horizon": 30}
+    TrainConfig(env_id="Pendulum-v1", out=str(run_dir), sim_options=options).save(
+        run_dir / "config.json"
+    )
+    result = run("eval-sim", setup["artifact"], "--policy", run_dir, "--episodes", "1", "--json")
+    assert result.exit_code == 0, result.stderr
+    p = json.loads(result.stdout)["policy"]
+    assert (p["lookup"], p["start"]) == ("action", "any")
+    assert p["sim"]["length"]["per_episode"] == [30.0]
+    # An explicit flag still wins over the run's options.
+    flagged = run(
+        "eval-sim", setup["artifact"], "--policy", run_dir, "--episodes", "1",
+        "--lookup", "joint", "--json",
+    )  # fmt: skip
+    assert json.loads(flagged.stdout)["policy"]["lookup"] == "joint"
 
 
 def test_eval_sim_holdout_and_policy_in_one_report(setup, model) -> None:
