@@ -46,6 +46,17 @@ def _parse_time_limit(text: str | None) -> int | str | None:
         ) from None
 
 
+def _parse_halt_reward(text: str | None) -> float | str | None:
+    if text is None or text in ("worst", "min"):
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(
+            f"--sim-halt-reward: expected 'worst', 'min' or a number, got {text!r}"
+        ) from None
+
+
 def _parse_weights(text: str) -> tuple[float, ...]:
     try:
         return tuple(float(w) for w in text.split(","))
@@ -159,7 +170,14 @@ def train_command(
         float | None, typer.Option(help="HALT above this uncertainty.", rich_help_panel=_SIM)
     ] = None,
     sim_halt_reward: Annotated[
-        float | None, typer.Option(help="Reward of the HALT step.", rich_help_panel=_SIM)
+        str | None,
+        typer.Option(
+            metavar="worst|min|R",
+            help="Reward of the HALT step: worst (the lowest stored reward, if negative, "
+            "for the rest of the episode), min (the lowest stored reward), or a number "
+            "[default: worst].",
+            rich_help_panel=_SIM,
+        ),
     ] = None,
     sim_uncertainty_weights: Annotated[
         str | None,
@@ -234,7 +252,8 @@ def train_command(
         sim_options = {
             "lookup": sim_lookup, "k": sim_k, "start": sim_start, "recent_n": sim_recent_n,
             "horizon": sim_horizon, "pessimism": sim_pessimism, "penalty_coef": sim_penalty_coef,
-            "halt_threshold": sim_halt_threshold, "halt_reward": sim_halt_reward,
+            "halt_threshold": sim_halt_threshold,
+            "halt_reward": _parse_halt_reward(sim_halt_reward),
         }  # fmt: skip
         if sim_time_limit is not None:
             sim_options["time_limit"] = _parse_time_limit(sim_time_limit)

@@ -40,6 +40,9 @@ END_REASONS = ("", "terminated", "halted", "dead_end", "horizon", "time_limit")
 #: temporaries to a few hundred MB however large the cells (4096 queries into cells of
 #: 20k rows would otherwise be 8·10^7 rows of each temporary).
 MAX_SEGMENT_ROWS = 1 << 21
+#: The episode length HALT's "worst" reward assumes when neither a horizon nor a time
+#: limit bounds the episode.
+WORST_CASE_STEPS = 1000
 
 
 def bounded_slices(lens: np.ndarray, max_rows: int) -> list[slice]:
@@ -134,13 +137,13 @@ class SimDynamics:
         self.discrete = tables.discrete
         #: Whether each step consumes one uniform per episode.
         self.random_steps = self.discrete or config.k > 1
-        self.halt_reward = (
-            float(tables.reward.min()) if config.halt_reward is None else float(config.halt_reward)
-        )
         if config.time_limit == "artifact":
             self.time_limit = tables.max_episode_steps
         else:
             self.time_limit = config.time_limit
+        limits = [n for n in (config.horizon, self.time_limit) if n is not None]
+        #: Steps an episode may last: the horizon or the time limit (HALT's "worst").
+        self.episode_limit = min(limits) if limits else WORST_CASE_STEPS
         self._start_rows, self._start_obs, self._start_cells = self._start_candidates()
 
     # ------------------------------------------------------------------ starts
@@ -290,6 +293,16 @@ class SimDynamics:
         before = running[seg_start] - is_best[seg_start]
         return flat[np.searchsorted(running, before + pick + 1)], best > 0
 
+    def halt_rewards(self, steps_after: np.ndarray) -> np.ndarray:
+        """The reward of HALT steps that leave episodes at ``steps_after`` steps."""
+        cfg, r_min = self.config, float(self.tables.reward.min())
+        if cfg.halt_reward == "min":
+            return np.full(len(steps_after), r_min)
+        if cfg.halt_reward == "worst":
+            remaining = np.maximum(self.episode_limit - steps_after + 1, 1)
+            return min(r_min, 0.0) * remaining.astype(np.float64)
+        return np.full(len(steps_after), float(cfg.halt_reward))
+
     # ------------------------------------------------------------------ step
     def step(
         self,
@@ -338,7 +351,8 @@ class SimDynamics:
         reason[dead_end] = _DEAD_END
         reason[stored_terminal] = _TERMINATED
         reason[halted] = _HALTED
-        reward[halted] = self.halt_reward
+        if halted.any():
+            reward[halted] = self.halt_rewards(new_steps[halted])
         terminated = (reason == _TERMINATED) | (reason == _HALTED)
         truncated = reason >= _DEAD_END
         return StepBatch(

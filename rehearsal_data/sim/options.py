@@ -38,6 +38,8 @@ __all__ = [
 LOOKUPS = ("action", "joint")
 STARTS = ("episode_starts", "any", "recent", "states")
 PESSIMISMS = ("none", "penalty", "halt")
+#: The named HALT rewards (``SimEnvConfig.halt_reward``), besides a number.
+HALT_REWARDS = ("worst", "min")
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,7 +76,14 @@ class SimEnvConfig:
             ``u`` is :mod:`rehearsal_data.sim.uncertainty`'s signal.
         penalty_coef: λ of the reward penalty.
         halt_threshold: the uncertainty above which HALT ends the episode.
-        halt_reward: the reward of the HALT step; None: the lowest stored reward.
+        halt_reward: the reward of the HALT step. ``"worst"`` (default): what staying at
+            the lowest stored reward would earn for the rest of the episode,
+            ``min(r_min, 0) × remaining steps`` (to the horizon or the time limit; 1000
+            without either), so that ending in the unknown state is never better than
+            any continuation — also where every reward is negative and a plain
+            termination would be an escape. ``"min"`` (or None): the lowest stored reward
+            ``r_min`` itself (before 14 Dec 2026 the default; an escape on envs with
+            negative rewards). A number: that reward.
         uncertainty_weights: weights of the parts of ``u``: (action distance, cell radius,
             few distinct actions) and optionally a fourth, the stitch distance (default 0),
             see :class:`~rehearsal_data.sim.uncertainty.Uncertainty`.
@@ -91,7 +100,7 @@ class SimEnvConfig:
     pessimism: Literal["none", "penalty", "halt"] = "none"
     penalty_coef: float = 1.0
     halt_threshold: float = 1.0
-    halt_reward: float | None = None
+    halt_reward: float | Literal["worst", "min"] | None = "worst"
     uncertainty_weights: tuple[float, ...] = (1.0, 1.0, 1.0)
 
     def __post_init__(self) -> None:
@@ -107,7 +116,15 @@ class SimEnvConfig:
         _finite("joint_obs_weight", self.joint_obs_weight, minimum=0.0)
         _finite("penalty_coef", self.penalty_coef, minimum=0.0)
         _finite("halt_threshold", self.halt_threshold)
-        if self.halt_reward is not None:
+        if self.halt_reward is None:
+            object.__setattr__(self, "halt_reward", "min")
+        elif isinstance(self.halt_reward, str):
+            if self.halt_reward not in HALT_REWARDS:
+                raise InputError(
+                    f"option halt_reward: expected {' or '.join(map(repr, HALT_REWARDS))} or a "
+                    f"number, got {self.halt_reward!r}"
+                )
+        else:
             _finite("halt_reward", self.halt_reward)
         weights = tuple(float(w) for w in self.uncertainty_weights)
         if (

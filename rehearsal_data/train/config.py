@@ -63,7 +63,12 @@ DEFAULT_SIM_OPTIONS: dict[str, Any] = {
     "recent_n": 20_000,
     "horizon": 50,
     "lookup": "joint",
+    "halt_reward": "worst",
 }
+
+#: What a key of :data:`DEFAULT_SIM_OPTIONS` meant when a config.json written by an
+#: earlier version lacks it, where that differs from today's sim env default.
+_LEGACY_SIM_OPTIONS: dict[str, Any] = {"halt_reward": "min"}
 
 
 @dataclass(frozen=True)
@@ -269,6 +274,7 @@ def _as_written(options: dict[str, Any]) -> dict[str, Any]:
     from rehearsal_data.sim.options import SimEnvConfig
 
     defaults = {f.name: f.default for f in dataclasses.fields(SimEnvConfig)}
+    defaults.update(_LEGACY_SIM_OPTIONS)
     missing = {key: defaults[key] for key in DEFAULT_SIM_OPTIONS if key not in options}
     return {**missing, **options}
 

@@ -58,6 +58,7 @@ def test_json_summary_with_a_simulator(tmp_path: Path) -> None:
         "start": "recent",
         "recent_n": 20_000,
         "lookup": "joint",
+        "halt_reward": "worst",
     }
     assert config["dataset"] is None and out["dataset"] == str(data.resolve())
 
@@ -90,6 +91,7 @@ def test_sim_option_defaults_and_horizon_zero_means_none(tmp_path: Path) -> None
         "start": "episode_starts",
         "recent_n": 20_000,
         "lookup": "joint",
+        "halt_reward": "worst",
         "uncertainty_weights": [1.0, 1.0, 1.0, 0.5],
     }
     from rehearsal_data.train.config import DEFAULT_SIM_OPTIONS, TrainConfig
@@ -110,6 +112,7 @@ def test_a_config_written_before_the_trainer_defaults_resumes_on_the_sim_envs() 
         "recent_n": 20_000,
         "horizon": None,
         "lookup": "action",
+        "halt_reward": "min",
     }
 
 
@@ -206,6 +209,10 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
         ),
         (["--resume"], "--resume: give the run folder with --out RUN_DIR"),
         ([], "--env: required"),
+        (
+            ["--env", "CartPole-v1", "--sim-halt-reward", "low"],
+            "--sim-halt-reward: expected 'worst', 'min' or a number, got 'low'",
+        ),
         (
             ["--env", "CartPole-v1", "--sim-uncertainty-weights", "1,x,1"],
             "--sim-uncertainty-weights: expected 3 or 4 comma-separated numbers",

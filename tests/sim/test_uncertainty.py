@@ -90,10 +90,30 @@ def test_halt_ends_in_an_absorbing_unknown_state_above_the_threshold() -> None:
     assert info["halt_count"] == 1
     env.reset(seed=0)
     assert env.step(np.array([-0.2]))[4]["halt_count"] == 2
-    # Default HALT reward: the lowest stored reward.
+    # The lowest stored reward is -3: "min" hands out that once, which on an env whose
+    # rewards are negative makes HALT an escape; the default "worst" hands out -3 for every
+    # step the episode could still have run (here no limit is known: 1000).
+    legacy = RehearsalEnv(tables, pessimism="halt", halt_threshold=-1.0, halt_reward="min")
+    legacy.reset(seed=0)
+    assert legacy.step(np.array([0.0]))[1] == -3.0
     default = RehearsalEnv(tables, pessimism="halt", halt_threshold=-1.0)
     default.reset(seed=0)
-    assert default.step(np.array([0.0]))[1] == -3.0
+    assert default.step(np.array([0.0]))[1] == -3.0 * 1000
+    # With a horizon of 10: a HALT at the 1st step forgoes 10 steps, at the 2nd 9.
+    short = RehearsalEnv(tables, pessimism="halt", halt_threshold=0.5, horizon=10, start="any")
+    rewards = []
+    for seed in range(40):
+        short.reset(seed=seed)
+        for n in range(1, 11):
+            _, r, terminated, truncated, info = short.step(np.array([-1.0]))
+            if info["halted"]:
+                rewards.append((n, r))
+            if terminated or truncated:
+                break
+    assert {n for n, _ in rewards} == {1, 2}
+    assert all(r == -3.0 * (10 - n + 1) for n, r in rewards)
+    with pytest.raises(InputError, match="option halt_reward: expected 'worst' or 'min'"):
+        RehearsalEnv(tables, pessimism="halt", halt_reward="never")
 
 
 def test_stitch_distance_is_reported_and_weighs_in_only_when_asked() -> None:
