@@ -40,9 +40,21 @@ END_REASONS = ("", "terminated", "halted", "dead_end", "horizon", "time_limit")
 #: temporaries to a few hundred MB however large the cells (4096 queries into cells of
 #: 20k rows would otherwise be 8·10^7 rows of each temporary).
 MAX_SEGMENT_ROWS = 1 << 21
-#: The episode length HALT's "worst" reward assumes when neither a horizon nor a time
-#: limit bounds the episode.
+#: The episode length assumed when neither a horizon nor a time limit bounds an episode
+#: (HALT's "worst" reward; eval-sim's policy check ends its episodes there).
 WORST_CASE_STEPS = 1000
+
+
+def time_limit_of(tables: SimTables, config: SimEnvConfig) -> int | None:
+    """The time limit ``config`` means: the artifact's episode limit for ``"artifact"``."""
+    return tables.max_episode_steps if config.time_limit == "artifact" else config.time_limit
+
+
+def episode_limit(tables: SimTables, config: SimEnvConfig) -> int | None:
+    """Steps a simulated episode may last: the smaller of the horizon and the time limit,
+    or None when neither bounds it."""
+    limits = [n for n in (config.horizon, time_limit_of(tables, config)) if n is not None]
+    return min(limits) if limits else None
 
 
 def bounded_slices(lens: np.ndarray, max_rows: int) -> list[slice]:
@@ -137,13 +149,11 @@ class SimDynamics:
         self.discrete = tables.discrete
         #: Whether each step consumes one uniform per episode.
         self.random_steps = self.discrete or config.k > 1
-        if config.time_limit == "artifact":
-            self.time_limit = tables.max_episode_steps
-        else:
-            self.time_limit = config.time_limit
-        limits = [n for n in (config.horizon, self.time_limit) if n is not None]
+        self.time_limit = time_limit_of(tables, config)
         #: Steps an episode may last: the horizon or the time limit (HALT's "worst").
-        self.episode_limit = min(limits) if limits else WORST_CASE_STEPS
+        self.episode_limit = episode_limit(tables, config) or WORST_CASE_STEPS
+        #: The lowest stored reward (HALT's "min" and "worst").
+        self.min_reward = float(tables.reward.min())
         self._start_rows, self._start_obs, self._start_cells = self._start_candidates()
 
     # ------------------------------------------------------------------ starts
@@ -206,13 +216,18 @@ class SimDynamics:
 
     # ------------------------------------------------------------------ lookup
     def lookup(
-        self, cells: np.ndarray, obs: np.ndarray, actions: np.ndarray, uniforms: np.ndarray
+        self,
+        cells: np.ndarray,
+        scaled_obs: np.ndarray,
+        actions: np.ndarray,
+        uniforms: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The stored transition each (cell, observation, action) leads to.
 
         Args:
             cells: (n,) int64 current cells (each with stored transitions).
-            obs: (n, obs_dim) float64 current observations (used by ``lookup="joint"``).
+            scaled_obs: (n, obs_dim) float64 current observations, scaled
+                (``tables.scale_obs``; used by ``lookup="joint"``).
             actions: (n, act_dim) float64 for Box, (n,) int64 for Discrete.
             uniforms: (n,) float64 in [0, 1), used by Discrete and ``k > 1``.
 
@@ -230,7 +245,7 @@ class SimDynamics:
             if cfg.lookup == "action":
                 found, _ = t.search(cells, scaled, cfg.k)
             else:
-                found, _ = t.joint_search(cells, scaled, obs, cfg.joint_obs_weight, cfg.k)
+                found, _ = t.joint_search(cells, scaled, scaled_obs, cfg.joint_obs_weight, cfg.k)
             if cfg.k == 1:
                 rows = found[:, 0].astype(np.int64)
             else:
@@ -295,7 +310,7 @@ class SimDynamics:
 
     def halt_rewards(self, steps_after: np.ndarray) -> np.ndarray:
         """The reward of HALT steps that leave episodes at ``steps_after`` steps."""
-        cfg, r_min = self.config, float(self.tables.reward.min())
+        cfg, r_min = self.config, self.min_reward
         if cfg.halt_reward == "min":
             return np.full(len(steps_after), r_min)
         if cfg.halt_reward == "worst":
@@ -325,8 +340,9 @@ class SimDynamics:
             The batch's :class:`StepBatch`.
         """
         t, cfg = self.tables, self.config
-        rows, distance, fallback = self.lookup(cells, obs, actions, uniforms)
-        stitch = np.linalg.norm(t.scale_obs(obs) - t.scaled_obs[rows], axis=1)
+        scaled_obs = t.scale_obs(obs)
+        rows, distance, fallback = self.lookup(cells, scaled_obs, actions, uniforms)
+        stitch = np.linalg.norm(scaled_obs - t.scaled_obs[rows], axis=1)
         u = self.uncertainty(cells, distance, stitch)
         reward = t.reward[rows].astype(np.float64)
         penalty = np.zeros_like(reward)

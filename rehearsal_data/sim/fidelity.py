@@ -193,10 +193,11 @@ def _one_step(
         return out
     uniforms = rng.random(idx.size)
     acts = _actions_for(tables, action[idx])
+    scaled_now = tables.scale_obs(obs[idx])
     parts = [
         dyn.lookup(
             cells[idx[lo : lo + _CHUNK]],
-            obs[idx[lo : lo + _CHUNK]],
+            scaled_now[lo : lo + _CHUNK],
             acts[lo : lo + _CHUNK],
             uniforms[lo : lo + _CHUNK],
         )
@@ -207,7 +208,7 @@ def _one_step(
         np.asarray(h["next_obs"], dtype=np.float64).reshape(len(obs), -1)[idx]
     )
     sim_err = np.linalg.norm(tables.scale_obs(tables.next_obs[rows]) - true_next, axis=1)
-    stay_err = np.linalg.norm(tables.scale_obs(obs[idx]) - true_next, axis=1)
+    stay_err = np.linalg.norm(scaled_now - true_next, axis=1)
     reward = np.asarray(h["reward"], dtype=np.float64)[idx]
     term = np.asarray(h["terminated"], dtype=bool)[idx]
     majority = bool(tables.terminated.mean() > 0.5)

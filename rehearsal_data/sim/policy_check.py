@@ -40,7 +40,12 @@ import numpy as np
 
 from rehearsal_data.data.spaces import describe_space, first_mismatch
 from rehearsal_data.errors import InputError
-from rehearsal_data.sim.dynamics import END_REASONS, SimDynamics
+from rehearsal_data.sim.dynamics import (
+    END_REASONS,
+    WORST_CASE_STEPS,
+    SimDynamics,
+    episode_limit,
+)
 from rehearsal_data.sim.env import RehearsalEnv, check_actions
 from rehearsal_data.sim.options import SimEnvConfig
 from rehearsal_data.sim.tables import SimTables, load_tables
@@ -62,7 +67,7 @@ DEFAULT_EPISODES = 5
 THRESHOLDS = (0.5, 0.7, 1.0)
 #: Episode limit when neither the artifact (source env's ``max_episode_steps``) nor a
 #: horizon gives one: an exploiting policy may never make a simulated episode end.
-DEFAULT_MAX_STEPS = 1000
+DEFAULT_MAX_STEPS = WORST_CASE_STEPS
 #: Relative return gaps (``(sim - real) / max(|sim|, |real|)``) the verdict names.
 _SAME, _FAR = 0.1, 0.5
 
@@ -349,11 +354,10 @@ def check_policy(
     _check_episodes(episodes)
     tables, _ = load_tables(tables)
     cfg = dataclasses.replace(config or SimEnvConfig(), pessimism="none")
-    limit = tables.max_episode_steps if cfg.time_limit == "artifact" else cfg.time_limit
-    if limit is None and cfg.horizon is None:
+    max_steps = episode_limit(tables, cfg)
+    if max_steps is None:
         cfg = dataclasses.replace(cfg, time_limit=DEFAULT_MAX_STEPS)
-        limit = DEFAULT_MAX_STEPS
-    max_steps = min(x for x in (limit, cfg.horizon) if x is not None)
+        max_steps = DEFAULT_MAX_STEPS
     sim = _simulate(tables, act, episodes, cfg, seed)
     real = None
     if real_env is not None:

@@ -141,7 +141,12 @@ class SimTables:
         )
 
     def joint_search(
-        self, cells: np.ndarray, scaled_actions: np.ndarray, obs: np.ndarray, weight: float, k: int
+        self,
+        cells: np.ndarray,
+        scaled_actions: np.ndarray,
+        scaled_obs: np.ndarray,
+        weight: float,
+        k: int,
     ) -> tuple[np.ndarray, np.ndarray]:
         """The ``k`` stored transitions nearest in joint (action, observation) space.
 
@@ -156,7 +161,7 @@ class SimTables:
 
             stored = _joint_vectors(self.scaled_action, self.scaled_obs, weight)
             index = self._joint_indexes[weight] = ActionIndex.build(stored, self.cell_offsets)
-        query = _joint_vectors(scaled_actions, self.scale_obs(obs), weight)
+        query = _joint_vectors(scaled_actions, scaled_obs, weight)
         return index.search(np.asarray(cells, dtype=np.int64), query, k)
 
     @classmethod

@@ -136,8 +136,8 @@ def test_joint_lookup_is_the_nearest_in_scaled_state_and_action(line, k, weight)
     cells = rng.choice(np.flatnonzero(line.counts > 0), n)
     obs = line.obs[rng.integers(len(line.obs), size=n)] + rng.normal(0, 0.2, (n, 1))
     actions = rng.uniform(-1, 1, (n, 1))
-    rows, dist = line.joint_search(cells, line.scale_action(actions), obs, weight, k)
     qa, qo = line.scale_action(actions), line.scale_obs(obs)
+    rows, dist = line.joint_search(cells, qa, qo, weight, k)
     for i, c in enumerate(cells):
         lo, hi = line.cell_offsets[c], line.cell_offsets[c + 1]
         d2 = ((line.scaled_action[lo:hi] - qa[i]) ** 2).sum(1)
