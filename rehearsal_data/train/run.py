@@ -189,20 +189,8 @@ class RunFolder:
     # -- metrics ----------------------------------------------------------------------------
 
     def append_metrics(self, row: dict[str, Any]) -> None:
-        """Add one row to ``metrics.csv`` (header on first write).
-
-        A file written by a version with other columns is first rewritten with this
-        version's (missing values empty), so a resumed old run keeps one consistent table.
-        """
+        """Add one row to ``metrics.csv`` (header on first write)."""
         new = not self.metrics_path.exists()
-        if not new:
-            with self.metrics_path.open(newline="") as fh:
-                header = next(csv.reader(fh), [])
-            if tuple(header) != METRIC_COLUMNS:
-                rows = self.read_metrics()
-                self.metrics_path.unlink()
-                for r in rows:
-                    self.append_metrics(r)
         with self.metrics_path.open("a", newline="") as fh:
             writer = csv.DictWriter(fh, fieldnames=METRIC_COLUMNS, extrasaction="ignore")
             if new:
@@ -210,7 +198,11 @@ class RunFolder:
             writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in METRIC_COLUMNS})
 
     def truncate_metrics(self, phases_done: int) -> None:
-        """Drop rows of phases after the checkpoint (a resumed run writes them again)."""
+        """Drop rows of phases after the checkpoint (a resumed run writes them again).
+
+        The kept rows are written anew with this version's columns (missing values
+        empty), so a run resumed from an older version's folder keeps one consistent table.
+        """
         if not self.metrics_path.exists():
             return
         with self.metrics_path.open(newline="") as fh:

@@ -221,6 +221,7 @@ def test_metrics_of_an_older_version_are_rewritten_with_this_versions_columns(tm
         + ",".join("1" if c == "phase" else "" for c in old_columns)
         + "\n"
     )
+    folder.truncate_metrics(phases_done=2)  # what a resume does first
     folder.append_metrics({"phase": 2, "kind": "sim", "mean_uncertainty": 0.3})
     rows = folder.read_metrics()
     assert list(rows[0]) == list(METRIC_COLUMNS)
