@@ -37,6 +37,9 @@ __all__ = [
 #: The late mean averages the evaluations made in the last 30% of a run's real budget.
 LATE_SHARE = 0.3
 
+#: One evaluation of a run: (real steps, eval return, eval velocity or None).
+Point = tuple[int, float, float | None]
+
 
 def load_results(sweep: Path) -> list[dict[str, Any]]:
     """The rows of ``results.csv`` with numbers parsed."""
@@ -62,8 +65,8 @@ def load_results(sweep: Path) -> list[dict[str, Any]]:
 
 def _curves(
     rows: list[dict[str, Any]],
-) -> dict[tuple[str, str, int], list[tuple[int, float, float | None]]]:
-    curves: dict[tuple[str, str, int], list[tuple[int, float, float | None]]] = defaultdict(list)
+) -> dict[tuple[str, str, int], list[Point]]:
+    curves: dict[tuple[str, str, int], list[Point]] = defaultdict(list)
     for r in rows:
         curves[(r["env"], r["config"], r["seed"])].append(
             (r["real_steps"], r["eval_return"], r["eval_velocity"])
@@ -71,6 +74,16 @@ def _curves(
     for points in curves.values():
         points.sort()
     return curves
+
+
+def _budgets(grid: BenchGrid, env: Any) -> list[int]:
+    """The grid's budgets within ``env``'s real budget, and the real budget itself."""
+    return sorted({b for b in grid.budgets if b <= env.real_budget} | {env.real_budget})
+
+
+def _last_at(points: list[Point], budget: int) -> Point | None:
+    """A run's last evaluation at or before ``budget`` real steps (None before its first)."""
+    return next((p for p in reversed(points) if p[0] <= budget), None)
 
 
 def _reached(runs: dict[tuple[str, str, int], int], key: tuple[str, str, int], budget: int) -> bool:
@@ -94,20 +107,19 @@ def budget_table(
     reached = final_steps or {k: pts[-1][0] for k, pts in curves.items()}
     table = []
     for env in grid.envs:
-        budgets = sorted({b for b in grid.budgets if b <= env.real_budget} | {env.real_budget})
         for config in grid.configs:
-            for budget in budgets:
+            for budget in _budgets(grid, env):
                 values, velocities = [], []
                 for seed in grid.seeds:
                     key = (env.env_id, config, seed)
                     if key not in curves or not _reached(reached, key, budget):
                         continue
-                    before = [p for p in curves[key] if p[0] <= budget]
-                    if not before:
+                    point = _last_at(curves[key], budget)
+                    if point is None:
                         continue
-                    values.append(before[-1][1])
-                    if before[-1][2] is not None:
-                        velocities.append(before[-1][2])
+                    values.append(point[1])
+                    if point[2] is not None:
+                        velocities.append(point[2])
                 s = summarize(values, threshold=env.plateau)
                 table.append(
                     {
@@ -122,7 +134,7 @@ def budget_table(
     return table
 
 
-def _late(points: list[tuple[int, float, float | None]], budget: int) -> list[float]:
+def _late(points: list[Point], budget: int) -> list[float]:
     start = (1.0 - LATE_SHARE) * budget
     return [p[1] for p in points if p[0] >= start and p[0] > 0]
 
@@ -178,14 +190,14 @@ def run_table(
     curves = _curves(rows)
     table = []
     for env in grid.envs:
-        budgets = sorted({b for b in grid.budgets if b <= env.real_budget} | {env.real_budget})
+        budgets = _budgets(grid, env)
         for config in grid.configs:
             for seed in grid.seeds:
                 key = (env.env_id, config, seed)
                 if key not in runs or key not in curves:
                     continue
                 points = curves[key]
-                at = [next((p[1] for p in reversed(points) if p[0] <= b), None) for b in budgets]
+                at = [None if (p := _last_at(points, b)) is None else p[1] for b in budgets]
                 late = _late(points, env.real_budget)
                 evaluated = [p[1] for p in points if p[0] > 0]
                 wall = runs[key].get("wall_seconds")
