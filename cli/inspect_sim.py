@@ -36,13 +36,14 @@ def _run_sim_options(policy: str | None) -> dict[str, Any]:
     its run folder or one of its checkpoints (or a model zip in one); else ``{}``."""
     if policy is None:
         return {}
-    path = Path(policy)
-    candidates = [path, path.parent.parent, path.parent.parent.parent]
-    for run in candidates:
-        if (run / "config.json").is_file() and (run / "checkpoints").is_dir():
-            from rehearsal_data.train.config import TrainConfig
+    from rehearsal_data.train.config import TrainConfig
+    from rehearsal_data.train.run import RunFolder
 
-            return dict(TrainConfig.load(run / "config.json").sim_options)
+    path = Path(policy)
+    for candidate in (path, path.parent.parent, path.parent.parent.parent):
+        run = RunFolder(candidate)
+        if run.is_run() and run.checkpoints.is_dir():
+            return dict(TrainConfig.load(run.config_path).sim_options)
     return {}
 
 

@@ -47,7 +47,9 @@ def _parse_time_limit(text: str | None) -> int | str | None:
 
 
 def _parse_halt_reward(text: str | None) -> float | str | None:
-    if text is None or text in ("worst", "min"):
+    from rehearsal_data.sim.options import HALT_REWARDS
+
+    if text is None or text in HALT_REWARDS:
         return text
     try:
         return float(text)
