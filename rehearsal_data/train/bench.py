@@ -26,6 +26,7 @@ A grid is a TOML file (see ``benchmarks/grids/``)::
     [configs.ppo-rehearse-grid]
     preset = "zoo-ppo-hopper"
     schedule = "real:2048,sim:8192"
+    seeds = [0, 1]                        # a side config: only these of the grid's seeds
     [configs.ppo-rehearse-grid.compile]   # this config's own compile flags, over [compile]
     discretizer = "grid"                  # (its first artifact; recompiles keep its cells)
 
@@ -136,6 +137,12 @@ class BenchGrid:
     source: str = ""
     #: A config's own ``[configs.NAME.compile]`` flags, over ``compile`` for its runs.
     config_compile: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: A config's own ``seeds``, a subset of ``seeds`` (a side config run at fewer seeds).
+    config_seeds: dict[str, tuple[int, ...]] = field(default_factory=dict)
+
+    def seeds_of(self, config: str) -> tuple[int, ...]:
+        """The seeds ``config`` runs at: its own ``seeds`` if it has them, else the grid's."""
+        return self.config_seeds.get(config, self.seeds)
 
 
 @dataclass(frozen=True)
@@ -218,6 +225,7 @@ def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
     if not configs:
         raise InputError(f"{where}: [configs] names no config")
     config_compile: dict[str, dict[str, Any]] = {}
+    config_seeds: dict[str, tuple[int, ...]] = {}
     for cname, flags in configs.items():
         if not isinstance(flags, dict):
             raise InputError(
@@ -231,6 +239,19 @@ def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
                     "`rehearsal compile-sim` flags"
                 )
             config_compile[cname] = dict(own)
+        if "seeds" in flags:
+            own_seeds = flags.pop("seeds")
+            if (
+                not isinstance(own_seeds, list)
+                or not own_seeds
+                or not all(isinstance(s, int) and not isinstance(s, bool) for s in own_seeds)
+                or not set(own_seeds) <= set(seeds)
+            ):
+                raise InputError(
+                    f"{where} [configs.{cname}]: 'seeds' must be a non-empty list of the "
+                    f"grid's seeds {seeds}, got {own_seeds!r}"
+                )
+            config_seeds[cname] = tuple(own_seeds)
         for reserved in ("env", "sim", "dataset", "out", "seed", "real_budget", "json", "resume"):
             if reserved in flags:
                 raise InputError(
@@ -247,6 +268,7 @@ def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
         configs={k: dict(v) for k, v in configs.items()},
         compile=dict(compile_flags),
         config_compile=config_compile,
+        config_seeds=config_seeds,
         budgets=budgets,
         source=text,
     )
@@ -268,6 +290,7 @@ def plan_jobs(grid: BenchGrid) -> list[Job]:
         for seed in grid.seeds
         for env in grid.envs
         for cname, flags in grid.configs.items()
+        if seed in grid.seeds_of(cname)
     ]
 
 
@@ -444,11 +467,10 @@ def run_grid(
             f"{sweep}: holds a sweep of another grid ({grid_file} differs); use a new --out"
         )
     grid_file.write_text(grid.source)
-    for env in grid.envs:
-        for seed in grid.seeds:
-            prepare_prior_data(sweep, env, seed)
-    rows: list[dict[str, Any]] = []
     planned = plan_jobs(grid)
+    for env, seed in dict.fromkeys((job.env, job.seed) for job in planned):
+        prepare_prior_data(sweep, env, seed)
+    rows: list[dict[str, Any]] = []
     with ThreadPoolExecutor(max_workers=jobs or os.cpu_count() or 1) as pool:
         futures = [pool.submit(run_job, job, sweep, grid) for job in planned]
         for future in as_completed(futures):

@@ -110,7 +110,7 @@ def budget_table(
         for config in grid.configs:
             for budget in _budgets(grid, env):
                 values, velocities = [], []
-                for seed in grid.seeds:
+                for seed in grid.seeds_of(config):
                     key = (env.env_id, config, seed)
                     if key not in curves or not _reached(reached, key, budget):
                         continue
@@ -158,7 +158,7 @@ def late_table(
     for env in grid.envs:
         for config in grid.configs:
             values = []
-            for seed in grid.seeds:
+            for seed in grid.seeds_of(config):
                 key = (env.env_id, config, seed)
                 if key in curves and _reached(reached, key, env.real_budget):
                     late = _late(curves[key], env.real_budget)
@@ -192,7 +192,7 @@ def run_table(
     for env in grid.envs:
         budgets = _budgets(grid, env)
         for config in grid.configs:
-            for seed in grid.seeds:
+            for seed in grid.seeds_of(config):
                 key = (env.env_id, config, seed)
                 if key not in runs or key not in curves:
                     continue
@@ -343,7 +343,7 @@ def plot_curves(grid: BenchGrid, rows: list[dict[str, Any]], folder: Path) -> li
         for config in grid.configs:
             seeds = [
                 curves[(env.env_id, config, s)]
-                for s in grid.seeds
+                for s in grid.seeds_of(config)
                 if (env.env_id, config, s) in curves
             ]
             if not seeds:

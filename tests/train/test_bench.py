@@ -62,6 +62,24 @@ def test_a_config_may_set_its_own_compile_flags(tmp_path: Path) -> None:
         load_grid(_grid(tmp_path, bad))
 
 
+def test_a_side_config_may_run_at_fewer_of_the_grid_seeds(tmp_path: Path) -> None:
+    grid = load_grid(
+        _grid(tmp_path, GRID.replace("sim_horizon = 20\n", "sim_horizon = 20\nseeds = [0, 2]\n"))
+    )
+    assert grid.seeds_of("rehearse") == (0, 2) and grid.seeds_of("real") == (0, 1, 2)
+    planned = [(j.config, j.seed) for j in plan_jobs(grid)]
+    assert planned == [("real", 0), ("rehearse", 0), ("real", 1), ("real", 2), ("rehearse", 2)]
+    assert all("seeds" not in j.flags for j in plan_jobs(grid))  # not a `rehearsal train` flag
+    # The report leaves out the seed the config does not run, even if results exist for it.
+    _fake_results(tmp_path)
+    by = {(r["config"], r["budget"]): r for r in budget_table(grid, load_results(tmp_path))}
+    assert by[("rehearse", 100)]["values"] == [-700.0, -698.0]
+    for bad in ("[3]", "[]", '"all"', "[true]"):
+        text = GRID.replace("sim_horizon = 20\n", f"sim_horizon = 20\nseeds = {bad}\n")
+        with pytest.raises(InputError, match=r"\[configs.rehearse\]: 'seeds' must be"):
+            load_grid(_grid(tmp_path, text))
+
+
 def test_load_and_plan(tmp_path: Path) -> None:
     grid = load_grid(_grid(tmp_path))
     assert grid.name == "tiny" and grid.seeds == (0, 1, 2)
