@@ -75,7 +75,12 @@ def train_command(
         str | None, typer.Option("--sim", help="The artifact to rehearse in (from compile-sim).")
     ] = None,
     env: Annotated[
-        str | None, typer.Option("--env", help="The real Gymnasium env id, e.g. Hopper-v5.")
+        str | None,
+        typer.Option(
+            "--env",
+            help="The real Gymnasium env id, e.g. Hopper-v5 [default: the env the --sim "
+            "artifact's, else the --dataset's, data came from].",
+        ),
     ] = None,
     algo: Annotated[
         str | None,
@@ -237,6 +242,7 @@ def train_command(
 ) -> None:
     """Train a policy on --env, rehearsing in --sim between real phases; every real step is recorded."""
     from rehearsal_data.train.config import TrainConfig
+    from rehearsal_data.train.envs import recorded_env_id
     from rehearsal_data.train.presets import resolve_config
     from rehearsal_data.train.trainer import Trainer
 
@@ -250,7 +256,14 @@ def train_command(
         )
     else:
         if env is None:
-            raise InputError("--env: required, e.g. --env Hopper-v5")
+            recorded = recorded_env_id(sim, dataset)
+            if recorded is None:
+                raise InputError(
+                    "--env: required (neither --sim nor --dataset names the env its data "
+                    "came from), e.g. --env Hopper-v5"
+                )
+            env, where = recorded
+            print(f"note: --env {env}, the env {where} was made from", file=sys.stderr)
         sim_options = {
             "lookup": sim_lookup, "k": sim_k, "start": sim_start, "recent_n": sim_recent_n,
             "horizon": sim_horizon, "pessimism": sim_pessimism, "penalty_coef": sim_penalty_coef,

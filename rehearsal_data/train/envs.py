@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -32,7 +33,30 @@ from rehearsal_data.sim.options import SimEnvConfig
 from rehearsal_data.sim.sb3_vec import SB3VecEnv
 from rehearsal_data.train.normalize import SharedNormalizer
 
-__all__ = ["RealEnvs", "SimEnvs", "check_env_spaces", "make_gym_env"]
+__all__ = ["RealEnvs", "SimEnvs", "check_env_spaces", "make_gym_env", "recorded_env_id"]
+
+
+def recorded_env_id(sim: str | None, dataset: str | None) -> tuple[str, str] | None:
+    """The env id a run's simulator artifact, else its dataset, was made from, and which.
+
+    ``None`` when neither is given or neither names an env (data ingested from files
+    without ``--env``). A user who compiled a simulator from ``gym:Reacher-v5`` data need
+    not say ``--env Reacher-v5`` again.
+    """
+    from rehearsal_data.data.store import TransitionStore, parse_ref
+    from rehearsal_data.sim.artifact import read_manifest
+
+    if sim is not None:
+        env_id = read_manifest(Path(sim)).get("env_id")
+        if env_id:
+            return str(env_id), f"--sim {sim}"
+    if dataset is not None:
+        path, _ = parse_ref(dataset)
+        if TransitionStore.exists(path):
+            env_id = TransitionStore.open(path).env_id
+            if env_id:
+                return env_id, f"--dataset {dataset}"
+    return None
 
 
 def make_gym_env(env_id: str) -> gym.Env[Any, Any]:

@@ -63,6 +63,16 @@ def test_json_summary_with_a_simulator(tmp_path: Path) -> None:
     assert config["dataset"] is None and out["dataset"] == str(data.resolve())
 
 
+def test_env_defaults_to_the_one_the_artifact_was_made_from(tmp_path: Path) -> None:
+    _, sim = make_sim(tmp_path)
+    result = run("--sim", sim, "--real-budget", 100, "--schedule", "real:100,sim:64",
+                 "--out", tmp_path / "run", "--json", *TINY)  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    assert f"note: --env Pendulum-v1, the env --sim {sim} was made from" in result.stderr
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["env_id"] == "Pendulum-v1"
+
+
 def test_sim_option_defaults_and_horizon_zero_means_none(tmp_path: Path) -> None:
     _, sim = make_sim(tmp_path)
     result = run(
@@ -209,6 +219,7 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
         ),
         (["--resume"], "--resume: give the run folder with --out RUN_DIR"),
         ([], "--env: required"),
+        (["--dataset", "nowhere", "--schedule", "real-only"], "--env: required"),
         (
             ["--env", "CartPole-v1", "--sim-halt-reward", "low"],
             "--sim-halt-reward: expected 'worst', 'min' or a number, got 'low'",

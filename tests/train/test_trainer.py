@@ -227,3 +227,22 @@ def test_metrics_of_an_older_version_are_rewritten_with_this_versions_columns(tm
     assert list(rows[0]) == list(METRIC_COLUMNS)
     assert [r["phase"] for r in rows] == ["1", "2"]
     assert [r["mean_uncertainty"] for r in rows] == ["", "0.3"]
+
+
+def test_the_recorded_env_is_read_from_the_artifact_else_the_dataset(tmp_path) -> None:
+    import pyarrow as pa
+
+    from rehearsal_data.sim.compiler import CompileConfig, compile_sim
+    from rehearsal_data.train.envs import recorded_env_id
+
+    data, sim = make_sim(tmp_path, env_id="CartPole-v1", steps=300, cells=5)
+    assert recorded_env_id(str(sim), None) == ("CartPole-v1", f"--sim {sim}")
+    assert recorded_env_id(None, f"{data}@1") == ("CartPole-v1", f"--dataset {data}@1")
+    assert recorded_env_id(None, str(tmp_path / "nowhere")) is None
+    # Data from files, with no env named: nothing to fall back on.
+    store = TransitionStore.open(data)
+    columns = store.read_numpy()
+    bare = TransitionStore.create(tmp_path / "bare", store.observation_space, store.action_space)
+    bare.append(pa.table({k: list(v) for k, v in columns.items()}), {"kind": "file"})
+    compile_sim(bare, None, tmp_path / "bare-sim", CompileConfig(cells=5, seed=0))
+    assert recorded_env_id(str(tmp_path / "bare-sim"), str(tmp_path / "bare")) is None
