@@ -12,7 +12,9 @@ Layout of ``RUN_DIR``::
     real-data/               the dataset receiving real transitions, when none was given
 
 A checkpoint directory is complete before ``state.json`` points at it, so a kill at any
-moment leaves the previous checkpoint usable. Only the last two are kept.
+moment leaves the previous checkpoint usable. Only the last two are kept. The names a
+policy is found by (pointer, checkpoints, model, normalizer) are
+:mod:`rehearsal_data.data.policy`'s, which loads a run's policy for ``ingest --policy``.
 """
 
 from __future__ import annotations
@@ -24,6 +26,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rehearsal_data.data.policy import (
+    CHECKPOINTS_DIR,
+    MODEL_FILE,
+    NORMALIZER_FILE,
+    RUN_POINTER_FILE,
+)
 from rehearsal_data.errors import InputError
 
 __all__ = ["METRIC_COLUMNS", "RunFolder", "RunState", "run_summary"]
@@ -114,8 +122,8 @@ class RunFolder:
         self.path = Path(path)
 
     config_path = property(lambda self: self.path / "config.json")
-    state_path = property(lambda self: self.path / "state.json")
-    checkpoints = property(lambda self: self.path / "checkpoints")
+    state_path = property(lambda self: self.path / RUN_POINTER_FILE)
+    checkpoints = property(lambda self: self.path / CHECKPOINTS_DIR)
     artifacts = property(lambda self: self.path / "artifacts")
     metrics_path = property(lambda self: self.path / "metrics.csv")
     tensorboard = property(lambda self: self.path / "tb")
@@ -159,8 +167,8 @@ class RunFolder:
         tmp = directory.with_name(directory.name + ".tmp")
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
-        save_model(tmp / "model.zip")
-        save_normalizer(tmp / "normalizer.json")
+        save_model(tmp / MODEL_FILE)
+        save_normalizer(tmp / NORMALIZER_FILE)
         (tmp / "state.json").write_text(json.dumps(asdict(state), indent=2) + "\n")
         shutil.rmtree(directory, ignore_errors=True)
         tmp.rename(directory)
@@ -182,8 +190,8 @@ class RunFolder:
             return None
         pointer = json.loads(self.state_path.read_text())
         directory = self.checkpoints / pointer.pop("checkpoint")
-        if not (directory / "model.zip").exists():
-            raise InputError(f"{self.state_path}: points at {directory}, which has no model.zip")
+        if not (directory / MODEL_FILE).exists():
+            raise InputError(f"{self.state_path}: points at {directory}, which has no {MODEL_FILE}")
         return RunState.from_dict(pointer), directory
 
     # -- metrics ----------------------------------------------------------------------------

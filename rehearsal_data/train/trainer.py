@@ -33,6 +33,7 @@ import numpy as np
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from rehearsal_data.data.policy import MODEL_FILE, NORMALIZER_FILE
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.errors import InputError, RehearsalError
 from rehearsal_data.train.algorithms import build_model, load_model, refill_replay_buffer
@@ -201,9 +202,9 @@ class Trainer:
     def _resume_model(self, directory: Path) -> None:
         cfg = self.config
         if self.normalizer is not None:
-            self.normalizer.load(directory / "normalizer.json")
+            self.normalizer.load(directory / NORMALIZER_FILE)
         self.model = load_model(
-            cfg.algo, directory / "model.zip", cfg.hyperparams, self.progress, cfg.device
+            cfg.algo, directory / MODEL_FILE, cfg.hyperparams, self.progress, cfg.device
         )
         self.schedule.load_state_dict(self.state.schedule_state)
         self.feedback = (

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
+from rehearsal_data.data.policy import detect_algo
 from rehearsal_data.data.sources import IngestOptions, ingest
-from rehearsal_data.data.sources.gym import detect_algo
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.errors import InputError, RehearsalError
 
