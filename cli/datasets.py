@@ -1,21 +1,26 @@
-"""``rehearsal datasets show PATH[@VERSION]``: what a dataset holds, version by version."""
+"""``rehearsal datasets show|export PATH[@VERSION]``: what a dataset holds; taking it elsewhere."""
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 from rich.table import Table
 
-from cli._common import emit_json, handle_errors, stdout
+from cli._common import emit_json, handle_errors, progress, stdout
+from rehearsal_data.data.export import export_minari, export_parquet
 from rehearsal_data.data.spaces import describe_space, space_from_dict
+from rehearsal_data.data.store import TransitionStore, parse_ref
 from rehearsal_data.data.summary import summarize
+from rehearsal_data.errors import InputError
 
 __all__ = ["register"]
 
 datasets_app = typer.Typer(
     name="datasets",
-    help="Look at datasets made by 'rehearsal ingest'.",
+    help="Look at datasets made by 'rehearsal ingest', or export them.",
     no_args_is_help=True,
 )
 
@@ -104,6 +109,71 @@ def show_command(
         emit_json(summary)
         return
     _print(summary)
+
+
+@datasets_app.command("export")
+@handle_errors
+def export_command(
+    ref: Annotated[
+        str,
+        typer.Argument(
+            metavar="PATH[@VERSION]",
+            help="Dataset folder, optionally @VERSION (default latest).",
+            show_default=False,
+        ),
+    ],
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            metavar="FILE.parquet",
+            help="Write one new Parquet file with the store's columns.",
+            show_default=False,
+        ),
+    ] = None,
+    minari_id: Annotated[
+        str | None,
+        typer.Option(
+            "--minari",
+            metavar="DATASET_ID",
+            help="Write a new local Minari dataset (under MINARI_DATASETS_PATH), "
+            "e.g. rehearsal/pendulum-v0.",
+            show_default=False,
+        ),
+    ] = None,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
+) -> None:
+    """Export one version as a Parquet file or a Minari dataset; never overwrites."""
+    if (out is None) == (minari_id is None):
+        raise InputError(
+            "--out and --minari: give one of them, not both"
+            if out is not None
+            else "give --out FILE.parquet or --minari DATASET_ID"
+        )
+    # The row count for the bar; the export opens the dataset again (and says what is wrong).
+    path, version = parse_ref(ref)
+    total = TransitionStore.open(path).count(version)[0]
+    with progress(f"export {ref}", total) as advance:
+        if out is not None:
+            result = export_parquet(ref, out, advance)
+        else:
+            result = export_minari(ref, str(minari_id), advance)
+    for note in result.notes:
+        print(f"note: {note}", file=sys.stderr)
+    if json_output:
+        emit_json(result.to_json())
+        return
+    where = (
+        result.out
+        if result.out is not None
+        else f"Minari dataset {result.minari_id!r} ({result.minari_episodes} episodes)"
+    )
+    print(
+        f"{result.dataset}@{result.version}: {result.transitions} transitions, "
+        f"{result.episodes} episodes -> {where}"
+    )
 
 
 def register(app: typer.Typer) -> None:

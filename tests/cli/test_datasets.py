@@ -173,3 +173,96 @@ def test_a_recorder_piece_that_starts_mid_episode_is_not_a_complete_episode(tmp_
     out = json.loads(run("datasets", "show", tmp_path / "ds", "--json").stdout)
     assert out["returns"]["complete_episodes"] == 1
     assert out["returns"]["mean"] == pytest.approx(got["reward"][got["episode_id"] == 0].sum())
+
+
+# -- datasets export --------------------------------------------------------------------
+
+EXPORT_FIELDS = {"dataset", "version", "transitions", "episodes"}
+
+
+@pytest.fixture
+def pendulum(tmp_path: Path) -> Path:
+    path = tmp_path / "pendulum"
+    result = run("ingest", "gym:Pendulum-v1", "--dataset", path, "--steps", "300", "--seed", "0")
+    assert result.exit_code == 0, result.stderr
+    return path
+
+
+def test_export_parquet_json_and_round_trip(pendulum: Path, tmp_path: Path) -> None:
+    out = tmp_path / "p.parquet"
+    result = run("datasets", "export", f"{pendulum}@1", "--out", out, "--json")
+    assert result.exit_code == 0, result.stderr
+    assert result.stdout.count("\n") == 1
+    assert json.loads(result.stdout) == {
+        "dataset": str(pendulum),
+        "version": 1,
+        "transitions": 300,
+        "episodes": 2,
+        "out": str(out),
+    }
+    back = run("ingest", out, "--dataset", tmp_path / "back", "--env", "Pendulum-v1", "--json")
+    assert back.exit_code == 0, back.stderr
+    a = TransitionStore.open(pendulum).read_numpy()
+    b = TransitionStore.open(tmp_path / "back").read_numpy()
+    for name in ("episode_id", "step", "obs", "action", "reward", "next_obs", "terminated"):
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    np.testing.assert_array_equal(a["truncated"], b["truncated"])
+
+
+def test_export_minari_json_and_round_trip(
+    pendulum: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "hub"))
+    result = run("datasets", "export", pendulum, "--minari", "rehearsal/pend-v1", "--json")
+    assert result.exit_code == 0, result.stderr
+    out = json.loads(result.stdout)
+    assert set(out) >= EXPORT_FIELDS | {"minari_id"} and "out" not in out
+    assert (out["minari_id"], out["transitions"], out["episodes"]) == ("rehearsal/pend-v1", 300, 2)
+    assert (tmp_path / "hub" / "rehearsal" / "pend-v1" / "data").is_dir()
+    back = run("ingest", "minari:rehearsal/pend-v1", "--dataset", tmp_path / "back", "--json")
+    assert back.exit_code == 0, back.stderr
+    assert json.loads(back.stdout)["transitions"] == 300
+    a = TransitionStore.open(pendulum).read_numpy()
+    b = TransitionStore.open(tmp_path / "back").read_numpy()
+    for name in ("obs", "action", "reward", "next_obs", "terminated", "truncated"):
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_export_prints_one_line(dataset: Path, tmp_path: Path) -> None:
+    result = run("datasets", "export", dataset, "--minari", "rehearsal/log-v0")
+    assert result.exit_code == 0, result.stderr
+    assert result.stdout == (
+        f"{dataset}@2: 18 transitions, 6 episodes -> Minari dataset 'rehearsal/log-v0' "
+        "(6 episodes)\n"
+    )
+    result = run("datasets", "export", f"{dataset}@1", "--out", tmp_path / "v1.parquet")
+    assert result.stdout == f"{dataset}@1: 9 transitions, 3 episodes -> {tmp_path / 'v1.parquet'}\n"
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("{ds}",), "give --out FILE.parquet or --minari DATASET_ID"),
+        (("{ds}", "--out", "{tmp}/x.parquet", "--minari", "a/b-v0"), "give one of them, not both"),
+        (("{tmp}/nothing", "--out", "{tmp}/x.parquet"), "no dataset there"),
+        (("{ds}@5", "--out", "{tmp}/x.parquet"), "unknown version 5; versions are 0..2"),
+        (("{ds}@v1", "--minari", "ab/x-v0"), "the version after '@' must be a whole number"),
+        (("{ds}", "--out", "{tmp}/log.parquet"), "already exists; rehearsal never overwrites"),
+        (("{ds}", "--minari", "ab/x"), "--minari 'ab/x': not a Minari dataset id"),
+        (("{ds}", "--minari", "ab/taken-v0"), "a Minari dataset with this id already exists"),
+    ],
+)
+def test_export_refusals(
+    dataset: Path, tmp_path: Path, args: tuple[str, ...], message: str
+) -> None:
+    (tmp_path / "log.parquet").write_bytes(b"not mine to replace")
+    (tmp_path / "minari" / "ab" / "taken-v0" / "data").mkdir(parents=True)
+    before = sorted(tmp_path.rglob("*"))
+    result = run(
+        "datasets", "export", *(a.format(ds=dataset, tmp=tmp_path) for a in args), "--json"
+    )
+    assert result.exit_code == 2
+    assert result.stdout == "" and result.stderr.count("\n") == 1
+    assert message in result.stderr and "Traceback" not in result.stderr
+    assert sorted(tmp_path.rglob("*")) == before
+    assert (tmp_path / "log.parquet").read_bytes() == b"not mine to replace"
