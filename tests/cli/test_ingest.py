@@ -284,7 +284,7 @@ BAD_FILES = {
     "wrong dtype": (bad_log(lambda g: g.update(step=g["step"] + 0.5)), "column 'step' for 'step' must hold integers"),
     "action outside the Box": (bad_log(lambda g: g["action"].__setitem__((4, 0), 2.5)),
                                "column 'action' row 4 is [2.5], outside the space's bounds"),
-    "gap in steps": (bad_log(lambda g: g["step"].__setitem__(2, 9)), "episode 0 must have steps 0, 1, 2, … without gaps or repeats, expected step 2, got 3"),
+    "gap in steps": (bad_log(lambda g: g["step"].__setitem__(2, 9)), "episode 0 must have consecutive steps without gaps or repeats, expected step 2, got 3"),
 }  # fmt: skip
 
 

@@ -188,12 +188,6 @@ def test_parquet_interrupted_leaves_nothing(pendulum: Path, tmp_path: Path) -> N
     assert sorted(tmp_path.rglob("*")) == before
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=InputError,
-    reason="the files source wants each episode's steps to start at 0; a recorder's piece "
-    "starts where the cut was (files.py would need to accept consecutive steps from k)",
-)
 def test_parquet_round_trip_of_a_recorder_piece(tmp_path: Path) -> None:
     from tests.data.helpers import ACT_SPACE, OBS_SPACE
 

@@ -12,7 +12,9 @@ SPEC is one column (``done=terminated``), a comma list stacked in order
 Rules, chosen so nothing is guessed silently:
 
 - ``episode_id`` and ``step`` are required; rows are ordered by (episode, step), and
-  each episode's steps must run 0, 1, 2, … without gaps. Episode ids may be any type
+  each episode's steps must run k, k+1, k+2, … without gaps. k is usually 0; a log that
+  began mid-episode, or the piece after a cut that the trainer's recorder stores (and
+  ``datasets export`` writes), starts later. Episode ids may be any type
   (integers, strings); they are keys only — the store numbers episodes itself. In a
   folder, episodes are keyed per file (the same id in two files is two episodes).
 - ``terminated``/``truncated`` are booleans, or integers holding only 0 and 1.
@@ -332,14 +334,19 @@ def _show(value: object) -> str:
 
 
 def _check_steps(episode: np.ndarray, step: np.ndarray, raw_ids: np.ndarray, where: str) -> None:
-    """Each episode's steps, sorted, must be exactly 0, 1, …, T-1."""
+    """Each episode's steps, sorted, must be exactly k, k+1, …, k+T-1 (k ≥ 0 its first)."""
     starts = np.r_[True, episode[1:] != episode[:-1]]
     first_row = np.maximum.accumulate(np.where(starts, np.arange(len(step)), 0))
-    expected = np.arange(len(step)) - first_row
+    if (step[starts] < 0).any():
+        i = int(np.flatnonzero(starts)[np.argmax(step[starts] < 0)])
+        raise InputError(
+            f"{where}: episode {_show(raw_ids[i])} starts at step {int(step[i])}; steps count from 0"
+        )
+    expected = step[first_row] + np.arange(len(step)) - first_row
     bad = step != expected
     if bad.any():
         i = int(np.argmax(bad))
         raise InputError(
-            f"{where}: episode {_show(raw_ids[i])} must have steps 0, 1, 2, … without gaps or repeats, "
-            f"expected step {int(expected[i])}, got {int(step[i])}"
+            f"{where}: episode {_show(raw_ids[i])} must have consecutive steps without gaps "
+            f"or repeats, expected step {int(expected[i])}, got {int(step[i])}"
         )
