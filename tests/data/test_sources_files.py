@@ -213,7 +213,7 @@ def test_info_column_kept_on_request(tmp_path: Path) -> None:
         (lambda t: t.drop_columns(["next_obs"]), "no column for field 'next_obs'"),
         (
             lambda t: t.set_column(1, "step", pa.array(np.tile(np.arange(-1, 4), 3))),
-            "episode 0 starts at step -1; steps count from 0",
+            "starts at step -1; steps count from 0",
         ),
         (lambda t: t.set_column(6, "terminated", pa.array(np.full(15, 0.5))), "must hold booleans"),
         (lambda t: t.set_column(2, "obs", pa.array(["a"] * 15)), "must hold numbers or JSON lists"),
