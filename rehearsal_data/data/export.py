@@ -43,7 +43,7 @@ import numpy as np
 import pyarrow.parquet as pq
 from gymnasium import spaces
 
-from rehearsal_data.data.schema import REQUIRED_COLUMNS, columns_from_arrow
+from rehearsal_data.data.schema import PARQUET_META_KEY, REQUIRED_COLUMNS, columns_from_arrow
 from rehearsal_data.data.sources.base import Advance, no_progress
 from rehearsal_data.data.sources.minari import datasets_root
 from rehearsal_data.data.spaces import action_dim, obs_dim, space_to_dict
@@ -55,8 +55,6 @@ if TYPE_CHECKING:
 
 __all__ = ["PARQUET_META_KEY", "ExportResult", "export_minari", "export_parquet"]
 
-#: Key of the Parquet file's key-value metadata holding the dataset's record (JSON).
-PARQUET_META_KEY = b"rehearsal"
 _MINARI_ID_FORM = "(namespace/)name-vN, e.g. rehearsal/pendulum-v0"
 
 

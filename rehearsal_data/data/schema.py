@@ -22,6 +22,7 @@ from rehearsal_data.data.spaces import action_dim, obs_dim
 from rehearsal_data.errors import InputError
 
 __all__ = [
+    "PARQUET_META_KEY",
     "REQUIRED_COLUMNS",
     "VECTOR_COLUMNS",
     "Columns",
@@ -45,6 +46,10 @@ REQUIRED_COLUMNS = (
     "truncated",
 )
 VECTOR_COLUMNS = ("obs", "action", "next_obs")
+#: Key of an exported Parquet file's key-value metadata holding the dataset's record (JSON:
+#: ``env_id``, ``observation_space``, ``action_space``, ``spaces_inferred``, ...), which the
+#: files source reads back so that an exported dataset re-ingests with its own spaces.
+PARQUET_META_KEY = b"rehearsal"
 
 #: Validated columns: ``obs``/``next_obs`` (n, obs_dim) float64, ``action`` (n, act_dim)
 #: float64, ``reward`` (n,) float64, ``episode_id``/``step`` (n,) int64, ``terminated``/

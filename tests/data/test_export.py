@@ -135,6 +135,29 @@ def test_parquet_round_trip_discrete(cartpole: Path, tmp_path: Path) -> None:
     assert_same(TransitionStore.open(cartpole).read_numpy(), copy.read_numpy())
 
 
+def test_parquet_round_trip_without_env_takes_the_exported_spaces(
+    cartpole: Path, tmp_path: Path
+) -> None:
+    export_parquet(cartpole, tmp_path / "c.parquet")
+    result = ingest(str(tmp_path / "c.parquet"), tmp_path / "back", IngestOptions())
+    copy, original = TransitionStore.open(tmp_path / "back"), TransitionStore.open(cartpole)
+    # Not inferred again (that would make the float action column a Box): the record's.
+    assert (copy.env_id, copy.action_space) == ("CartPole-v1", spaces.Discrete(2))
+    assert copy.observation_space == original.observation_space
+    assert not copy.spaces_inferred and copy.history()[-1].source["spaces"] == "export"
+    assert_same(original.read_numpy(), copy.read_numpy())
+    assert result.transitions == original.count()[0]
+
+
+def test_a_broken_export_record_is_refused(cartpole: Path, tmp_path: Path) -> None:
+    export_parquet(cartpole, tmp_path / "c.parquet")
+    table = pq.read_table(tmp_path / "c.parquet")
+    pq.write_table(table.replace_schema_metadata({PARQUET_META_KEY: b"{}"}), tmp_path / "b.parquet")
+    with pytest.raises(InputError, match="'rehearsal' metadata is not a rehearsal export's record"):
+        ingest(str(tmp_path / "b.parquet"), tmp_path / "back", IngestOptions())
+    assert not (tmp_path / "back").exists()
+
+
 def test_parquet_round_trip_without_env_infers_the_same_spaces(
     from_files: Path, tmp_path: Path
 ) -> None:

@@ -26,8 +26,10 @@ Rules, chosen so nothing is guessed silently:
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -35,7 +37,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
-from rehearsal_data.data.schema import REQUIRED_COLUMNS, VECTOR_COLUMNS
+from rehearsal_data.data.schema import PARQUET_META_KEY, REQUIRED_COLUMNS, VECTOR_COLUMNS
 from rehearsal_data.data.sources import columns
 from rehearsal_data.data.sources.base import (
     Advance,
@@ -46,6 +48,7 @@ from rehearsal_data.data.sources.base import (
     infer_spaces,
     no_progress,
 )
+from rehearsal_data.data.spaces import space_from_dict
 from rehearsal_data.errors import InputError
 
 __all__ = ["FIELDS", "SUFFIXES", "FileData", "find_files", "ingest", "parse_mapping", "read_files"]
@@ -65,12 +68,15 @@ class FileData:
         integer_actions: the action came from one integer-typed column (see ``infer_spaces``).
         files: the files read, in order.
         notes: remarks for the user (e.g. ignored columns).
+        recorded: the dataset record every file carries when they are all exports of one
+            dataset's spaces (``rehearsal datasets export``), else None.
     """
 
     block: Transitions
     integer_actions: bool
     files: list[Path]
     notes: list[str]
+    recorded: dict[str, Any] | None = None
 
 
 def parse_mapping(items: list[str] | tuple[str, ...]) -> tuple[tuple[str, str], ...]:
@@ -147,8 +153,10 @@ def read_files(
     notes: list[str] = []
     integer_actions = True
     offset = 0
+    records = []
     for file in files:
         table = _read_table(file)
+        records.append(_export_record(table, file))
         block, is_int, ignored = _to_block(table, file, dict((f, s) for s, f in mapping), keep_info)
         block.episode_id = block.episode_id + offset
         offset += block.n_episodes
@@ -156,7 +164,33 @@ def read_files(
         blocks.append(block)
         if ignored:
             notes.append(f"{file.name}: ignored columns {', '.join(ignored)}")
-    return FileData(Transitions.concat(blocks), integer_actions, files, notes)
+    recorded = (
+        records[0]
+        if records and all(r is not None and _same_spaces(r, records[0]) for r in records)
+        else None
+    )
+    return FileData(Transitions.concat(blocks), integer_actions, files, notes, recorded)
+
+
+def _export_record(table: pa.Table, file: Path) -> dict[str, Any] | None:
+    """The dataset record an exported Parquet file carries in its metadata, or None."""
+    raw = (table.schema.metadata or {}).get(PARQUET_META_KEY)
+    if raw is None:
+        return None
+    try:
+        record = json.loads(raw)
+        space_from_dict(record["observation_space"]), space_from_dict(record["action_space"])
+    except (ValueError, KeyError, TypeError) as exc:
+        raise InputError(
+            f"source file {str(file)!r}: its {PARQUET_META_KEY.decode()!r} metadata is not a "
+            f"rehearsal export's record ({type(exc).__name__}: {exc})"
+        ) from None
+    return record
+
+
+def _same_spaces(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    keys = ("observation_space", "action_space", "env_id")
+    return all(a.get(k) == b.get(k) for k in keys)
 
 
 def ingest(
@@ -164,9 +198,11 @@ def ingest(
 ) -> IngestResult:
     """Append a file or folder of transitions to ``dataset`` as one version.
 
-    The spaces come, in this order, from the existing dataset (the data must fit them),
-    from ``--env`` (checked against an existing dataset's), or are inferred from the data
-    and recorded as inferred (see :func:`~rehearsal_data.data.sources.base.infer_spaces`).
+    The spaces come, in this order, from ``--env`` (checked against an existing
+    dataset's), from the existing dataset (the data must fit them), from the record a
+    ``rehearsal datasets export`` file carries (its dataset's spaces and env id, inferred
+    or not as they were), or are inferred from the data and recorded as inferred (see
+    :func:`~rehearsal_data.data.sources.base.infer_spaces`).
 
     Raises:
         InputError: the files cannot be read or mapped, or the data does not fit the spaces.
@@ -184,6 +220,11 @@ def ingest(
     elif TransitionStore.exists(dataset):
         store = TransitionStore.open(dataset)
         obs_space, act_space, env_id = store.observation_space, store.action_space, store.env_id
+    elif data.recorded is not None:  # an export: the spaces it was made with, as they were
+        obs_space = space_from_dict(data.recorded["observation_space"])
+        act_space = space_from_dict(data.recorded["action_space"])
+        env_id = data.recorded.get("env_id")
+        inferred = bool(data.recorded.get("spaces_inferred", False))
     else:
         obs_space, act_space = infer_spaces(data.block, data.integer_actions)
         inferred = True
@@ -192,7 +233,15 @@ def ingest(
         "path": str(path),
         "files": [str(f) for f in data.files],
         "mapping": {spec: fld for spec, fld in options.mapping},
-        "spaces": "inferred" if inferred else ("env" if options.env_id else "dataset"),
+        "spaces": (
+            "env"
+            if options.env_id
+            else "dataset"
+            if TransitionStore.exists(dataset)
+            else "export"
+            if data.recorded is not None
+            else "inferred"
+        ),
     }
     if options.env_id is not None:
         source["env_id"] = options.env_id
