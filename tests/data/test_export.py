@@ -19,14 +19,12 @@ from rehearsal_data.data.export import PARQUET_META_KEY, export_minari, export_p
 from rehearsal_data.data.sources import IngestOptions, ingest
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.errors import InputError
-from tests.data import test_sources_minari
 from tests.data.helpers import episodes
 
 minari = pytest.importorskip("minari")
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 #: The Minari source's fixture: a Minari root in tmp_path, and no network at all.
-minari_root = test_sources_minari.minari_root
 
 #: What a round trip must give back exactly (the store renumbers episodes the same way).
 SAME = ("episode_id", "step", "obs", "action", "reward", "next_obs", "terminated", "truncated")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import re
-import socket
 from pathlib import Path
 from typing import Any
 
@@ -32,18 +31,6 @@ class InfoCounter(gym.Wrapper):
         obs, reward, terminated, truncated, _ = self.env.step(action)
         self.t += 1
         return obs, reward, terminated, truncated, {"t": np.int64(self.t), "x": np.float64(obs[0])}
-
-
-@pytest.fixture
-def minari_root(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    root = tmp_path / "minari"
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
-
-    def no_network(*args: Any, **kwargs: Any) -> None:
-        raise AssertionError("the Minari source tried to reach the network")
-
-    monkeypatch.setattr(socket.socket, "connect", no_network)
-    return root
 
 
 def build(dataset_id: str, env_id: str, episodes: int, max_steps: int, seed: int = 0):
