@@ -287,8 +287,74 @@ def _status_mb() -> dict[str, float]:
     return mb
 
 
-#: What a memory child can run: the four calls, and two references for the reading.
-MEMORY_CALLS = ("parquet", "parquet-base", "parquet-files", "minari", "minari-base", "scan")
+#: What a memory child can run: the four calls, and references for the reading.
+MEMORY_CALLS = (
+    "parquet",
+    "parquet-base",
+    "parquet-files",
+    "parquet-dataset",
+    "minari",
+    "minari-base",
+    "scan",
+)
+
+
+def dataset_scan(store: TransitionStore, version: int) -> Iterable[pa.RecordBatch]:
+    """The store's scan as it was before 2026-12-14: a ``pyarrow.dataset`` scanner over the
+    version's files (read-ahead of one file and two batches), vectors cast as the store does.
+
+    Kept here as the baseline the present scan (``ParquetFile.iter_batches``, one file at a
+    time) is measured against, in time (``--scan-timing``) and memory (``parquet-dataset``).
+    """
+    import pyarrow.dataset as pads
+
+    from rehearsal_data.data.schema import VECTOR_COLUMNS, arrow_schema
+
+    widths = {"obs": OBS_DIM, "next_obs": OBS_DIM, "action": ACT_DIM}
+    files = store._files(version)
+    scanner = pads.dataset(files, format="parquet", schema=arrow_schema(with_info=True))
+    for batch in scanner.to_batches(
+        columns=PARQUET_COLUMNS, batch_size=65_536, fragment_readahead=1, batch_readahead=2
+    ):
+        arrays = [
+            col.cast(pa.list_(pa.float64(), widths[name])) if name in VECTOR_COLUMNS else col
+            for name, col in zip(batch.schema.names, batch.columns, strict=True)
+        ]
+        yield pa.RecordBatch.from_arrays(arrays, names=batch.schema.names)
+
+
+def time_scans(store: TransitionStore, version: int, repeats: int) -> dict[str, Any]:
+    """The store's scan against the previous one (:func:`dataset_scan`), fully consumed
+    into numpy as ``read_numpy`` does, alternating, after a warm-up of each."""
+    from rehearsal_data.data.schema import columns_from_arrow
+
+    widths = {"obs": OBS_DIM, "next_obs": OBS_DIM, "action": ACT_DIM}
+    calls = {
+        "scan": lambda: store.scan(version, columns=PARQUET_COLUMNS),
+        "scan-dataset": lambda: dataset_scan(store, version),
+    }
+
+    def once(what: str) -> float:
+        t = time.perf_counter()
+        parts = [columns_from_arrow(b, widths) for b in calls[what]()]
+        assert sum(len(p["reward"]) for p in parts) == store.count(version)[0]
+        return time.perf_counter() - t
+
+    once("scan"), once("scan-dataset")
+    runs: dict[str, list[float]] = {"scan": [], "scan-dataset": []}
+    for i in range(repeats):
+        for what in ("scan", "scan-dataset") if i % 2 == 0 else ("scan-dataset", "scan"):
+            runs[what].append(once(what))
+    ratios = [a / b for a, b in zip(runs["scan"], runs["scan-dataset"], strict=True)]
+    med = statistics.median
+    return {
+        "scan_s": runs["scan"],
+        "dataset_scan_s": runs["scan-dataset"],
+        "ratios": ratios,
+        "median_ratio": med(ratios),
+        "scan_median_s": med(runs["scan"]),
+        "dataset_median_s": med(runs["scan-dataset"]),
+    }
 
 
 def scan_only(store: TransitionStore, version: int) -> None:
@@ -319,6 +385,9 @@ def child(what: str, dataset: Path, scratch: Path) -> None:
     elif what == "parquet-files":
         out = scratch / "files.parquet"
         call = functools.partial(files_parquet, runner.store, runner.version, out)
+    elif what == "parquet-dataset":
+        out = scratch / "files.parquet"
+        call = functools.partial(write_batches, dataset_scan(runner.store, runner.version), out)
     else:
         call = runner.call(what)
     # One-off imports outside the measurement: pyarrow.dataset (the scan's), and for the
@@ -334,7 +403,7 @@ def child(what: str, dataset: Path, scratch: Path) -> None:
     before = _status_mb()["VmRSS"]
     call()
     peak = _status_mb()["VmHWM"]
-    if what == "parquet-files":
+    if what in ("parquet-files", "parquet-dataset"):
         out.unlink()
     elif what != "scan":
         runner.clean(what)
@@ -387,6 +456,7 @@ MEMORY_HEADS = {
     "parquet": "export Parquet",
     "parquet-base": "bare Parquet write",
     "parquet-files": "bare Parquet write, files read one by one",
+    "parquet-dataset": "bare Parquet write over the previous scan (pyarrow.dataset)",
     "minari": "export Minari",
     "minari-base": "bare Minari write (buffers built before)",
     "scan": "scan alone",
@@ -421,6 +491,11 @@ def main() -> None:
         default=list(MEMORY_CALLS),
         help="what to measure the peak RSS of, one child process each",
     )
+    parser.add_argument(
+        "--scan-timing",
+        action="store_true",
+        help="also time the store's scan against the previous one (pyarrow.dataset)",
+    )
     parser.add_argument("--json", type=Path, help="also write the raw figures here")
     parser.add_argument(
         "--child", nargs=3, metavar=("WHAT", "DATASET", "SCRATCH"), help=argparse.SUPPRESS
@@ -454,6 +529,9 @@ def main() -> None:
                 result["parquet"] = time_pair(runner, "parquet", "parquet-base", args.repeats)
                 result["minari"] = time_pair(runner, "minari", "minari-base", args.repeats)
                 del runner  # its buffers: the whole dataset in memory
+            if args.scan_timing:
+                print(f"{n:,}: scan timing", file=sys.stderr)
+                result["scan"] = time_scans(store, store.version, args.repeats)
             if not args.skip_memory:
                 print(f"{n:,}: memory", file=sys.stderr)
                 result["memory"] = {
@@ -464,6 +542,19 @@ def main() -> None:
     report["load_average_after"] = os.getloadavg()
     if not args.skip_timing:
         print("Time:\n\n" + timing_table(report["sizes"]) + "\n")
+    if args.scan_timing:
+        print(
+            "Scan, read into numpy (s, median; ratio present / previous per repeat):\n\n"
+            "| transitions | present scan | previous scan (pyarrow.dataset) | ratio |\n"
+            "| --- | --- | --- | --- |"
+        )
+        for r in report["sizes"]:
+            t = r["scan"]
+            print(
+                f"| {r['transitions']:,} | {t['scan_median_s']:.2f} | {t['dataset_median_s']:.2f} "
+                f"| **{t['median_ratio']:.2f}×** ({', '.join(f'{x:.2f}' for x in t['ratios'])}) |"
+            )
+        print()
     if not args.skip_memory:
         print(
             "Peak RSS added by the call, MB:\n\n"

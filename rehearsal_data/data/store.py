@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.dataset as pads
+import pyarrow.parquet as pq
 from deltalake import (
     ColumnProperties,
     CommitProperties,
@@ -516,28 +516,36 @@ class TransitionStore:
             batch_size: rows per batch, at most.
         """
         files = self._files(self.resolve(version))
-        if not files:
-            return
         schema = arrow_schema(with_info=True)
-        dataset = pads.dataset(files, format="parquet", schema=schema)
+        names = list(columns) if columns else schema.names
+        unknown = [n for n in names if n not in schema.names]
+        if unknown:
+            raise ValueError(f"unknown column(s) {unknown}; the store has {schema.names}")
         widths = self._widths()
-        # Read-ahead of one file and two batches (pyarrow's defaults are 4 and 16): a
-        # scan holds a few batches, not dozens (a 10M-row scan peaked at 987 MB, not ~1.6 GB).
-        for batch in dataset.to_batches(
-            columns=list(columns) if columns else None,
-            batch_size=batch_size,
-            fragment_readahead=1,
-            batch_readahead=2,
-        ):
-            if batch.num_rows == 0:
-                continue
-            arrays, fields = [], []
-            for name, col in zip(batch.schema.names, batch.columns, strict=True):
-                if name in VECTOR_COLUMNS:
-                    col = col.cast(pa.list_(pa.float64(), widths[name]))
-                arrays.append(col)
-                fields.append(pa.field(name, col.type))
-            yield pa.RecordBatch.from_arrays(arrays, schema=pa.schema(fields))
+        types = {
+            n: pa.list_(pa.float64(), widths[n]) if n in VECTOR_COLUMNS else schema.field(n).type
+            for n in names
+        }
+        out_schema = pa.schema([pa.field(n, types[n]) for n in names])
+        # One file at a time, in dataset order, through ParquetFile.iter_batches: it reads
+        # a row group as it is consumed. pyarrow.dataset read far ahead of a slow consumer
+        # (~0.8 GB held while exporting 3M+ rows, whatever its readahead settings).
+        for path in files:
+            with pq.ParquetFile(path) as pf:
+                present = [n for n in names if n in pf.schema_arrow.names]
+                for batch in pf.iter_batches(batch_size=batch_size, columns=present):
+                    if batch.num_rows == 0:
+                        continue
+                    arrays = []
+                    for name in names:
+                        if name in present:
+                            col = batch.column(name)
+                            if col.type != types[name]:
+                                col = col.cast(types[name])
+                        else:  # a file written before the column existed (``info``)
+                            col = pa.nulls(batch.num_rows, types[name])
+                        arrays.append(col)
+                    yield pa.RecordBatch.from_arrays(arrays, schema=out_schema)
 
     def read_numpy(
         self, version: int | None = None, columns: Sequence[str] | None = None
