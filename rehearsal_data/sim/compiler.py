@@ -25,6 +25,7 @@ Example::
 from __future__ import annotations
 
 import hashlib
+import importlib
 import os
 import shutil
 import tempfile
@@ -544,8 +545,11 @@ def _atomic_directory(out_dir: Path) -> Iterator[Path]:
 def _max_episode_steps(env_id: str | None) -> int | None:
     if not env_id:
         return None
+    module, _, name = env_id.rpartition(":")
     try:
-        spec = gym.spec(env_id)
-    except gym.error.Error:
+        if module:  # "module:EnvId", as gym.make takes it: the module registers the id
+            importlib.import_module(module)
+        spec = gym.spec(name)
+    except (gym.error.Error, ImportError):
         return None
     return None if spec.max_episode_steps is None else int(spec.max_episode_steps)

@@ -129,7 +129,8 @@ def behaviour_clone(
     targets = returns_to_go(data["reward"], data["episode_id"], data["step"], gamma)[mask]
     if normalizer is not None:
         targets = targets * normalizer.reward_scale()
-    obs = data["obs"][mask]
+    # The store keeps observations flat; the policy (and the normalizer) take the env's shape.
+    obs = data["obs"][mask].reshape(-1, *model.observation_space.shape)
     obs = normalizer.normalize_obs(obs) if normalizer is not None else obs.astype(np.float32)
     actions = data["action"][mask]
     device = model.device

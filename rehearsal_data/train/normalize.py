@@ -109,7 +109,9 @@ class SharedNormalizer:
         """
         if len(obs) == 0:
             return
-        self.obs_rms.update(np.asarray(obs, dtype=np.float64))
+        # The store keeps observations flat, (n, obs_dim); an env's may be (n, 2, 3).
+        shaped = np.asarray(obs, dtype=np.float64).reshape(len(obs), *self.obs_rms.mean.shape)
+        self.obs_rms.update(shaped)
         self.ret_rms.update(discounted_running_returns(reward, episode_id, step, self.gamma))
 
     def state_dict(self) -> dict[str, Any]:

@@ -23,8 +23,10 @@ import numpy as np
 
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.sim.artifact import SimArtifact
+from rehearsal_data.sim.dynamics import WORST_CASE_STEPS, episode_limit
 from rehearsal_data.sim.env import RehearsalEnv
 from rehearsal_data.sim.options import SimEnvConfig
+from rehearsal_data.sim.tables import tables_of
 from rehearsal_data.train.config import TrainConfig
 from rehearsal_data.train.envs import SimEnvs
 from rehearsal_data.train.normalize import SharedNormalizer
@@ -162,6 +164,12 @@ class Simulator:
     def eval_env(self) -> gym.Env[Any, Any]:
         """A single simulated env for deterministic evaluation."""
         return RehearsalEnv(self.artifact, config=self.eval_config())
+
+    def eval_episode_limit(self) -> int:
+        """Steps an evaluation episode in the simulator may last: its time limit, else
+        :data:`~rehearsal_data.sim.dynamics.WORST_CASE_STEPS` (the rule the simulated
+        env and ``eval-sim --policy`` share)."""
+        return episode_limit(tables_of(self.artifact), self.eval_config()) or WORST_CASE_STEPS
 
     def _close_envs(self) -> None:
         if self._envs is not None:

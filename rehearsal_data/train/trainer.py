@@ -422,7 +422,14 @@ class Trainer:
         sim_res = None
         if self.sim is not None and cfg.sim_eval_episodes:
             sim_res = evaluate_policy(
-                self.model, self.sim.eval_env, self.normalizer, cfg.sim_eval_episodes, seed
+                self.model,
+                self.sim.eval_env,
+                self.normalizer,
+                cfg.sim_eval_episodes,
+                seed,
+                # The simulator's own bound: an artifact that knows no time limit (logs of
+                # a system without an env) would otherwise run to the 100k safety stop.
+                max_steps=self.sim.eval_episode_limit(),
             )
             state.sim_eval_steps += sim_res.steps
         state.last_eval_real_steps = state.real_steps

@@ -246,3 +246,34 @@ def test_the_recorded_env_is_read_from_the_artifact_else_the_dataset(tmp_path) -
     bare.append(pa.table({k: list(v) for k, v in columns.items()}), {"kind": "file"})
     compile_sim(bare, None, tmp_path / "bare-sim", CompileConfig(cells=5, seed=0))
     assert recorded_env_id(str(tmp_path / "bare-sim"), str(tmp_path / "bare")) is None
+
+
+def test_an_env_of_matrix_observations_by_module_id(tmp_path) -> None:
+    """A user's env, made as "module:Id", with (2, 3) observations: the store keeps them
+    flat, and the normalizer, behaviour cloning and both evaluations take them shaped."""
+    from tests.shaped_env import ENV_ID, MAX_STEPS
+
+    data, sim = make_sim(tmp_path, env_id=ENV_ID, steps=400, cells=10)
+    # The artifact knows the registered limit, so its evaluation episodes end there.
+    assert SimArtifact.load(sim).max_episode_steps == MAX_STEPS
+    cfg = tiny_config(
+        tmp_path / "run", env_id=ENV_ID, sim=sim, bc_init=True, bc_epochs=1, real_budget=200,
+        schedule="real:200,sim:128", sim_eval_episodes=2,
+    )  # fmt: skip
+    summary = train(cfg)
+    assert summary["real_steps"] == 200 and summary["bc_init"]["transitions"] == 400
+    state = RunFolder(tmp_path / "run").last_checkpoint()[0]
+    assert 0 < state.sim_eval_steps <= 2 * 2 * MAX_STEPS  # two evaluations of two episodes
+
+
+def test_simulated_evaluation_is_bounded_where_the_artifact_knows_no_time_limit(tmp_path) -> None:
+    from rehearsal_data.sim.dynamics import WORST_CASE_STEPS
+    from rehearsal_data.train.simulator import Simulator
+
+    _, sim = make_sim(tmp_path, env_id="Pendulum-v1", steps=300, cells=5)
+    cfg = tiny_config(tmp_path / "run", sim=sim)
+    artifact = SimArtifact.load(sim)
+    assert Simulator(artifact, cfg).eval_episode_limit() == 200  # Pendulum's registered limit
+    artifact.max_episode_steps = None  # as for logs of a system that has no env
+    artifact._rehearsal_sim_tables = None  # tables are cached per artifact object
+    assert Simulator(artifact, cfg).eval_episode_limit() == WORST_CASE_STEPS
