@@ -6,7 +6,7 @@ as a user's own env would be made: the id is not known to Gymnasium until then.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -19,7 +19,7 @@ MAX_STEPS = 40
 class Shaped2D(gym.Env[np.ndarray, np.ndarray]):
     """Observations (2, 3) in [-5, 5], float32; actions (2,) in [-1, 1] move each row."""
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
     def __init__(self) -> None:
         self.observation_space = spaces.Box(-5.0, 5.0, (2, 3), np.float32)

@@ -253,7 +253,7 @@ def test_an_env_of_matrix_observations_by_module_id(tmp_path) -> None:
     flat, and the normalizer, behaviour cloning and both evaluations take them shaped."""
     from tests.shaped_env import ENV_ID, MAX_STEPS
 
-    data, sim = make_sim(tmp_path, env_id=ENV_ID, steps=400, cells=10)
+    _, sim = make_sim(tmp_path, env_id=ENV_ID, steps=400, cells=10)
     # The artifact knows the registered limit, so its evaluation episodes end there.
     assert SimArtifact.load(sim).max_episode_steps == MAX_STEPS
     cfg = tiny_config(
