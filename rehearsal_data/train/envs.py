@@ -72,9 +72,19 @@ def make_gym_env(env_id: str) -> gym.Env[Any, Any]:
 
 
 def check_env_spaces(
-    what: str, observation_space: Any, action_space: Any, env: gym.Env[Any, Any], env_id: str
+    what: str,
+    observation_space: Any,
+    action_space: Any,
+    env: gym.Env[Any, Any],
+    env_id: str,
+    inferred: bool = False,
 ) -> None:
     """Refuse data or an artifact made for other spaces than the env's.
+
+    Args:
+        inferred: the spaces are the data's own, not an env's (files ingested without
+            ``--env``, or an artifact compiled from data that names no env); the message
+            then says how to get the env's.
 
     Raises:
         InputError: naming ``what``, both spaces and the env.
@@ -84,9 +94,15 @@ def check_env_spaces(
         ("action", action_space, env.action_space),
     ):
         if not spaces_match(theirs, ours):
+            hint = (
+                f" (its data names no env, so its spaces are the data's own; files ingested "
+                f"into a new dataset with --env {env_id} take the env's)"
+                if inferred
+                else ""
+            )
             raise InputError(
                 f"{what}: its {kind} space {describe_space(theirs)} does not match --env {env_id}'s "
-                f"{describe_space(ours)}"
+                f"{describe_space(ours)}{hint}"
             )
 
 

@@ -103,7 +103,13 @@ class Trainer:
         artifact_path = state.artifact_path if state else cfg.sim
         self.sim = Simulator.open(artifact_path, cfg) if artifact_path else None
         if self.sim is not None:
-            check_env_spaces(f"--sim {artifact_path}", *self.sim.spaces, probe, cfg.env_id)
+            check_env_spaces(
+                f"--sim {artifact_path}",
+                *self.sim.spaces,
+                probe,
+                cfg.env_id,
+                inferred=self.sim.artifact.env_id is None,
+            )
         dataset = Path(state.dataset) if state and state.dataset else self._default_dataset()
         if TransitionStore.exists(dataset):
             existing = TransitionStore.open(dataset)
@@ -113,6 +119,7 @@ class Trainer:
                 existing.action_space,
                 probe,
                 cfg.env_id,
+                inferred=existing.spaces_inferred,
             )
         probe.close()
         # Everything is checked: only now does the run folder come to exist.

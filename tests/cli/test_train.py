@@ -249,3 +249,25 @@ def test_artifact_whose_spaces_do_not_match_the_env(tmp_path: Path) -> None:
     assert result.stderr.count("\n") == 1
     assert "does not match --env CartPole-v1's" in result.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_data_without_an_env_gets_a_hint_when_its_spaces_do_not_match(tmp_path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    from rehearsal_data.data.export import export_parquet
+    from rehearsal_data.data.sources import IngestOptions, ingest
+    from rehearsal_data.data.store import TransitionStore
+    from rehearsal_data.sim.compiler import CompileConfig, compile_sim
+
+    data, _ = make_sim(tmp_path)
+    export_parquet(data, tmp_path / "log.parquet")
+    bare = pq.read_table(tmp_path / "log.parquet").replace_schema_metadata(None)
+    pq.write_table(bare, tmp_path / "bare.parquet")  # a log from elsewhere: no env, no record
+    ingest(str(tmp_path / "bare.parquet"), tmp_path / "logs", IngestOptions())
+    compile_sim(
+        TransitionStore.open(tmp_path / "logs"), None, tmp_path / "sim", CompileConfig(cells=5)
+    )
+    result = run("--sim", tmp_path / "sim", "--env", "Pendulum-v1", "--out", tmp_path / "run")
+    assert result.exit_code == 2 and result.stderr.count("\n") == 1
+    assert "its data names no env, so its spaces are the data's own; files ingested into a " \
+        "new dataset with --env Pendulum-v1 take the env's" in result.stderr  # fmt: skip
