@@ -264,6 +264,12 @@ def _env_for_spec(env_id: str | None) -> tuple[gym.Env[Any, Any] | None, str | N
         )
 
 
+def _joined(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    if len(parts) == 1:
+        return parts[0]
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
 @dataclass
 class _Episodes:
     """Turns the store's rows, batch by batch, into Minari episode buffers."""
@@ -273,21 +279,24 @@ class _Episodes:
     split_episodes: int = 0
     pieces: int = 0
     rounded: int = 0
-    _pending: dict[str, np.ndarray] | None = None
+    #: The rows of the episode still going on, one part per batch (joined once it ends, so
+    #: an episode spanning many batches is copied once, not once per batch).
+    _pending: list[dict[str, np.ndarray]] = field(default_factory=list)
 
     def add(self, rows: dict[str, np.ndarray]) -> list[Any]:
         """Buffers of the episodes ``rows`` completes (the last one may go on in the next batch)."""
-        if self._pending is not None:
-            rows = {k: np.concatenate([self._pending[k], rows[k]]) for k in rows}
-        last = rows["episode_id"][-1]
-        done = rows["episode_id"] != last
-        self._pending = {k: v[~done] for k, v in rows.items()}
-        return self._buffers({k: v[done] for k, v in rows.items()})
+        done = rows["episode_id"] != rows["episode_id"][-1]  # a prefix: rows are in order
+        if not done.any():
+            self._pending.append(rows)
+            return []
+        parts = [*self._pending, {k: v[done] for k, v in rows.items()}]
+        self._pending = [{k: v[~done] for k, v in rows.items()}]
+        return self._buffers(_joined(parts))
 
     def finish(self) -> list[Any]:
         """Buffers of the last episode."""
-        rows, self._pending = self._pending, None
-        return self._buffers(rows) if rows is not None else []
+        parts, self._pending = self._pending, []
+        return self._buffers(_joined(parts)) if parts else []
 
     def _buffers(self, rows: dict[str, np.ndarray]) -> list[Any]:
         from minari.data_collector.episode_buffer import EpisodeBuffer
