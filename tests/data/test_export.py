@@ -143,6 +143,7 @@ def test_parquet_round_trip_without_env_takes_the_exported_spaces(
     assert (copy.env_id, copy.action_space) == ("CartPole-v1", spaces.Discrete(2))
     assert copy.observation_space == original.observation_space
     assert not copy.spaces_inferred and copy.history()[-1].source["spaces"] == "export"
+    assert result.notes == ()  # its source column is the export's own, not a foreign column
     assert_same(original.read_numpy(), copy.read_numpy())
     assert result.transitions == original.count()[0]
 

@@ -162,6 +162,8 @@ def read_files(
         offset += block.n_episodes
         integer_actions = integer_actions and is_int
         blocks.append(block)
+        if records[-1] is not None:  # an export's "source" column: the new version tags anew
+            ignored = [c for c in ignored if c != "source"]
         if ignored:
             notes.append(f"{file.name}: ignored columns {', '.join(ignored)}")
     recorded = (
