@@ -219,31 +219,27 @@ def ingest(
         env = make_env(options.env_id, flag="--env ")
         obs_space, act_space = env.observation_space, env.action_space
         env.close()
+        spaces_from = "env"
     elif TransitionStore.exists(dataset):
         store = TransitionStore.open(dataset)
         obs_space, act_space, env_id = store.observation_space, store.action_space, store.env_id
+        spaces_from = "dataset"
     elif data.recorded is not None:  # an export: the spaces it was made with, as they were
         obs_space = space_from_dict(data.recorded["observation_space"])
         act_space = space_from_dict(data.recorded["action_space"])
         env_id = data.recorded.get("env_id")
         inferred = bool(data.recorded.get("spaces_inferred", False))
+        spaces_from = "export"
     else:
         obs_space, act_space = infer_spaces(data.block, data.integer_actions)
         inferred = True
+        spaces_from = "inferred"
     source = {
         "kind": "file",
         "path": str(path),
         "files": [str(f) for f in data.files],
         "mapping": {spec: fld for spec, fld in options.mapping},
-        "spaces": (
-            "env"
-            if options.env_id
-            else "dataset"
-            if TransitionStore.exists(dataset)
-            else "export"
-            if data.recorded is not None
-            else "inferred"
-        ),
+        "spaces": spaces_from,
     }
     if options.env_id is not None:
         source["env_id"] = options.env_id
