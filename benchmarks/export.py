@@ -310,7 +310,7 @@ def dataset_scan(store: TransitionStore, version: int) -> Iterable[pa.RecordBatc
 
     from rehearsal_data.data.schema import VECTOR_COLUMNS, arrow_schema
 
-    widths = {"obs": OBS_DIM, "next_obs": OBS_DIM, "action": ACT_DIM}
+    widths = store.vector_widths()
     files = store._files(version)
     scanner = pads.dataset(files, format="parquet", schema=arrow_schema(with_info=True))
     for batch in scanner.to_batches(
@@ -328,7 +328,7 @@ def time_scans(store: TransitionStore, version: int, repeats: int) -> dict[str, 
     into numpy as ``read_numpy`` does, alternating, after a warm-up of each."""
     from rehearsal_data.data.schema import columns_from_arrow
 
-    widths = {"obs": OBS_DIM, "next_obs": OBS_DIM, "action": ACT_DIM}
+    widths = store.vector_widths()
     calls = {
         "scan": lambda: store.scan(version, columns=PARQUET_COLUMNS),
         "scan-dataset": lambda: dataset_scan(store, version),

@@ -46,7 +46,7 @@ from gymnasium import spaces
 from rehearsal_data.data.schema import PARQUET_META_KEY, REQUIRED_COLUMNS, columns_from_arrow
 from rehearsal_data.data.sources.base import Advance, no_progress
 from rehearsal_data.data.sources.minari import datasets_root
-from rehearsal_data.data.spaces import action_dim, obs_dim, space_to_dict
+from rehearsal_data.data.spaces import space_to_dict
 from rehearsal_data.data.store import FORMAT, TransitionStore, parse_ref
 from rehearsal_data.errors import InputError, RehearsalError
 
@@ -397,8 +397,7 @@ def export_minari(
         raise RehearsalError(f"{store.path}: unexpected spaces {obs_space!r}, {act_space!r}")
     env, env_note = _env_for_spec(store.env_id)
     notes = [env_note] if env_note else []
-    widths = {"obs": obs_dim(obs_space), "next_obs": obs_dim(obs_space)}
-    widths["action"] = action_dim(act_space)
+    widths = store.vector_widths()
     names = list(REQUIRED_COLUMNS)
     builder = _Episodes(obs_space, act_space)
     root.mkdir(parents=True, exist_ok=True)

@@ -478,7 +478,7 @@ def _journal_columns(
     """The store's columns of a journal's batches (one episode per batch when packed)."""
     if _LAYOUT_KEY not in (schema.metadata or {}):  # the earlier layout: the store's columns
         table = pa.Table.from_batches(batches, schema=schema).cast(arrow_schema(with_info=True))
-        cols = columns_from_arrow(table.drop_columns(["source"]), store._widths())
+        cols = columns_from_arrow(table.drop_columns(["source"]), store.vector_widths())
         if "info" in cols:
             cols["info"] = list(cols["info"])
         return cols

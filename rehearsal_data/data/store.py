@@ -387,7 +387,7 @@ class TransitionStore:
             InputError: if the data does not fit the dataset's spaces (nothing is written).
         """
         if isinstance(columns, pa.Table):
-            columns = columns_from_arrow(columns, self._widths())
+            columns = columns_from_arrow(columns, self.vector_widths())
         valid = validate_columns(
             columns,
             self.observation_space,
@@ -481,7 +481,9 @@ class TransitionStore:
 
     # -- reading --------------------------------------------------------------------------
 
-    def _widths(self) -> dict[str, int]:
+    def vector_widths(self) -> dict[str, int]:
+        """The width of each vector column (``obs``, ``next_obs``, ``action``): what
+        :func:`~rehearsal_data.data.schema.columns_from_arrow` takes to read a scan's batches."""
         d_obs, d_act = obs_dim(self.observation_space), action_dim(self.action_space)
         return {"obs": d_obs, "next_obs": d_obs, "action": d_act}
 
@@ -521,7 +523,7 @@ class TransitionStore:
         unknown = [n for n in names if n not in schema.names]
         if unknown:
             raise ValueError(f"unknown column(s) {unknown}; the store has {schema.names}")
-        widths = self._widths()
+        widths = self.vector_widths()
         types = {
             n: pa.list_(pa.float64(), widths[n]) if n in VECTOR_COLUMNS else schema.field(n).type
             for n in names
@@ -555,9 +557,9 @@ class TransitionStore:
         For data larger than memory, use :meth:`scan`.
         """
         names = list(columns) if columns else arrow_schema(with_info=True).names
-        parts = [columns_from_arrow(b, self._widths()) for b in self.scan(version, names)]
+        widths = self.vector_widths()
+        parts = [columns_from_arrow(b, widths) for b in self.scan(version, names)]
         if not parts:
-            widths = self._widths()
             empty: dict[str, np.ndarray] = {}
             for name in names:
                 if name in VECTOR_COLUMNS:

@@ -185,11 +185,7 @@ def compile_sim(
     resolved = store.resolve(version)
     n, _ = store.count(resolved)
 
-    widths = {
-        "obs": obs_dim(store.observation_space),
-        "next_obs": obs_dim(store.observation_space),
-        "action": action_dim(store.action_space),
-    }
+    widths = store.vector_widths()
 
     def batches() -> Iterator[dict[str, np.ndarray]]:
         for batch in store.scan(resolved, columns=list(REQUIRED_COLUMNS), batch_size=batch_size):
