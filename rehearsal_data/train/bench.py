@@ -179,6 +179,15 @@ def _require(table: dict[str, Any], key: str, kind: type | tuple[type, ...], whe
     return value
 
 
+def _int_list(value: Any) -> bool:
+    """Whether ``value`` is a non-empty list of integers (booleans are not integers here)."""
+    return (
+        isinstance(value, list)
+        and bool(value)
+        and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    )
+
+
 def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
     """Read and check a grid file.
 
@@ -196,7 +205,7 @@ def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
     where = str(path)
     name = str(data.get("name", path.stem))
     seeds = _require(data, "seeds", list, where)
-    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+    if not _int_list(seeds):
         raise InputError(f"{where}: 'seeds' must be a non-empty list of integers, got {seeds!r}")
     envs_table = _require(data, "envs", dict, where)
     if not envs_table:
@@ -241,12 +250,7 @@ def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
             config_compile[cname] = dict(own)
         if "seeds" in flags:
             own_seeds = flags.pop("seeds")
-            if (
-                not isinstance(own_seeds, list)
-                or not own_seeds
-                or not all(isinstance(s, int) and not isinstance(s, bool) for s in own_seeds)
-                or not set(own_seeds) <= set(seeds)
-            ):
+            if not _int_list(own_seeds) or not set(own_seeds) <= set(seeds):
                 raise InputError(
                     f"{where} [configs.{cname}]: 'seeds' must be a non-empty list of the "
                     f"grid's seeds {seeds}, got {own_seeds!r}"
