@@ -18,6 +18,16 @@ from rehearsal_data.errors import InputError
 
 __all__ = ["register"]
 
+#: The ``PATH[@VERSION]`` argument of every ``datasets`` command.
+DatasetRef = Annotated[
+    str,
+    typer.Argument(
+        metavar="PATH[@VERSION]",
+        help="Dataset folder, optionally @VERSION (default latest).",
+        show_default=False,
+    ),
+]
+
 datasets_app = typer.Typer(
     name="datasets",
     help="Look at datasets made by 'rehearsal ingest', or export them.",
@@ -91,14 +101,7 @@ def _print(summary: dict[str, Any]) -> None:
 @datasets_app.command("show")
 @handle_errors
 def show_command(
-    ref: Annotated[
-        str,
-        typer.Argument(
-            metavar="PATH[@VERSION]",
-            help="Dataset folder, optionally @VERSION.",
-            show_default=False,
-        ),
-    ],
+    ref: DatasetRef,
     json_output: Annotated[
         bool, typer.Option("--json", help="Print one JSON object on stdout.")
     ] = False,
@@ -114,14 +117,7 @@ def show_command(
 @datasets_app.command("export")
 @handle_errors
 def export_command(
-    ref: Annotated[
-        str,
-        typer.Argument(
-            metavar="PATH[@VERSION]",
-            help="Dataset folder, optionally @VERSION (default latest).",
-            show_default=False,
-        ),
-    ],
+    ref: DatasetRef,
     out: Annotated[
         Path | None,
         typer.Option(
