@@ -23,6 +23,13 @@ class Lookup(StrEnum):
     joint = "joint"
 
 
+class NextObs(StrEnum):
+    """What a simulated step leads to (``SimEnvConfig.next_obs``)."""
+
+    stored = "stored"
+    delta = "delta"
+
+
 class Start(StrEnum):
     """Where ``eval-sim --policy`` starts simulated episodes (``SimEnvConfig.start``)."""
 
@@ -188,6 +195,14 @@ def eval_sim_command(
             "trainer's default, joint].",
         ),
     ] = None,
+    next_obs: Annotated[
+        NextObs | None,
+        typer.Option(
+            "--next-obs",
+            help="The stored next observation, or this one plus the stored change (delta) "
+            "[default: a --policy run's own, else the trainer's default, stored].",
+        ),
+    ] = None,
     k: Annotated[
         int | None,
         typer.Option("--k", help="Draw among the k nearest stored actions [default: 1]."),
@@ -229,8 +244,13 @@ def eval_sim_command(
     # Measure the simulator as it is trained in: a run's own options, else the trainer's.
     trained = _run_sim_options(policy)
     lookup_rule = lookup.value if lookup else trained.get("lookup", DEFAULT_SIM_OPTIONS["lookup"])
+    next_rule = (
+        next_obs.value
+        if next_obs
+        else trained.get("next_obs", DEFAULT_SIM_OPTIONS.get("next_obs", "stored"))
+    )
     k = k if k is not None else int(trained.get("k", 1))
-    config = SimEnvConfig(lookup=lookup_rule, k=k)
+    config = SimEnvConfig(lookup=lookup_rule, next_obs=next_rule, k=k)
     tables, loaded = _loaded(artifact)
     report: dict[str, Any] = {"artifact_id": tables.artifact_id, "path": str(artifact)}
     if holdout is not None:
@@ -256,6 +276,7 @@ def eval_sim_command(
             episodes=DEFAULT_EPISODES if episodes is None else episodes,
             config=SimEnvConfig(
                 lookup=lookup_rule,
+                next_obs=next_rule,
                 k=k,
                 start=start.value if start else _policy_start(trained),
                 horizon=horizon_steps if horizon_steps is not None else trained.get("horizon"),
@@ -282,9 +303,10 @@ def _policy_start(trained: dict[str, Any]) -> str:
 
 
 def _print_fidelity(report: dict[str, Any]) -> None:
-    one = report["one_step"]
+    one, opts = report["one_step"], report["options"]
     stdout.print(
-        f"artifact {report['artifact_id']} on {report['holdout']['path']}@{report['holdout']['version']}: "
+        f"artifact {report['artifact_id']} ({opts['lookup']} lookup, {opts['next_obs']} next obs) "
+        f"on {report['holdout']['path']}@{report['holdout']['version']}: "
         f"{one['transitions']} of {report['holdout']['transitions']} held-out transitions in covered cells "
         f"({100 * one['covered_share']:.1f}%)"
         + (

@@ -145,6 +145,14 @@ def train_command(
         str | None,
         typer.Option(help="joint (default) or action (the paper's).", rich_help_panel=_SIM),
     ] = None,
+    sim_next_obs: Annotated[
+        str | None,
+        typer.Option(
+            help="stored (default, the paper's) or delta (this observation plus the stored "
+            "change).",
+            rich_help_panel=_SIM,
+        ),
+    ] = None,
     sim_k: Annotated[
         int | None, typer.Option(help="Draw among the k nearest.", rich_help_panel=_SIM)
     ] = None,
@@ -265,7 +273,8 @@ def train_command(
             env, where = recorded
             print(f"note: --env {env}, the env {where} was made from", file=sys.stderr)
         sim_options = {
-            "lookup": sim_lookup, "k": sim_k, "start": sim_start, "recent_n": sim_recent_n,
+            "lookup": sim_lookup, "next_obs": sim_next_obs, "k": sim_k, "start": sim_start,
+            "recent_n": sim_recent_n,
             "horizon": sim_horizon, "pessimism": sim_pessimism, "penalty_coef": sim_penalty_coef,
             "halt_threshold": sim_halt_threshold,
             "halt_reward": _parse_halt_reward(sim_halt_reward),

@@ -1,7 +1,7 @@
 """The simulator's transition rule, batched: shared by the env, the vector env and fidelity.
 
-State of one simulated episode: the current cell, the current (real, stored) observation
-and the step count. :meth:`SimDynamics.step` takes a batch of those plus a batch of
+State of one simulated episode: the current cell, the current observation (a stored one,
+unless ``next_obs="delta"`` moved it by a stored change) and the step count. :meth:`SimDynamics.step` takes a batch of those plus a batch of
 actions and answers with one stored transition per row of the batch:
 
 - Box actions, ``lookup="action"`` (the paper's): among the rows of the current cell, the
@@ -98,7 +98,8 @@ class StepBatch:
 
     Attributes:
         rows: (n,) int64 rows of the artifact's table taken.
-        next_obs: (n, obs_dim) float64 the rows' stored next observations.
+        next_obs: (n, obs_dim) float64 the next observations: the rows' stored ones, or
+            the current ones moved by the rows' changes (``next_obs="delta"``).
         next_cells: (n,) int64 their cells.
         reward: (n,) float64 reward handed out (stored reward, minus the penalty or the
             HALT reward).
@@ -155,6 +156,10 @@ class SimDynamics:
         #: The lowest stored reward (HALT's "min" and "worst").
         self.min_reward = float(tables.reward.min())
         self._start_rows, self._start_obs, self._start_cells = self._start_candidates()
+        space = tables.observation_space
+        # next_obs="delta" keeps the observations it makes inside the space's bounds.
+        self._obs_low = np.asarray(space.low, dtype=np.float64).reshape(-1)
+        self._obs_high = np.asarray(space.high, dtype=np.float64).reshape(-1)
 
     # ------------------------------------------------------------------ starts
     def _start_candidates(self) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
@@ -319,6 +324,26 @@ class SimDynamics:
         return np.full(len(steps_after), float(cfg.halt_reward))
 
     # ------------------------------------------------------------------ step
+    def next_states(
+        self, obs: np.ndarray, rows: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where taking stored ``rows`` from observations ``obs`` leads (``next_obs``).
+
+        Returns:
+            next observations (n, obs_dim) float64, their cells (n,) int64, and whether
+            each is a dead end (n,) bool: a cell with no stored transitions, or a stored
+            row whose next observation has no cell.
+        """
+        t = self.tables
+        if self.config.next_obs == "stored":
+            return t.next_obs[rows], t.next_cell[rows], t.dead_end[rows]
+        moved = np.asarray(obs, dtype=np.float64) + (t.next_obs[rows] - t.obs[rows])
+        np.clip(moved, self._obs_low, self._obs_high, out=moved)
+        cells = t.assign_cells(moved)
+        stored_cell = t.next_cell[rows]
+        dead_end = (stored_cell < 0) | (stored_cell >= t.n_cells) | (t.counts[cells] == 0)
+        return moved, cells, dead_end
+
     def step(
         self,
         cells: np.ndarray,
@@ -353,8 +378,7 @@ class SimDynamics:
             (u > cfg.halt_threshold) if cfg.pessimism == "halt" else np.zeros(len(rows), dtype=bool)
         )
         stored_terminal = t.terminated[rows]
-        next_cells = t.next_cell[rows]
-        dead_end = t.dead_end[rows]
+        next_obs, next_cells, dead_end = self.next_states(obs, rows)
         new_steps = steps + 1
 
         # First reason wins: HALT distrusts the stored row altogether, a stored
@@ -373,7 +397,7 @@ class SimDynamics:
         truncated = reason >= _DEAD_END
         return StepBatch(
             rows=rows,
-            next_obs=t.next_obs[rows],
+            next_obs=next_obs,
             next_cells=next_cells,
             reward=reward,
             terminated=terminated,

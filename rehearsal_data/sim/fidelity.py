@@ -120,12 +120,13 @@ def evaluate_fidelity(
         horizon: the longest open-loop horizon; the reported horizons are those of
             ``horizons`` up to it (and ``horizon`` itself).
         horizons: candidate open-loop horizons.
-        config: the lookup options (``lookup``, ``k``); start, limits and pessimism are
-            not used. Default: the paper's lookup.
+        config: the lookup options (``lookup``, ``next_obs``, ``k``); start, limits and
+            pessimism are not used. Default: the paper's lookup.
         seed: seeds the draws among tied Discrete transitions or ``k`` nearest.
 
     Returns:
-        ``{"artifact_id", "holdout": {...}, "one_step": {...}, "open_loop": {...}}``.
+        ``{"artifact_id", "options": {lookup, next_obs, k}, "holdout": {...},
+        "one_step": {...}, "open_loop": {...}}``.
 
     Raises:
         InputError: an empty holdout or a non-positive horizon.
@@ -137,7 +138,11 @@ def evaluate_fidelity(
         raise InputError(f"--horizon: expected an integer >= 1, got {horizon}")
     base = config or SimEnvConfig()
     cfg = SimEnvConfig(
-        lookup=base.lookup, k=base.k, joint_obs_weight=base.joint_obs_weight, time_limit=None
+        lookup=base.lookup,
+        next_obs=base.next_obs,
+        k=base.k,
+        joint_obs_weight=base.joint_obs_weight,
+        time_limit=None,
     )
     dyn = SimDynamics(tables, cfg)
     rng = np.random.default_rng(seed)
@@ -150,6 +155,7 @@ def evaluate_fidelity(
     episodes = np.unique(holdout["episode_id"]).size
     report: dict[str, Any] = {
         "artifact_id": tables.artifact_id,
+        "options": {"lookup": cfg.lookup, "next_obs": cfg.next_obs, "k": cfg.k},
         "holdout": {"transitions": int(n), "episodes": int(episodes)},
     }
     report["one_step"] = _one_step(tables, dyn, holdout, obs, action, rng)
@@ -207,7 +213,8 @@ def _one_step(
     true_next = tables.scale_obs(
         np.asarray(h["next_obs"], dtype=np.float64).reshape(len(obs), -1)[idx]
     )
-    sim_err = np.linalg.norm(tables.scale_obs(tables.next_obs[rows]) - true_next, axis=1)
+    predicted, _, _ = dyn.next_states(obs[idx], rows)
+    sim_err = np.linalg.norm(tables.scale_obs(predicted) - true_next, axis=1)
     stay_err = np.linalg.norm(scaled_now - true_next, axis=1)
     reward = np.asarray(h["reward"], dtype=np.float64)[idx]
     term = np.asarray(h["terminated"], dtype=bool)[idx]

@@ -29,6 +29,7 @@ from rehearsal_data.errors import InputError
 
 __all__ = [
     "LOOKUPS",
+    "NEXT_OBS",
     "PESSIMISMS",
     "STARTS",
     "SimEnvConfig",
@@ -38,6 +39,7 @@ __all__ = [
 LOOKUPS = ("action", "joint")
 STARTS = ("episode_starts", "any", "recent", "states")
 PESSIMISMS = ("none", "penalty", "halt")
+NEXT_OBS = ("stored", "delta")
 #: The named HALT rewards (``SimEnvConfig.halt_reward``), besides a number.
 HALT_REWARDS = ("worst", "min")
 
@@ -52,6 +54,13 @@ class SimEnvConfig:
             in joint (scaled observation, scaled action) space within the cell, so the
             stored transition that started closest to the current observation wins ties
             between similar actions.
+        next_obs: what the step leads to. ``"stored"`` (the paper's): the stored
+            transition's next observation, and its cell. ``"delta"``: the current
+            observation plus the stored transition's change, ``o + (o'_i - o_i)``
+            (clipped to the observation space's bounds), in the cell that observation
+            falls in: a nearest-neighbour model of the change rather than of the state,
+            so a stored transition that started elsewhere in the cell (the stitch) no
+            longer teleports the episode to where that transition ended.
         k: with ``k > 1`` the transition is drawn uniformly (env RNG) among the ``k``
             nearest of the lookup, for noisy systems. Box actions only; a Discrete action
             always draws among the cell's transitions with that action.
@@ -90,6 +99,7 @@ class SimEnvConfig:
     """
 
     lookup: Literal["action", "joint"] = "action"
+    next_obs: Literal["stored", "delta"] = "stored"
     k: int = 1
     joint_obs_weight: float = 1.0
     start: Literal["episode_starts", "any", "recent", "states"] = "episode_starts"
@@ -105,6 +115,7 @@ class SimEnvConfig:
 
     def __post_init__(self) -> None:
         _choice("lookup", self.lookup, LOOKUPS)
+        _choice("next_obs", self.next_obs, NEXT_OBS)
         _choice("start", self.start, STARTS)
         _choice("pessimism", self.pessimism, PESSIMISMS)
         _positive_int("k", self.k)

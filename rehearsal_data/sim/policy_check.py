@@ -226,6 +226,7 @@ class PolicyCheck:
             "seed": self.seed,
             "max_steps": self.max_steps,
             "lookup": self.config.lookup,
+            "next_obs": self.config.next_obs,
             "k": self.config.k,
             "start": self.config.start,
             "horizon_steps": self.config.horizon,

@@ -39,6 +39,7 @@ NORMALIZER_UPDATES = ("real", "both")
 #: ``--sim-<name>`` (``start_states`` is filled by the trainer, never by a flag).
 SIM_OPTION_FIELDS = (
     "lookup",
+    "next_obs",
     "k",
     "start",
     "recent_n",

@@ -96,6 +96,20 @@ def test_eval_sim_json_has_each_figure_beside_its_baseline(setup) -> None:
     assert report["holdout"]["transitions"] == 400
 
 
+def test_eval_sim_next_obs_delta_is_measured_and_reported(setup) -> None:
+    reports = {}
+    for mode in ("stored", "delta"):
+        result = run("eval-sim", setup["artifact"], "--holdout", setup["holdout"], "--json",
+                     "--horizon", "5", "--next-obs", mode)  # fmt: skip
+        assert result.exit_code == 0, result.stderr
+        reports[mode] = json.loads(result.stdout)
+        assert reports[mode]["options"]["next_obs"] == mode
+    stored, delta = (reports[m]["one_step"]["next_obs_error"] for m in ("stored", "delta"))
+    assert delta["baseline"] == stored["baseline"] and delta["sim"] != stored["sim"]
+    bad = run("eval-sim", setup["artifact"], "--holdout", setup["holdout"], "--next-obs", "x")
+    assert bad.exit_code == 2
+
+
 def test_eval_sim_table_for_people(setup) -> None:
     result = run("eval-sim", setup["artifact"], "--holdout", setup["holdout"], "--horizon", "5")
     assert result.exit_code == 0, result.stderr

@@ -90,6 +90,8 @@ def test_sim_option_defaults_and_horizon_zero_means_none(tmp_path: Path) -> None
         "episode_starts",
         "--sim-uncertainty-weights",
         "1,1,1,0.5",
+        "--sim-next-obs",
+        "delta",
         "--out",
         tmp_path / "run",
         *TINY,
@@ -101,6 +103,7 @@ def test_sim_option_defaults_and_horizon_zero_means_none(tmp_path: Path) -> None
         "start": "episode_starts",
         "recent_n": 20_000,
         "lookup": "joint",
+        "next_obs": "delta",
         "halt_reward": "worst",
         "uncertainty_weights": [1.0, 1.0, 1.0, 0.5],
     }

@@ -102,6 +102,44 @@ def test_joint_lookup_prefers_the_transition_that_started_nearer() -> None:
     assert info["action_distance"] == pytest.approx(0.08)
 
 
+def test_delta_moves_the_observation_by_the_stored_change(line) -> None:
+    # From 1.3 (cell 1), action 0.8 takes the stored row 1 → 2 (+1): stored mode jumps to
+    # that row's next observation 2, delta mode to 1.3 + 1.
+    start = {"start": "states", "start_states": np.array([[1.3]])}
+    stored = RehearsalEnv(line, **start)
+    stored.reset(seed=0)
+    assert stored.step(np.array([0.8]))[0].tolist() == [2.0]
+    env = RehearsalEnv(line, next_obs="delta", **start)
+    env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(np.array([0.8]))
+    assert info["row"] == row_of(line, 1.0, 1.0) and reward == pytest.approx(11.0)
+    assert obs.tolist() == [pytest.approx(2.3)] and info["next_cell"] == 2
+    assert not terminated and not truncated
+    assert info["stitch_distance"] == pytest.approx(0.3)
+    # The next step is taken from 2.3, in cell 2 (the stored row 2 → 3 moves it to 3.3).
+    obs, *_, info = env.step(np.array([1.0]))
+    assert info["cell"] == 2 and obs.tolist() == [pytest.approx(3.3)]
+    assert info["next_cell"] == 3
+
+
+def test_delta_clips_to_the_space_and_ends_in_an_empty_cell() -> None:
+    # The space is [-10, 10]; the transition from cell 9 moves +1, to the bound.
+    data = [(9.0, 1.0, 0.0, 10.0, False, 0, 0), (10.0, 0.0, 0.0, 9.0, False, 0, 1)]
+    tables = line_tables(data, n_cells=12)
+    env = RehearsalEnv(tables, next_obs="delta", start="states", start_states=np.array([[9.4]]))
+    env.reset(seed=0)
+    obs, _, terminated, truncated, info = env.step(np.array([1.0]))
+    assert obs.tolist() == [10.0]  # 9.4 + 1, clipped to the space's high bound
+    assert info["next_cell"] == 10 and not truncated  # cell 10 holds a transition
+    empty = line_tables([(9.0, 1.0, 0.0, 9.5, False, 0, 0)], n_cells=12)
+    env = RehearsalEnv(empty, next_obs="delta", start="states", start_states=np.array([[9.4]]))
+    env.reset(seed=0)
+    obs, _, terminated, truncated, info = env.step(np.array([1.0]))
+    # 9.4 + 0.5 = 9.9 lies in cell 10, which holds nothing: a dead end, as in stored mode.
+    assert obs.tolist() == [pytest.approx(9.9)] and info["next_cell"] == 10
+    assert truncated and not terminated and info["end_reason"] == "dead_end"
+
+
 def test_k_nearest_draws_among_the_k_with_the_env_rng(line) -> None:
     env = RehearsalEnv(line, k=2, start="states", start_states=np.array([[1.0]]))
     seen = set()
@@ -286,6 +324,38 @@ def test_compiled_artifact_hands_out_stored_observations(artifacts, env_id: str)
         if terminated or truncated:
             assert info["end_reason"] in ("terminated", "dead_end", "time_limit")
             obs, info = env.reset()
+
+
+def test_delta_on_a_compiled_artifact_passes_both_checkers_and_adds_the_change(
+    artifacts,
+) -> None:
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    path = str(artifacts["Pendulum-v1"].path)
+    check_env(
+        gym.make("rehearsal/Sim-v0", artifact=path, next_obs="delta").unwrapped,
+        skip_render_check=True,
+    )
+    sb3_check_env(RehearsalEnv(path, next_obs="delta", lookup="joint"), warn=False)
+    env = RehearsalEnv(path, next_obs="delta", start="any", horizon=50)
+    tables = env.tables
+    low, high = env.observation_space.low, env.observation_space.high
+    obs, info = env.reset(seed=0)
+    env.action_space.seed(0)
+    moved_off_the_data = 0
+    for _ in range(300):
+        before = obs.astype(np.float64)
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        row = info["row"]
+        change = tables.next_obs[row] - tables.obs[row]
+        np.testing.assert_allclose(obs, np.clip(before + change, low, high), rtol=1e-5, atol=1e-5)
+        assert info["next_cell"] == tables.assign_cells(obs[None].astype(np.float64))[0]
+        assert reward == tables.reward[row]
+        moved_off_the_data += not np.isclose(tables.obs, obs, atol=1e-6).all(axis=1).any()
+        if terminated or truncated:
+            obs, info = env.reset()
+    assert moved_off_the_data > 100  # delta leaves the stored states; stored mode never does
 
 
 def test_same_artifact_seed_and_actions_give_the_same_trajectory(artifacts) -> None:

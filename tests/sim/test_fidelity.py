@@ -55,6 +55,19 @@ def test_the_training_data_itself_is_reproduced_exactly() -> None:
     assert h4["episodes"] == 2 and h4["obs_error"]["baseline"] == pytest.approx(2.0)
 
 
+def test_delta_predicts_the_change_where_stored_mode_jumps() -> None:
+    tables = line_tables(TRAIN)
+    # Held out: the same moves, started 0.3 off the stored states (within their cells).
+    shifted = [(o + 0.3, a, r, n + 0.3, d, e, st) for o, a, r, n, d, e, st in TRAIN]
+    stored = evaluate_fidelity(tables, holdout_of(shifted), horizon=1)["one_step"]
+    delta = evaluate_fidelity(
+        tables, holdout_of(shifted), horizon=1, config=SimEnvConfig(next_obs="delta")
+    )["one_step"]
+    assert stored["next_obs_error"]["sim"] == pytest.approx(0.3)
+    assert delta["next_obs_error"]["sim"] == pytest.approx(0.0, abs=1e-12)
+    assert delta["next_obs_error"]["baseline"] == stored["next_obs_error"]["baseline"]
+
+
 def test_an_unseen_action_and_an_uncovered_state() -> None:
     tables = line_tables(TRAIN, n_cells=6)
     # From 3 the data only knows +1 (to the goal); held out: -1 goes back to 2.
