@@ -1,8 +1,9 @@
 """The simulator's transition rule, batched: shared by the env, the vector env and fidelity.
 
 State of one simulated episode: the current cell, the current observation (a stored one,
-unless ``next_obs="delta"`` moved it by a stored change) and the step count. :meth:`SimDynamics.step` takes a batch of those plus a batch of
-actions and answers with one stored transition per row of the batch:
+unless ``next_obs="delta"`` moved it by a stored change) and the step count.
+:meth:`SimDynamics.step` takes a batch of those plus a batch of actions and answers with
+one stored transition per row of the batch:
 
 - Box actions, ``lookup="action"`` (the paper's): among the rows of the current cell, the
   one whose scaled action is nearest (L2) to the scaled proposed action — one query to

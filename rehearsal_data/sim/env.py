@@ -3,9 +3,10 @@
 State = the cell of the current observation; the observation handed out is a real
 stored one (a start observation, or the ``next_obs`` of the transition taken, never a
 centroid), unless ``next_obs="delta"``: then it is the current observation moved by the
-stored transition's change. ``step(a)`` answers with the stored transition of the current cell whose
-scaled action is nearest to ``a`` (see :mod:`rehearsal_data.sim.dynamics` for the lookup
-variants), handing out its reward, ``next_obs`` and ``terminated``.
+stored transition's change. ``step(a)`` answers with the stored transition of the
+current cell whose scaled action is nearest to ``a`` (see
+:mod:`rehearsal_data.sim.dynamics` for the lookup variants), handing out its reward,
+``next_obs`` and ``terminated``.
 
 Episodes end:
 
