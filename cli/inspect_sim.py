@@ -10,7 +10,7 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from cli._common import emit_json, handle_errors, stdout
+from cli._common import emit_json, handle_errors, parse_weights, stdout
 from rehearsal_data.errors import InputError
 
 __all__ = ["eval_sim_command", "inspect_command", "register"]
@@ -207,6 +207,16 @@ def eval_sim_command(
         int | None,
         typer.Option("--k", help="Draw among the k nearest stored actions [default: 1]."),
     ] = None,
+    uncertainty_weights: Annotated[
+        str | None,
+        typer.Option(
+            "--uncertainty-weights",
+            metavar="WA,WR,WN[,WS]",
+            help="--holdout: weights of u's parts (action distance, cell radius, few "
+            "actions, stitch distance) whose ranking of the errors is reported [default: a "
+            "--policy run's own, else 1,1,1,0].",
+        ),
+    ] = None,
     seed: Annotated[
         int,
         typer.Option(
@@ -250,7 +260,12 @@ def eval_sim_command(
         else trained.get("next_obs", DEFAULT_SIM_OPTIONS.get("next_obs", "stored"))
     )
     k = k if k is not None else int(trained.get("k", 1))
-    config = SimEnvConfig(lookup=lookup_rule, next_obs=next_rule, k=k)
+    weights = (
+        parse_weights(uncertainty_weights, "--uncertainty-weights")
+        if uncertainty_weights is not None
+        else tuple(trained.get("uncertainty_weights", (1.0, 1.0, 1.0)))
+    )
+    config = SimEnvConfig(lookup=lookup_rule, next_obs=next_rule, k=k, uncertainty_weights=weights)
     tables, loaded = _loaded(artifact)
     report: dict[str, Any] = {"artifact_id": tables.artifact_id, "path": str(artifact)}
     if holdout is not None:
@@ -329,6 +344,19 @@ def _print_fidelity(report: dict[str, Any]) -> None:
             fig = one[key]
             table.add_row(label, _num(fig["sim"]), _num(fig["baseline"]), fig["baseline_name"])
     stdout.print(table)
+    if "uncertainty" in one:
+        unc = one["uncertainty"]
+        ranks = Table(
+            title=f"does u rank the errors? (u median {_num(unc['u']['median'])}, 90th "
+            f"percentile {_num(unc['u']['p90'])}; weights {unc['weights']})"
+        )
+        for col in ("figure", "Spearman with next-obs error", "with reward error"):
+            ranks.add_column(col)
+        for name, rho in unc["rank_correlation"].items():
+            ranks.add_row(
+                name.replace("_", " "), _num(rho["next_obs_error"]), _num(rho["reward_error"])
+            )
+        stdout.print(ranks)
     loop = Table(title=f"open loop ({report['open_loop']['episodes']} episodes)")
     for col in (
         "h",

@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 import typer
 
-from cli._common import emit_json, handle_errors, progress
+from cli._common import emit_json, handle_errors, parse_weights, progress
 from rehearsal_data.errors import InputError
 
 __all__ = ["register"]
@@ -56,16 +56,6 @@ def _parse_halt_reward(text: str | None) -> float | str | None:
     except ValueError:
         raise InputError(
             f"--sim-halt-reward: expected 'worst', 'min' or a number, got {text!r}"
-        ) from None
-
-
-def _parse_weights(text: str) -> tuple[float, ...]:
-    try:
-        return tuple(float(w) for w in text.split(","))
-    except ValueError:
-        raise InputError(
-            f"--sim-uncertainty-weights: expected 3 or 4 comma-separated numbers "
-            f"(action distance, cell radius, few actions[, stitch distance]), got {text!r}"
         ) from None
 
 
@@ -282,7 +272,9 @@ def train_command(
         if sim_time_limit is not None:
             sim_options["time_limit"] = _parse_time_limit(sim_time_limit)
         if sim_uncertainty_weights is not None:
-            sim_options["uncertainty_weights"] = _parse_weights(sim_uncertainty_weights)
+            sim_options["uncertainty_weights"] = parse_weights(
+                sim_uncertainty_weights, "--sim-uncertainty-weights"
+            )
         config = resolve_config(
             preset,
             hp=_parse_hp(hp),

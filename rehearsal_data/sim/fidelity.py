@@ -10,6 +10,10 @@ Every figure stands beside the same figure for a trivial baseline, so it means s
 - nearest-action distance (scaled L2 from the held-out action to the stored action the
   lookup used) — baseline "the mean distance to the cell's stored actions" (what a lookup
   that ignored the action would get);
+- whether the uncertainty u(s, a) that pessimism acts on ranks the one-step errors: the
+  Spearman rank correlation of u, and of each of its parts, with the next-observation
+  error and the reward error of the held-out steps (1: the larger u, the larger the
+  error, always; 0: u says nothing about the error);
 - open-loop divergence: each held-out episode's actions replayed from its real start, the
   scaled distance between simulated and real observations after ``h`` steps, and the
   error of the ``h``-step return — baselines "the observation stays at the start" and
@@ -120,13 +124,14 @@ def evaluate_fidelity(
         horizon: the longest open-loop horizon; the reported horizons are those of
             ``horizons`` up to it (and ``horizon`` itself).
         horizons: candidate open-loop horizons.
-        config: the lookup options (``lookup``, ``next_obs``, ``k``); start, limits and
-            pessimism are not used. Default: the paper's lookup.
+        config: the lookup options (``lookup``, ``next_obs``, ``k``) and the weights of u
+            (``uncertainty_weights``); start, limits and pessimism are not used. Default:
+            the paper's lookup.
         seed: seeds the draws among tied Discrete transitions or ``k`` nearest.
 
     Returns:
-        ``{"artifact_id", "options": {lookup, next_obs, k}, "holdout": {...},
-        "one_step": {...}, "open_loop": {...}}``.
+        ``{"artifact_id", "options": {lookup, next_obs, k, uncertainty_weights},
+        "holdout": {...}, "one_step": {..., "uncertainty": {...}}, "open_loop": {...}}``.
 
     Raises:
         InputError: an empty holdout or a non-positive horizon.
@@ -142,6 +147,7 @@ def evaluate_fidelity(
         next_obs=base.next_obs,
         k=base.k,
         joint_obs_weight=base.joint_obs_weight,
+        uncertainty_weights=base.uncertainty_weights,
         time_limit=None,
     )
     dyn = SimDynamics(tables, cfg)
@@ -155,7 +161,12 @@ def evaluate_fidelity(
     episodes = np.unique(holdout["episode_id"]).size
     report: dict[str, Any] = {
         "artifact_id": tables.artifact_id,
-        "options": {"lookup": cfg.lookup, "next_obs": cfg.next_obs, "k": cfg.k},
+        "options": {
+            "lookup": cfg.lookup,
+            "next_obs": cfg.next_obs,
+            "k": cfg.k,
+            "uncertainty_weights": list(cfg.uncertainty_weights),
+        },
         "holdout": {"transitions": int(n), "episodes": int(episodes)},
     }
     report["one_step"] = _one_step(tables, dyn, holdout, obs, action, rng)
@@ -234,7 +245,46 @@ def _one_step(
         "mean over the cell's actions",
     )
     out["discrete_fallbacks"] = int(fallback.sum())
+    stitch = np.linalg.norm(scaled_now - tables.scaled_obs[rows], axis=1)
+    out["uncertainty"] = _uncertainty_ranks(
+        dyn, cells[idx], distance, stitch, sim_err, np.abs(tables.reward[rows] - reward)
+    )
     return out
+
+
+def _uncertainty_ranks(
+    dyn: SimDynamics,
+    cells: np.ndarray,
+    distance: np.ndarray,
+    stitch: np.ndarray,
+    obs_error: np.ndarray,
+    reward_error: np.ndarray,
+) -> dict[str, Any]:
+    """u on the held-out steps, and how well it and each part rank their errors."""
+    from scipy.stats import spearmanr
+
+    def constant(x: np.ndarray) -> bool:  # up to float rounding
+        return bool(np.ptp(x) <= 1e-9 * max(1.0, float(np.abs(x).max())))
+
+    def rank(x: np.ndarray, err: np.ndarray) -> float | None:
+        if x.size < 3 or constant(x) or constant(err):
+            return None  # a constant says nothing, and Spearman is undefined for it
+        return float(spearmanr(x, err).statistic)
+
+    u = dyn.uncertainty(cells, distance, stitch)
+    figures = {"u": u, **dyn.uncertainty.parts(cells, distance, stitch)}
+    return {
+        "weights": list(dyn.uncertainty.weights),
+        "u": {
+            "mean": float(u.mean()),
+            "median": float(np.median(u)),
+            "p90": float(np.percentile(u, 90)),
+        },
+        "rank_correlation": {
+            name: {"next_obs_error": rank(x, obs_error), "reward_error": rank(x, reward_error)}
+            for name, x in figures.items()
+        },
+    }
 
 
 def _mean_cell_distance(tables: SimTables, cells: np.ndarray, scaled: np.ndarray) -> np.ndarray:

@@ -54,7 +54,12 @@ class Uncertainty:
         action_scale: D_a. obs_scale: D_o.
         cell_term: (n_cells,) float64 the action-independent part per cell,
             ``(w_r · R_c / D_o + w_n / n_c) / Σw`` (NaN for an empty cell).
+        radius_part, few_part: (n_cells,) float64 ``R_c / D_o`` and ``1 / n_c`` (NaN for
+            an empty cell).
     """
+
+    #: The parts of u, in the order of the weights.
+    PARTS = ("action_distance", "cell_radius", "few_actions", "stitch_distance")
 
     def __init__(self, tables: SimTables, weights: tuple[float, ...] = (1.0, 1.0, 1.0)) -> None:
         w_a, w_r, w_n, w_s = (*(float(w) for w in weights), 0.0)[:4]
@@ -67,7 +72,9 @@ class Uncertainty:
             few = np.where(
                 cov.distinct_actions > 0, 1.0 / np.maximum(cov.distinct_actions, 1), np.nan
             )
-            self.cell_term = (w_r * cov.radius / self.obs_scale + w_n * few) / total
+            self.radius_part = cov.radius / self.obs_scale
+            self.few_part = few
+            self.cell_term = (w_r * self.radius_part + w_n * few) / total
         self._action_coef = w_a / (total * self.action_scale)
         self._stitch_coef = w_s / (total * self.obs_scale)
 
@@ -96,3 +103,15 @@ class Uncertainty:
                 raise ValueError("uncertainty: the stitch weight is set, give stitch_distance")
             u = u + self._stitch_coef * np.asarray(stitch_distance, dtype=np.float64)
         return u
+
+    def parts(
+        self, cells: np.ndarray, action_distance: np.ndarray, stitch_distance: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        """Each part of u for a batch, normalized as in the formula but not weighted:
+        ``d / D_a``, ``R_c / D_o``, ``1 / n_c`` and ``g / D_o``, keyed by :attr:`PARTS`."""
+        return {
+            "action_distance": np.asarray(action_distance, dtype=np.float64) / self.action_scale,
+            "cell_radius": self.radius_part[cells],
+            "few_actions": self.few_part[cells],
+            "stitch_distance": np.asarray(stitch_distance, dtype=np.float64) / self.obs_scale,
+        }

@@ -110,6 +110,23 @@ def test_eval_sim_next_obs_delta_is_measured_and_reported(setup) -> None:
     assert bad.exit_code == 2
 
 
+def test_eval_sim_reports_how_u_ranks_the_errors(setup) -> None:
+    result = run("eval-sim", setup["artifact"], "--holdout", setup["holdout"], "--json",
+                 "--horizon", "5", "--uncertainty-weights", "1,0,1,1")  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    unc = json.loads(result.stdout)["one_step"]["uncertainty"]
+    assert unc["weights"] == [1.0, 0.0, 1.0, 1.0]
+    rho = unc["rank_correlation"]["u"]["next_obs_error"]
+    assert rho is not None and -1.0 <= rho <= 1.0
+    table = run("eval-sim", setup["artifact"], "--holdout", setup["holdout"], "--horizon", "5")
+    assert "does u rank the errors?" in table.stdout and "stitch distance" in table.stdout
+    for bad, says in (("1,x,1", "--uncertainty-weights"), ("1,1", "uncertainty_weights")):
+        refused = run("eval-sim", setup["artifact"], "--holdout", setup["holdout"],
+                      "--uncertainty-weights", bad)  # fmt: skip
+        assert refused.exit_code == 2 and says in refused.stderr
+        assert len(refused.stderr.strip().splitlines()) == 1
+
+
 def test_eval_sim_table_for_people(setup) -> None:
     result = run("eval-sim", setup["artifact"], "--holdout", setup["holdout"], "--horizon", "5")
     assert result.exit_code == 0, result.stderr

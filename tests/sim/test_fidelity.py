@@ -68,6 +68,37 @@ def test_delta_predicts_the_change_where_stored_mode_jumps() -> None:
     assert delta["next_obs_error"]["baseline"] == stored["next_obs_error"]["baseline"]
 
 
+def test_u_and_its_parts_rank_the_one_step_errors() -> None:
+    tables = line_tables(TRAIN)
+    # The same moves started ever farther off the stored states (0.05 ... 0.45): the
+    # stored next observation is off by exactly that offset, the stitch distance too.
+    offsets = np.linspace(0.05, 0.45, len(TRAIN))
+    shifted = [
+        (o + d, a, r, n + d, term, e, st)
+        for (o, a, r, n, term, e, st), d in zip(TRAIN, offsets, strict=True)
+    ]
+    weights = (1.0, 1.0, 1.0, 1.0)
+    report = evaluate_fidelity(
+        tables, holdout_of(shifted), horizon=1, config=SimEnvConfig(uncertainty_weights=weights)
+    )
+    assert report["options"]["uncertainty_weights"] == list(weights)
+    unc = report["one_step"]["uncertainty"]
+    assert unc["weights"] == list(weights)
+    ranks = unc["rank_correlation"]
+    assert set(ranks) == {"u", "action_distance", "cell_radius", "few_actions", "stitch_distance"}
+    assert ranks["stitch_distance"]["next_obs_error"] == pytest.approx(1.0)
+    # Every held-out action is a stored one: the action distance is constant (0), so it
+    # ranks nothing, and the rewards are exact, so no part ranks the reward error.
+    assert ranks["action_distance"] == {"next_obs_error": None, "reward_error": None}
+    assert ranks["stitch_distance"]["reward_error"] is None
+    assert 0 < unc["u"]["median"] <= unc["u"]["p90"]
+    # With delta the stored change is applied where the episode is: no error to rank.
+    delta = evaluate_fidelity(
+        tables, holdout_of(shifted), horizon=1, config=SimEnvConfig(next_obs="delta")
+    )["one_step"]["uncertainty"]["rank_correlation"]
+    assert delta["stitch_distance"]["next_obs_error"] is None
+
+
 def test_an_unseen_action_and_an_uncovered_state() -> None:
     tables = line_tables(TRAIN, n_cells=6)
     # From 3 the data only knows +1 (to the goal); held out: -1 goes back to 2.
