@@ -8,7 +8,10 @@ time with pre-drawn random actions (so only stepping is measured, resets include
 - the batched ``RehearsalVectorEnv`` at 64 and 1024 sub-envs (one lookup per batch);
 - the SB3 adapter (``SB3VecEnv``) at 64 sub-envs, and at 1 (what the trainer steps with
   a one-env preset such as zoo-ppo-hopper);
-- the same with ``lookup="joint"`` (single env, adapter at 1, vector env at 1024).
+- the same with ``lookup="joint"`` (single env, adapter at 1, vector env at 1024);
+- with ``--next-obs both``, every simulator row also with ``next_obs="delta"`` (the next
+  observation moved by the stored change, its cell assigned anew), beside the stored
+  mode in the same process.
 
 Run::
 
@@ -101,6 +104,12 @@ def main() -> None:
     parser.add_argument(
         "--artifact", type=Path, help="time this compiled artifact instead of a fresh one"
     )
+    parser.add_argument(
+        "--next-obs",
+        choices=("stored", "delta", "both"),
+        default="stored",
+        help="the simulator's next_obs option; both: each simulator row in both modes",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
 
@@ -127,18 +136,23 @@ def main() -> None:
         rows: list[tuple[str, int, float]] = []
         real = time_single(gym.make(args.env), s, seed)
         rows.append((f"real {args.env}", 1, real))
+        modes = ("stored", "delta") if args.next_obs == "both" else (args.next_obs,)
         for lookup in ("action", "joint"):
-            tag = "" if lookup == "action" else " lookup=joint"
-            single = RehearsalEnv(artifact, lookup=lookup)
-            rows.append((f"sim RehearsalEnv{tag}", 1, time_single(single, s, seed)))
-            for n in (1, 64):
-                adapter = SB3VecEnv.from_artifact(artifact, n, lookup=lookup)
-                rows.append(
-                    (f"sim SB3VecEnv adapter{tag}", n, time_vector(adapter, s, seed, sb3=True))
+            for mode in modes:
+                opts = {"lookup": lookup, "next_obs": mode}
+                tag = ("" if lookup == "action" else " lookup=joint") + (
+                    " next_obs=delta" if mode == "delta" else ""
                 )
-            for n in (64, 1024) if lookup == "action" else (1024,):
-                venv = RehearsalVectorEnv(n, artifact=artifact, lookup=lookup)
-                rows.append((f"sim RehearsalVectorEnv{tag}", n, time_vector(venv, s, seed)))
+                single = RehearsalEnv(artifact, **opts)
+                rows.append((f"sim RehearsalEnv{tag}", 1, time_single(single, s, seed)))
+                for n in (1, 64):
+                    adapter = SB3VecEnv.from_artifact(artifact, n, **opts)
+                    rows.append(
+                        (f"sim SB3VecEnv adapter{tag}", n, time_vector(adapter, s, seed, sb3=True))
+                    )
+                for n in (64, 1024) if lookup == "action" else (1024,):
+                    venv = RehearsalVectorEnv(n, artifact=artifact, **opts)
+                    rows.append((f"sim RehearsalVectorEnv{tag}", n, time_vector(venv, s, seed)))
         result = {
             "env": args.env,
             "transitions": artifact.n_transitions,
@@ -162,10 +176,10 @@ def main() -> None:
         f"{args.env}: {result['transitions']} transitions, {result['cells']} cells "
         f"(collect {collect_s:.1f} s, compile {compile_s:.1f} s)"
     )
-    print(f"{'what':40s} {'envs':>6s} {'steps/s':>12s} {'x real':>8s}")
+    print(f"{'what':55s} {'envs':>6s} {'steps/s':>12s} {'x real':>8s}")
     for row in result["rows"]:
         print(
-            f"{row['what']:40s} {row['num_envs']:6d} {row['steps_per_s']:12,d} {row['x_real']:8.2f}"
+            f"{row['what']:55s} {row['num_envs']:6d} {row['steps_per_s']:12,d} {row['x_real']:8.2f}"
         )
 
 

@@ -195,7 +195,7 @@ class SimArtifact:
 
     def assign_cells(self, obs: np.ndarray) -> np.ndarray:
         """(m, obs_dim) raw observations → (m,) int64 cell ids."""
-        return self.discretizer.transform(self.scaler.transform_obs(obs))
+        return self.discretizer.assign(self.scaler.transform_obs(obs))
 
     def search(
         self, cells: np.ndarray, scaled_actions: np.ndarray, k: int = 1

@@ -60,6 +60,31 @@ def test_sklearn_conformance(estimator: Discretizer, check) -> None:  # type: ig
     check(estimator)
 
 
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: KMeansDiscretizer(n_cells=4, random_state=0),
+        lambda: GridDiscretizer(min_transitions=2),
+        lambda: AutoDiscretizer(target_per_cell=3),
+    ],
+)
+def test_assign_is_transform_without_the_validation(make) -> None:
+    import pickle
+
+    rng = np.random.default_rng(0)
+    d = make().fit(CLUMPS)
+    queries = rng.uniform(-2, 12, (200, 2))
+    np.testing.assert_array_equal(d.assign(queries), d.transform(queries))
+    assert d.assign(queries[:1]).dtype == np.int64
+    # The k-means index cached by assign neither pickles nor outlives a refit.
+    again = pickle.loads(pickle.dumps(d))
+    np.testing.assert_array_equal(again.assign(queries), d.transform(queries))
+    d.fit(CLUMPS[::-1] + 100.0)
+    np.testing.assert_array_equal(d.assign(queries + 100.0), d.transform(queries + 100.0))
+    with pytest.raises(InputError, match=r"shape \(n, 2\)"):
+        d.assign(queries[:, :1])
+
+
 def test_kmeans_finds_the_four_clumps() -> None:
     d = KMeansDiscretizer(n_cells=4, random_state=0).fit(CLUMPS)
     cells = d.transform(CLUMPS)

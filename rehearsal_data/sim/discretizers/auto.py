@@ -270,3 +270,6 @@ class AutoDiscretizer(Discretizer):
 
     def _assign(self, X: np.ndarray) -> np.ndarray:
         return self.discretizer_._assign(X)
+
+    def _assign_fast(self, X: np.ndarray) -> np.ndarray:
+        return self.discretizer_._assign_fast(X)

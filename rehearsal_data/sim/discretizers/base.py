@@ -100,8 +100,33 @@ class Discretizer(TransformerMixin, BaseEstimator):
         X = validate_data(self, X, reset=False, dtype=np.float64)
         return self._assign(X).astype(np.int64, copy=False)
 
+    def assign(self, X: np.ndarray) -> np.ndarray:
+        """:meth:`transform` without scikit-learn's input validation, for the simulator's
+        per-step calls (which otherwise spend ~3/4 of a one-row call validating).
+
+        Args:
+            X: (n, n_features_in_) finite observations, scaled like the fitting data (the
+                simulator's own arrays; anything from outside goes through
+                :meth:`transform`).
+
+        Returns:
+            (n,) int64 cell ids, the same as :meth:`transform`'s.
+        """
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != self.n_features_in_:
+            raise InputError(
+                f"{type(self).__name__}: expected an array of shape (n, {self.n_features_in_}), "
+                f"got {X.shape}"
+            )
+        return self._assign_fast(X).astype(np.int64, copy=False)
+
     def _assign(self, X: np.ndarray) -> np.ndarray:
         raise NotImplementedError
+
+    def _assign_fast(self, X: np.ndarray) -> np.ndarray:
+        """:meth:`_assign` for :meth:`assign`; a subclass may cache things here (unlike
+        :meth:`transform`, which scikit-learn requires to leave the estimator unchanged)."""
+        return self._assign(X)
 
     # --- plain-file state ------------------------------------------------------------
 

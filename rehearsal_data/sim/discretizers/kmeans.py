@@ -117,10 +117,30 @@ class KMeansDiscretizer(Discretizer):
         self.n_iter_ = int(self.max_iter)  # FAISS runs every iteration (no early stop)
         return self
 
-    def _assign(self, X: np.ndarray) -> np.ndarray:
+    def __getstate__(self) -> dict[str, Any]:
+        # The cached FAISS index is rebuilt on demand; it does not pickle.
+        state = dict(super().__getstate__())
+        state.pop("_center_index", None)
+        return state
+
+    def _center_search(self, index: faiss.IndexFlatL2, X: np.ndarray) -> np.ndarray:
         if len(X) == 0:
             return np.zeros(0, dtype=np.int64)
-        index = faiss.IndexFlatL2(self.cell_centers_.shape[1])
-        index.add(self.cell_centers_)
         _, labels = index.search(np.ascontiguousarray(X, dtype=np.float32), 1)
         return labels[:, 0]
+
+    def _new_center_index(self) -> faiss.IndexFlatL2:
+        index = faiss.IndexFlatL2(self.cell_centers_.shape[1])
+        index.add(self.cell_centers_)
+        return index
+
+    def _assign(self, X: np.ndarray) -> np.ndarray:
+        return self._center_search(self._new_center_index(), X)
+
+    def _assign_fast(self, X: np.ndarray) -> np.ndarray:
+        # One flat index of the centres, built on first use and again after a refit: the
+        # simulator assigns a few rows per step, and each new index copies every centre.
+        cached = getattr(self, "_center_index", None)
+        if cached is None or cached[0] is not self.cell_centers_:
+            cached = self._center_index = (self.cell_centers_, self._new_center_index())
+        return self._center_search(cached[1], X)
