@@ -55,10 +55,11 @@ SIM_OPTION_FIELDS = (
 #: The trainer's simulator options unless a flag says otherwise: MBPO-style short
 #: branched rollouts (50 steps from the most recent 20k real states) with the joint
 #: lookup (the stored transition nearest in scaled state and action within the cell).
-#: Provisional: the best variant measured so far on Hopper-v5, on one seed per config
-#: plus eval-sim's one-step fidelity (docs/benchmarks.md, "Does rehearsing help?"); the
-#: paper's full episodes from real episode starts collapse there. The sim env's own
-#: defaults (``SimEnvConfig``) stay the paper's. ``horizon`` 0 means no horizon.
+#: On Hopper-v5 (5 seeds a config, docs/benchmarks.md, "Does rehearsing help?") the
+#: paper's full episodes from real episode starts collapse; HALT on top of these options
+#: held the plateau in more seeds but is not the default yet (the reasons are listed
+#: there, under "Defaults"). The sim env's own defaults (``SimEnvConfig``) stay the
+#: paper's. ``horizon`` 0 means no horizon.
 DEFAULT_SIM_OPTIONS: dict[str, Any] = {
     "start": "recent",
     "recent_n": 20_000,
