@@ -251,19 +251,17 @@ def eval_sim_command(
         raise InputError(f"--horizon-steps: expected an integer >= 1, got {horizon_steps}")
     from rehearsal_data.train.config import DEFAULT_SIM_OPTIONS
 
-    # Measure the simulator as it is trained in: a run's own options, else the trainer's.
+    # Measure the simulator as it is trained in: a run's own options, else the trainer's
+    # (the sim env's own defaults where the trainer sets none).
     trained = _run_sim_options(policy)
-    lookup_rule = lookup.value if lookup else trained.get("lookup", DEFAULT_SIM_OPTIONS["lookup"])
-    next_rule = (
-        next_obs.value
-        if next_obs
-        else trained.get("next_obs", DEFAULT_SIM_OPTIONS.get("next_obs", "stored"))
-    )
-    k = k if k is not None else int(trained.get("k", 1))
+    lookup_options = {**SimEnvConfig().to_dict(), **DEFAULT_SIM_OPTIONS, **trained}
+    lookup_rule = lookup.value if lookup else lookup_options["lookup"]
+    next_rule = next_obs.value if next_obs else lookup_options["next_obs"]
+    k = k if k is not None else int(lookup_options["k"])
     weights = (
         parse_weights(uncertainty_weights, "--uncertainty-weights")
         if uncertainty_weights is not None
-        else tuple(trained.get("uncertainty_weights", (1.0, 1.0, 1.0)))
+        else tuple(lookup_options["uncertainty_weights"])
     )
     config = SimEnvConfig(lookup=lookup_rule, next_obs=next_rule, k=k, uncertainty_weights=weights)
     tables, loaded = _loaded(artifact)

@@ -109,9 +109,10 @@ class Uncertainty:
     ) -> dict[str, np.ndarray]:
         """Each part of u for a batch, normalized as in the formula but not weighted:
         ``d / D_a``, ``R_c / D_o``, ``1 / n_c`` and ``g / D_o``, keyed by :attr:`PARTS`."""
-        return {
-            "action_distance": np.asarray(action_distance, dtype=np.float64) / self.action_scale,
-            "cell_radius": self.radius_part[cells],
-            "few_actions": self.few_part[cells],
-            "stitch_distance": np.asarray(stitch_distance, dtype=np.float64) / self.obs_scale,
-        }
+        values = (
+            np.asarray(action_distance, dtype=np.float64) / self.action_scale,
+            self.radius_part[cells],
+            self.few_part[cells],
+            np.asarray(stitch_distance, dtype=np.float64) / self.obs_scale,
+        )
+        return dict(zip(self.PARTS, values, strict=True))
