@@ -25,6 +25,18 @@ def bench(
         Path, typer.Option("--out", help="The sweep folder; an existing one is resumed.")
     ],
     jobs: Annotated[int, typer.Option("--jobs", min=0, help="Runs at once (0: one per core).")] = 0,
+    configs: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--config",
+            help="Run only this config of the grid (repeat for several); the report "
+            "still covers every finished run.",
+        ),
+    ] = None,
+    seeds: Annotated[
+        list[int] | None,
+        typer.Option("--seed", help="Run only this seed of the grid (repeat for several)."),
+    ] = None,
     report_only: Annotated[
         bool,
         typer.Option("--report-only", help="Only rebuild the report from the runs done so far."),
@@ -58,11 +70,13 @@ def bench(
     spec = load_grid(grid)
     rows: list[dict] = []
     if report_only:
+        if configs or seeds:
+            raise fail("--config and --seed choose runs to run; --report-only runs none")
         if not out.is_dir():
             raise fail(f"--out {out}: no sweep folder there")
         collect_results(spec, out)
     else:
-        total = len(plan_jobs(spec))
+        total = len(plan_jobs(spec, configs, seeds))
         with progress(f"bench {spec.name}", total) as advance:
 
             def done(row: dict) -> None:
@@ -72,7 +86,9 @@ def bench(
                     f"→ {row['final_return'] or '–'}"
                 )
 
-            rows = run_grid(spec, out, jobs=jobs or None, on_done=done)
+            rows = run_grid(
+                spec, out, jobs=jobs or None, on_done=done, configs=configs, seeds=seeds
+            )
     report = write_report(spec, out)
     if export is not None:
         if export.resolve() == out.resolve():

@@ -278,11 +278,20 @@ def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
     )
 
 
-def plan_jobs(grid: BenchGrid) -> list[Job]:
-    """Every (env, config, seed) of the grid, seed-major.
+def plan_jobs(
+    grid: BenchGrid,
+    configs: Iterable[str] | None = None,
+    seeds: Iterable[int] | None = None,
+) -> list[Job]:
+    """Every (env, config, seed) of the grid, seed-major; or only those of ``configs`` and ``seeds``.
 
     Seed-major order means a sweep cut short still has every config at the first seeds.
+
+    Raises:
+        InputError: a name in ``configs`` or a seed in ``seeds`` the grid does not have.
     """
+    only_configs = _pick(configs, list(grid.configs), "config")
+    only_seeds = _pick(seeds, list(grid.seeds), "seed")
     return [
         Job(
             env=env,
@@ -294,8 +303,20 @@ def plan_jobs(grid: BenchGrid) -> list[Job]:
         for seed in grid.seeds
         for env in grid.envs
         for cname, flags in grid.configs.items()
-        if seed in grid.seeds_of(cname)
+        if seed in grid.seeds_of(cname) and cname in only_configs and seed in only_seeds
     ]
+
+
+def _pick(chosen: Iterable[Any] | None, known: list[Any], what: str) -> set[Any]:
+    """The chosen subset of ``known`` (all of it if ``chosen`` is None)."""
+    if chosen is None:
+        return set(known)
+    picked = list(chosen)
+    unknown = [c for c in picked if c not in known]
+    if unknown:
+        have = ", ".join(str(k) for k in known)
+        raise InputError(f"--{what} {unknown[0]}: the grid has no such {what} (it has {have})")
+    return set(picked)
 
 
 def flags_to_args(flags: dict[str, Any]) -> list[str]:
@@ -451,6 +472,8 @@ def run_grid(
     *,
     jobs: int | None = None,
     on_done: Callable[[dict[str, Any]], None] | None = None,
+    configs: Iterable[str] | None = None,
+    seeds: Iterable[int] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every job of the grid that is not finished yet; write ``runs.csv`` and ``results.csv``.
 
@@ -459,6 +482,8 @@ def run_grid(
         sweep: the sweep folder (created; an existing one is resumed).
         jobs: runs at once (default: the number of cores).
         on_done: called with each run's row as it finishes (for progress).
+        configs, seeds: run only these of the grid's configs and seeds (default: all);
+            ``runs.csv`` and ``results.csv`` still cover every finished run of the grid.
 
     Returns:
         One row per run (see ``runs.csv``).
@@ -470,8 +495,8 @@ def run_grid(
         raise InputError(
             f"{sweep}: holds a sweep of another grid ({grid_file} differs); use a new --out"
         )
+    planned = plan_jobs(grid, configs, seeds)
     grid_file.write_text(grid.source)
-    planned = plan_jobs(grid)
     for env, seed in dict.fromkeys((job.env, job.seed) for job in planned):
         prepare_prior_data(sweep, env, seed)
     rows: list[dict[str, Any]] = []
@@ -482,9 +507,12 @@ def run_grid(
             rows.append(row)
             if on_done is not None:
                 on_done(row)
-    order = {(j.env.env_id, j.config, j.seed): i for i, j in enumerate(planned)}
-    rows.sort(key=lambda r: order[(r["env"], r["config"], r["seed"])])
-    _write_csv(sweep / "runs.csv", RUN_COLUMNS, rows)
+    # runs.csv covers the whole grid: this call's runs, and the others' finished ones.
+    key = lambda r: (r["env"], r["config"], r["seed"])  # noqa: E731
+    table = {key(r): r for _, r in finished_runs(grid, sweep)} | {key(r): r for r in rows}
+    order = {(j.env.env_id, j.config, j.seed): i for i, j in enumerate(plan_jobs(grid))}
+    rows.sort(key=lambda r: order[key(r)])
+    _write_csv(sweep / "runs.csv", RUN_COLUMNS, sorted(table.values(), key=lambda r: order[key(r)]))
     collect_results(grid, sweep)
     return rows
 

@@ -43,6 +43,14 @@ def test_tiny_bench_runs_reports_and_resumes(tmp_path: Path) -> None:
     grid = tmp_path / "tiny.toml"
     grid.write_text(TINY)
     out = tmp_path / "sweep"
+    # --config runs only that config; runs.csv and the report hold what is finished.
+    first = CliRunner().invoke(
+        app, ["bench", str(grid), "--out", str(out), "--config", "rehearse", "--json"]
+    )
+    assert first.exit_code == 0, first.output
+    assert json.loads(first.stdout)["runs"] == 1
+    assert not (out / "runs" / "Pendulum-v1" / "real").exists()
+    assert len((out / "runs.csv").read_text().splitlines()) == 2
     result = CliRunner().invoke(
         app, ["bench", str(grid), "--out", str(out), "--jobs", "2", "--json"]
     )
@@ -103,3 +111,19 @@ def test_bench_refuses_another_grids_sweep(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["bench", str(grid), "--out", str(out)])
     assert result.exit_code == 2
     assert "holds a sweep of another grid" in result.stderr
+
+
+def test_bench_refuses_an_unknown_config_or_seed(tmp_path: Path) -> None:
+    grid = tmp_path / "g.toml"
+    grid.write_text(TINY)
+    out = tmp_path / "s"
+    for args, message in (
+        (["--config", "sac"], "--config sac: the grid has no such config (it has real, rehearse)"),
+        (["--seed", "3"], "--seed 3: the grid has no such seed (it has 0)"),
+        (["--config", "real", "--report-only"], "--report-only runs none"),
+    ):
+        result = CliRunner().invoke(app, ["bench", str(grid), "--out", str(out), *args])
+        assert result.exit_code == 2, result.output
+        assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+        assert "Traceback" not in result.output
+    assert not (out / "grid.toml").exists()  # nothing was started

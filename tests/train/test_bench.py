@@ -216,3 +216,16 @@ def test_late_mean_and_per_run_tables_count_finished_runs_only(tmp_path: Path) -
     assert "velocity" not in md
     late_md = late_markdown(list(late.values()))
     assert "| rehearse | 2 | -500 [-500, -499] |" in late_md and "last 30% of the budget" in late_md
+
+
+def test_plan_may_take_only_some_configs_and_seeds(tmp_path: Path) -> None:
+    grid = load_grid(_grid(tmp_path))
+    planned = [(j.config, j.seed) for j in plan_jobs(grid, configs=["rehearse"], seeds=[2, 0])]
+    assert planned == [("rehearse", 0), ("rehearse", 2)]  # still seed-major, grid order
+    assert len(plan_jobs(grid, seeds=[1])) == 2 and len(plan_jobs(grid, configs=[])) == 0
+    with pytest.raises(
+        InputError, match=r"--config sac: the grid has no such config \(it has real, rehearse\)"
+    ):
+        plan_jobs(grid, configs=["sac"])
+    with pytest.raises(InputError, match="--seed 7: the grid has no such seed"):
+        plan_jobs(grid, seeds=[7])
