@@ -200,7 +200,7 @@ def eval_sim_command(
         typer.Option(
             "--next-obs",
             help="The stored next observation, or this one plus the stored change (delta) "
-            "[default: a --policy run's own, else the trainer's default, stored].",
+            "[default: a --policy run's own, else the trainer's default, delta].",
         ),
     ] = None,
     k: Annotated[

@@ -138,8 +138,8 @@ def train_command(
     sim_next_obs: Annotated[
         str | None,
         typer.Option(
-            help="stored (default, the paper's) or delta (this observation plus the stored "
-            "change).",
+            help="delta (default: this observation plus the stored change) or stored (the "
+            "paper's: the stored next observation).",
             rich_help_panel=_SIM,
         ),
     ] = None,

@@ -54,17 +54,19 @@ SIM_OPTION_FIELDS = (
 
 #: The trainer's simulator options unless a flag says otherwise: MBPO-style short
 #: branched rollouts (50 steps from the most recent 20k real states) with the joint
-#: lookup (the stored transition nearest in scaled state and action within the cell).
-#: On Hopper-v5 (5 seeds a config, docs/benchmarks.md, "Does rehearsing help?") the
-#: paper's full episodes from real episode starts collapse; HALT on top of these options
-#: held the plateau in more seeds but is not the default yet (the reasons are listed
-#: there, under "Defaults"). The sim env's own defaults (``SimEnvConfig``) stay the
-#: paper's. ``horizon`` 0 means no horizon.
+#: lookup (the stored transition nearest in scaled state and action within the cell),
+#: moving the state by the stored transition's change (``next_obs="delta"``), and no
+#: pessimism. Chosen on Hopper-v5 (5 seeds a config), Pendulum-v1 and
+#: InvertedPendulum-v5 (3 seeds): docs/benchmarks.md, "Defaults". The paper's full
+#: episodes from real episode starts collapse on Hopper; HALT at a fixed threshold broke
+#: InvertedPendulum. The sim env's own defaults (``SimEnvConfig``) stay the paper's.
+#: ``horizon`` 0 means no horizon.
 DEFAULT_SIM_OPTIONS: dict[str, Any] = {
     "start": "recent",
     "recent_n": 20_000,
     "horizon": 50,
     "lookup": "joint",
+    "next_obs": "delta",
     "halt_reward": "worst",
 }
 

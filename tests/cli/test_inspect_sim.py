@@ -192,11 +192,11 @@ def test_eval_sim_policy_json_is_the_policy_check(setup, model) -> None:
         str(model),
         env_id="Pendulum-v1",
         episodes=2,
-        config=SimEnvConfig(start="any", horizon=40, lookup="joint"),  # the trainer's
+        config=SimEnvConfig(start="any", horizon=40, lookup="joint", next_obs="delta"),
         seed=3,
     ).to_dict()
     assert p == json.loads(json.dumps(expected))
-    assert p["lookup"] == "joint"
+    assert p["lookup"] == "joint" and p["next_obs"] == "delta"  # the trainer's defaults
     for part in ("sim", "real"):
         assert p[part]["length"]["per_episode"] == [40.0, 40.0]
         assert set(p[part]["above"]) == {"0.5", "0.7", "1"}

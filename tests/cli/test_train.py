@@ -58,6 +58,7 @@ def test_json_summary_with_a_simulator(tmp_path: Path) -> None:
         "start": "recent",
         "recent_n": 20_000,
         "lookup": "joint",
+        "next_obs": "delta",
         "halt_reward": "worst",
     }
     assert config["dataset"] is None and out["dataset"] == str(data.resolve())
@@ -125,6 +126,7 @@ def test_a_config_written_before_the_trainer_defaults_resumes_on_the_sim_envs() 
         "recent_n": 20_000,
         "horizon": None,
         "lookup": "action",
+        "next_obs": "stored",
         "halt_reward": "min",
     }
 
