@@ -27,6 +27,7 @@ from rehearsal_data.train.stats import Summary, bootstrap_ci, summarize
 __all__ = [
     "LATE_SHARE",
     "budget_table",
+    "config_colours",
     "late_table",
     "load_results",
     "plot_curves",
@@ -327,6 +328,14 @@ def runs_markdown(table: list[dict[str, Any]]) -> str:
     return _markdown(table, title, [*head, "fwd velocity at the end", "wall time"], cells)
 
 
+def config_colours(n: int) -> list[tuple[float, float, float]]:
+    """A colour per config: tab10's for up to 10, tab20's for up to 20, then they repeat."""
+    from matplotlib import colormaps
+
+    palette = colormaps["tab10" if n <= 10 else "tab20"].colors
+    return [tuple(palette[i % len(palette)]) for i in range(n)]
+
+
 def plot_curves(grid: BenchGrid, rows: list[dict[str, Any]], folder: Path) -> list[Path]:
     """One PNG per env: return against real steps, mean over seeds with a 95% CI band."""
     import matplotlib
@@ -337,10 +346,13 @@ def plot_curves(grid: BenchGrid, rows: list[dict[str, Any]], folder: Path) -> li
     curves = _curves(rows)
     folder.mkdir(parents=True, exist_ok=True)
     written = []
+    many = len(grid.configs) > 10
+    colours = config_colours(len(grid.configs))
+    band_alpha = 0.2 if len(grid.configs) <= 4 else 0.08  # many bands: fade them
     for env in grid.envs:
-        fig, ax = plt.subplots(figsize=(7, 4.2))
+        fig, ax = plt.subplots(figsize=(9 if many else 7, 4.2))
         xs = np.linspace(0, env.real_budget, 41)
-        for config in grid.configs:
+        for n, config in enumerate(grid.configs):
             seeds = [
                 curves[(env.env_id, config, s)]
                 for s in grid.seeds_of(config)
@@ -362,8 +374,9 @@ def plot_curves(grid: BenchGrid, rows: list[dict[str, Any]], folder: Path) -> li
                 lo, hi = bootstrap_ci(col[np.isfinite(col)], resamples=2000)
                 lows.append(lo)
                 highs.append(hi)
-            line = ax.plot(xs, mean, label=f"{config} ({len(seeds)} seeds)")[0]
-            ax.fill_between(xs, lows, highs, color=line.get_color(), alpha=0.2)
+            colour = colours[n]
+            ax.plot(xs, mean, color=colour, label=f"{config} ({len(seeds)} seeds)")
+            ax.fill_between(xs, lows, highs, color=colour, alpha=band_alpha, linewidth=0)
         if env.plateau is not None:
             ax.axhline(
                 env.plateau,
@@ -375,7 +388,10 @@ def plot_curves(grid: BenchGrid, rows: list[dict[str, Any]], folder: Path) -> li
         ax.set_xlabel("real steps")
         ax.set_ylabel("evaluation return (deterministic)")
         ax.set_title(f"{grid.name}: {env.env_id}")
-        ax.legend(fontsize=8)
+        if many:  # beside the axes, not over the curves
+            ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+        else:
+            ax.legend(fontsize=8)
         fig.tight_layout()
         path = folder / f"{_safe(env.env_id)}.png"
         fig.savefig(path, dpi=110)

@@ -229,3 +229,11 @@ def test_plan_may_take_only_some_configs_and_seeds(tmp_path: Path) -> None:
         plan_jobs(grid, configs=["sac"])
     with pytest.raises(InputError, match="--seed 7: the grid has no such seed"):
         plan_jobs(grid, seeds=[7])
+
+
+def test_a_grid_of_many_configs_gets_a_colour_each() -> None:
+    from rehearsal_data.train.report import config_colours
+
+    for n in (1, 10, 11, 20):
+        assert len(set(config_colours(n))) == n  # the hopper-defences grid has 14
+    assert len(config_colours(25)) == 25  # beyond 20 they repeat rather than fail
