@@ -507,8 +507,11 @@ def run_grid(
             rows.append(row)
             if on_done is not None:
                 on_done(row)
+
     # runs.csv covers the whole grid: this call's runs, and the others' finished ones.
-    key = lambda r: (r["env"], r["config"], r["seed"])  # noqa: E731
+    def key(r: dict[str, Any]) -> tuple[str, str, int]:
+        return r["env"], r["config"], r["seed"]
+
     table = {key(r): r for _, r in finished_runs(grid, sweep)} | {key(r): r for r in rows}
     order = {(j.env.env_id, j.config, j.seed): i for i, j in enumerate(plan_jobs(grid))}
     rows.sort(key=lambda r: order[key(r)])
