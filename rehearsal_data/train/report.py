@@ -336,8 +336,21 @@ def config_colours(n: int) -> list[tuple[float, float, float]]:
     return [tuple(palette[i % len(palette)]) for i in range(n)]
 
 
-def plot_curves(grid: BenchGrid, rows: list[dict[str, Any]], folder: Path) -> list[Path]:
-    """One PNG per env: return against real steps, mean over seeds with a 95% CI band."""
+def plot_curves(
+    grid: BenchGrid,
+    rows: list[dict[str, Any]],
+    folder: Path,
+    finished: set[tuple[str, str, int]] | None = None,
+) -> list[Path]:
+    """One PNG per env: return against real steps, mean over seeds with a 95% CI band.
+
+    Args:
+        grid: the sweep's grid.
+        rows: :func:`load_results` rows.
+        folder: where the PNGs go.
+        finished: the (env, config, seed) runs that spent their whole budget; a legend
+            entry counts the others apart ("3 seeds, 1 unfinished"). Default: all finished.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -353,13 +366,12 @@ def plot_curves(grid: BenchGrid, rows: list[dict[str, Any]], folder: Path) -> li
         fig, ax = plt.subplots(figsize=(9 if many else 7, 4.2))
         xs = np.linspace(0, env.real_budget, 41)
         for n, config in enumerate(grid.configs):
-            seeds = [
-                curves[(env.env_id, config, s)]
-                for s in grid.seeds_of(config)
-                if (env.env_id, config, s) in curves
-            ]
-            if not seeds:
+            keys = [(env.env_id, config, s) for s in grid.seeds_of(config)]
+            keys = [k for k in keys if k in curves]
+            if not keys:
                 continue
+            seeds = [curves[k] for k in keys]
+            unfinished = 0 if finished is None else sum(k not in finished for k in keys)
             # Each seed's curve as a step function: its last evaluation at or before x.
             grid_vals = np.full((len(seeds), xs.size), np.nan)
             for i, pts in enumerate(seeds):
@@ -368,14 +380,18 @@ def plot_curves(grid: BenchGrid, rows: list[dict[str, Any]], folder: Path) -> li
                 idx = np.searchsorted(steps, xs, side="right") - 1
                 ok = (idx >= 0) & (xs <= steps[-1])
                 grid_vals[i, ok] = vals[idx[ok]]
-            mean = np.nanmean(grid_vals, axis=0) if np.isfinite(grid_vals).any() else grid_vals[0]
-            lows, highs = [], []
-            for col in grid_vals.T:
-                lo, hi = bootstrap_ci(col[np.isfinite(col)], resamples=2000)
+            means, lows, highs = [], [], []
+            for col in grid_vals.T:  # no seed has reached the x past the last evaluation
+                col = col[np.isfinite(col)]
+                means.append(float(col.mean()) if col.size else np.nan)
+                lo, hi = bootstrap_ci(col, resamples=2000)
                 lows.append(lo)
                 highs.append(hi)
             colour = colours[n]
-            ax.plot(xs, mean, color=colour, label=f"{config} ({len(seeds)} seeds)")
+            label = f"{config} ({len(seeds)} seeds" + (
+                f", {unfinished} unfinished)" if unfinished else ")"
+            )
+            ax.plot(xs, means, color=colour, label=label)
             ax.fill_between(xs, lows, highs, color=colour, alpha=band_alpha, linewidth=0)
         if env.plateau is not None:
             ax.axhline(
@@ -413,7 +429,7 @@ def write_report(grid: BenchGrid, sweep: Path) -> dict[str, Any]:
     for key, pts in curves.items():
         final_steps.setdefault(key, pts[-1][0])
     table = budget_table(grid, rows, final_steps)
-    plots = plot_curves(grid, rows, sweep / "plots") if rows else []
+    plots = plot_curves(grid, rows, sweep / "plots", set(finished)) if rows else []
     late = late_table(grid, rows, {k: final_steps[k] for k in finished})
     per_run = run_table(grid, rows, finished)
     md = [f"# Sweep {grid.name}", "", f"Runs folder: `{sweep}`.", "", table_markdown(table)]
