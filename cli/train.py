@@ -222,6 +222,15 @@ def train_command(
         int | None,
         typer.Option(help="Simulated episodes per evaluation [5].", rich_help_panel=_EVAL),
     ] = None,
+    keep_best: Annotated[
+        str | None,
+        typer.Option(
+            help="Keep the best evaluated policy in RUN_DIR/best, picked by: sim (its "
+            "simulated return; costs no real trial), real, auto (sim if the run has a "
+            "simulator), off [auto].",
+            rich_help_panel=_EVAL,
+        ),
+    ] = None,
     well_covered: Annotated[
         int | None,
         typer.Option(help="Distinct actions a well-covered cell holds [4].", rich_help_panel=_EVAL),
@@ -284,7 +293,8 @@ def train_command(
             normalizer_update=normalizer_update, normalizer_init=normalizer_init,
             sim_options={k: v for k, v in sim_options.items() if v is not None} or None,
             recompile=recompile, refit_growth=refit_growth, eval_episodes=eval_episodes, eval_every=eval_every,
-            sim_eval_episodes=sim_eval_episodes, well_covered=well_covered, bc_init=bc_init, bc_top=bc_top,
+            sim_eval_episodes=sim_eval_episodes, keep_best=keep_best, well_covered=well_covered,
+            bc_init=bc_init, bc_top=bc_top,
             bc_epochs=bc_epochs,
         )  # fmt: skip
     trainer = Trainer(config, resume=resume, log=lambda line: print(line, file=sys.stderr))
@@ -316,6 +326,13 @@ def _print_summary(s: dict[str, Any], config: Any) -> None:
         f"dataset    {s['dataset']} (now at version {s['dataset_version']})",
     ]
     lines += _eval_table(Path(s["metrics"]))
+    if s.get("best"):
+        b = s["best"]
+        sim = "" if b["sim_eval_return"] is None else f", in the sim {b['sim_eval_return']:.1f}"
+        lines.append(
+            f"best       {b['path']}: evaluated at {b['real_steps']} real steps, return "
+            f"{b['eval_return']:.1f}{sim} (picked by the {b['by']} evaluation)"
+        )
     if s["artifact_id"]:
         lines.append(
             f"simulator  {s['artifact_path']} ({s['artifacts_compiled']} recompiled; started from "

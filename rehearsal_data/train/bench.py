@@ -108,6 +108,9 @@ RUN_COLUMNS = (
     "eval_steps",
     "final_return",
     "final_std",
+    "best_return",
+    "best_real_steps",
+    "best_by",
     "wall_seconds",
     "run_dir",
 )
@@ -451,6 +454,7 @@ def run_job(job: Job, sweep: Path, grid: BenchGrid) -> dict[str, Any]:
 
 def _run_row(job: Job, folder: Path, status: str, summary: dict[str, Any]) -> dict[str, Any]:
     ev = summary.get("eval", {}) or {}
+    best = summary.get("best") or {}  # the kept policy (RUN_DIR/best): its real return then
     return {
         "env": job.env.env_id,
         "config": job.config,
@@ -461,6 +465,9 @@ def _run_row(job: Job, folder: Path, status: str, summary: dict[str, Any]) -> di
         "eval_steps": summary.get("eval_steps", ""),
         "final_return": ev.get("mean_return", ""),
         "final_std": ev.get("std_return", ""),
+        "best_return": best.get("eval_return", ""),
+        "best_real_steps": best.get("real_steps", ""),
+        "best_by": best.get("by", ""),
         "wall_seconds": summary.get("wall_seconds", ""),
         "run_dir": str(folder / "run"),
     }

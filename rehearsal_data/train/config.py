@@ -26,6 +26,7 @@ from rehearsal_data.errors import InputError
 __all__ = [
     "ALGORITHMS",
     "DEFAULT_SIM_OPTIONS",
+    "KEEP_BEST",
     "NORMALIZER_UPDATES",
     "SIM_OPTION_FIELDS",
     "TrainConfig",
@@ -33,6 +34,8 @@ __all__ = [
 
 #: Algorithms from stable-baselines3; SAC is for real-only baselines (off-policy).
 ALGORITHMS = ("ppo", "a2c", "sac")
+#: What picks the policy kept in ``RUN_DIR/best`` (``--keep-best``).
+KEEP_BEST = ("auto", "sim", "real", "off")
 #: Which env's steps update the shared normalizer's running statistics.
 NORMALIZER_UPDATES = ("real", "both")
 #: Fields of :class:`rehearsal_data.sim.options.SimEnvConfig` the CLI exposes as
@@ -113,6 +116,11 @@ class TrainConfig:
             evaluation (0: after every cycle); the end of the run is always evaluated.
         sim_eval_episodes: deterministic episodes in the simulator per evaluation, for the
             sim-vs-real gap (0: skip).
+        keep_best: which evaluation picks the policy kept in ``RUN_DIR/best`` (the best
+            evaluated so far, like SB3's ``EvalCallback`` best model): ``"sim"``, the
+            simulated return (it costs no real trials); ``"real"``, the real evaluation's;
+            ``"auto"``, sim when the run has a simulator to evaluate in, real otherwise;
+            ``"off"``.
         well_covered: a visited cell counts as well covered with at least this many
             distinct stored actions (capped at ``n`` for a Discrete(n) action space).
         bc_init: behaviour-clone the policy (and fit the critic) on the dataset first.
@@ -143,6 +151,7 @@ class TrainConfig:
     eval_episodes: int = 10
     eval_every: int = 0
     sim_eval_episodes: int = 5
+    keep_best: str = "auto"
     well_covered: int = 4
     bc_init: bool = False
     bc_top: float = 1.0
@@ -218,9 +227,25 @@ class TrainConfig:
             if start == "states":
                 probe["start"] = "any"
             SimEnvConfig(**probe)
+        if self.keep_best not in KEEP_BEST:
+            raise InputError(
+                f"--keep-best: expected one of {list(KEEP_BEST)}, got {self.keep_best!r}"
+            )
+        if self.keep_best == "sim" and (self.sim is None or not self.sim_eval_episodes):
+            raise InputError("--keep-best sim: needs --sim ARTIFACT and --sim-eval-episodes > 0")
+        if self.keep_best == "real" and not self.eval_episodes:
+            raise InputError("--keep-best real: needs --eval-episodes > 0")
         if self.bc_init and self.sim is None and self.dataset is None:
             raise InputError("--bc-init: needs past data, give --sim ARTIFACT or --dataset PATH")
         return self
+
+    def best_by(self) -> str | None:
+        """The evaluation that picks the kept policy (``keep_best`` resolved), or None."""
+        if self.keep_best != "auto":
+            return None if self.keep_best == "off" else self.keep_best
+        if self.sim is not None and self.sim_eval_episodes:
+            return "sim"
+        return "real" if self.eval_episodes else None
 
     def to_dict(self) -> dict[str, Any]:
         """The config as plain JSON types."""

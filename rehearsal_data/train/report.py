@@ -181,7 +181,7 @@ def run_table(
     rows: list[dict[str, Any]],
     runs: dict[tuple[str, str, int], dict[str, Any]],
 ) -> list[dict[str, Any]]:
-    """One row per finished run: its return at each budget, late mean, best, wall time.
+    """One row per finished run: its return at each budget, late mean, best, kept, wall time.
 
     Args:
         grid: the sweep's grid.
@@ -202,6 +202,7 @@ def run_table(
                 late = _late(points, env.real_budget)
                 evaluated = [p[1] for p in points if p[0] > 0]
                 wall = runs[key].get("wall_seconds")
+                kept = runs[key].get("best_return")
                 table.append(
                     {
                         "env": env.env_id,
@@ -213,6 +214,13 @@ def run_table(
                         "best": max(evaluated) if evaluated else None,
                         "velocity": points[-1][2],
                         "wall_seconds": float(wall) if wall not in (None, "") else None,
+                        "kept": None
+                        if kept in (None, "")
+                        else (
+                            float(kept),
+                            runs[key].get("best_by", ""),
+                            int(float(runs[key].get("best_real_steps") or 0)),
+                        ),
                     }
                 )
     return table
@@ -248,7 +256,12 @@ def _markdown(
 
 
 #: Columns left out of a table when no row has them (no plateau set, no velocity in info).
-_OPTIONAL = ("share above plateau", "mean fwd velocity", "fwd velocity at the end")
+_OPTIONAL = (
+    "share above plateau",
+    "mean fwd velocity",
+    "fwd velocity at the end",
+    "kept policy (by, at)",  # runs from before RUN_DIR/best
+)
 
 
 def _share(s: Summary) -> str | None:
@@ -306,18 +319,23 @@ def runs_markdown(table: list[dict[str, Any]]) -> str:
     if not table:
         return ""
     budgets = " / ".join(f"{b:,}" for b in table[0]["budgets"])
-    head = ["config", "seed", f"return at {budgets} real steps", "late mean", "best"]
+    head = ["config", "seed", f"return at {budgets} real steps", "late mean", "best evaluation"]
+    # The policy the run kept in best/: its real return when kept (picked by, at real steps).
+    head.append("kept policy (by, at)")
 
     def cells(r: dict[str, Any]) -> list[str]:
         returns = " / ".join(_num(v) for v in r["returns"])
         vel = None if r["velocity"] is None else f"{r['velocity']:.2f}"
         wall = None if r["wall_seconds"] is None else f"{r['wall_seconds'] / 60:.0f} min"
+        kept = r.get("kept")
+        kept_cell = None if kept is None else f"{kept[0]:.0f} ({kept[1]}, {kept[2]:,})"
         return [
             r["config"],
             str(r["seed"]),
             returns,
             _num(r["late_mean"]),
             _num(r["best"]),
+            kept_cell,
             vel,
             wall,
         ]

@@ -5,6 +5,8 @@ Layout of ``RUN_DIR``::
     config.json              the resolved TrainConfig
     state.json               pointer to the last checkpoint (written atomically, last)
     checkpoints/phase-0007/  model.zip (SB3's format), normalizer.json, state.json
+    best/                    the best evaluated policy so far (``--keep-best``): model.zip,
+                             normalizer.json, best.json (what picked it, when)
     artifacts/0003/          the simulators compiled during the run (parent chain)
     metrics.csv              one row per phase (evaluation columns filled after a cycle)
     tb/                      TensorBoard logs through SB3's logger
@@ -34,7 +36,10 @@ from rehearsal_data.data.policy import (
 )
 from rehearsal_data.errors import InputError
 
-__all__ = ["METRIC_COLUMNS", "RunFolder", "RunState", "run_summary"]
+__all__ = ["BEST_FILE", "METRIC_COLUMNS", "RunFolder", "RunState", "run_summary"]
+
+#: The kept policy's record in ``best/``.
+BEST_FILE = "best.json"
 
 METRIC_COLUMNS = (
     "phase",
@@ -84,6 +89,7 @@ class RunState:
         last_eval: the last evaluation's figures.
         last_real_tag: the source tag of the last real phase's rows (simulated starts
             from the states it visited use it).
+        best: the kept policy's record (``best.json``), None before the first.
         wall_seconds: training time so far, across resumes.
     """
 
@@ -104,6 +110,7 @@ class RunState:
     last_eval_real_steps: int | None = None
     last_eval: dict[str, Any] | None = None
     last_real_tag: str | None = None
+    best: dict[str, Any] | None = None
     wall_seconds: float = 0.0
 
     @classmethod
@@ -128,6 +135,7 @@ class RunFolder:
     metrics_path = property(lambda self: self.path / "metrics.csv")
     tensorboard = property(lambda self: self.path / "tb")
     curve_path = property(lambda self: self.path / "learning_curve.png")
+    best_path = property(lambda self: self.path / "best")
     default_dataset = property(lambda self: self.path / "real-data")
 
     def is_run(self) -> bool:
@@ -183,6 +191,32 @@ class RunFolder:
         done = sorted(p for p in self.checkpoints.glob("phase-*") if not p.name.endswith(".tmp"))
         for old in done[:-keep]:
             shutil.rmtree(old, ignore_errors=True)
+
+    def write_best(self, record: dict[str, Any], save_model: Any, save_normalizer: Any) -> Path:
+        """Replace ``best/`` with a policy and its record, complete before it is swapped in.
+
+        ``best.json`` is written last, so a ``best.tmp`` holding it is complete; a kill
+        between removing the old ``best/`` and renaming leaves that, and
+        :meth:`read_best` finishes the swap.
+        """
+        best, tmp = self.best_path, self.best_path.with_name("best.tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        save_model(tmp / MODEL_FILE)
+        save_normalizer(tmp / NORMALIZER_FILE)
+        (tmp / BEST_FILE).write_text(json.dumps(record, indent=2) + "\n")
+        shutil.rmtree(best, ignore_errors=True)
+        tmp.rename(best)
+        return best
+
+    def read_best(self) -> dict[str, Any] | None:
+        """The kept policy's record, or None if the run has kept none."""
+        best, tmp = self.best_path, self.best_path.with_name("best.tmp")
+        if not best.exists() and (tmp / BEST_FILE).is_file():
+            tmp.rename(best)  # a swap cut short by a kill
+        if not (best / BEST_FILE).is_file():
+            return None
+        return json.loads((best / BEST_FILE).read_text())
 
     def last_checkpoint(self) -> tuple[RunState, Path] | None:
         """The last complete checkpoint's state and directory, or None before the first."""
@@ -297,6 +331,7 @@ def run_summary(
         "dataset_version": state.dataset_version,
         "phases": state.phases_done,
         "eval": ev,
+        "best": {**state.best, "path": str(folder.best_path)} if state.best else None,
         "bc_init": bc_report,
         "wall_seconds": round(state.wall_seconds, 1),
         "learning_curve": str(folder.curve_path) if folder.curve_path.exists() else None,

@@ -14,6 +14,9 @@ steps (:class:`~.callbacks.PhaseBudget`).
 - Before each real phase (a cycle's end) and at the end, the policy is **evaluated**
   deterministically on a separate, unrecorded real env (and in the simulator, for the
   sim-vs-real gap).
+- The best evaluated policy so far is kept in ``RUN_DIR/best`` (``--keep-best``): by
+  its simulated return when the run has a simulator (no real trial is spent on
+  choosing), else by the real evaluation's.
 - After every phase a **checkpoint** is written. ``resume`` restarts from it; real
   episodes recorded after it (the killed phase's finished episodes, committed by the
   store's journal recovery) count toward that phase, so the budget is never exceeded and
@@ -152,6 +155,9 @@ class Trainer:
         else:
             self.state, directory = checkpoint
             self._resume_model(directory)
+            # best/ may be newer than the checkpoint (kept at an evaluation the kill cut
+            # off from its phase): it is a policy this run evaluated, so it stays the bar.
+            self.state.best = self.folder.read_best() or self.state.best
         self.model.set_logger(configure(str(self.folder.tensorboard / "sb3"), ["tensorboard"]))
         self.metrics = RunMetrics(self.folder)
         self.policy_changed = True
@@ -443,6 +449,7 @@ class Trainer:
         state.last_eval = res.to_dict()
         self.policy_changed = False
         self.metrics.evaluation(state, res, sim_res, self._elapsed())
+        self._keep_best(res, sim_res)
         velocity = f", velocity {res.mean_velocity:.3f}" if res.mean_velocity is not None else ""
         gap = f", in the sim {sim_res.mean_return:.1f}" if sim_res else ""
         self.log(
@@ -451,13 +458,33 @@ class Trainer:
         )
         return res
 
+    def _keep_best(self, res: EvalResult, sim_res: EvalResult | None) -> None:
+        """Keep the policy in ``best/`` if this evaluation beats the kept one's."""
+        by = self.config.best_by()
+        chosen = sim_res if by == "sim" else res if by == "real" else None
+        if chosen is None:
+            return
+        best = self.state.best
+        if best is not None and chosen.mean_return <= best["score"]:
+            return
+        record = {
+            "by": by,
+            "score": chosen.mean_return,
+            "real_steps": self.state.real_steps,
+            "phase": self.state.phases_done,
+            "eval_return": res.mean_return,
+            "sim_eval_return": None if sim_res is None else sim_res.mean_return,
+        }
+        self.folder.write_best(record, self.model.save, self._save_normalizer)
+        self.state.best = record
+
     # ------------------------------------------------------------------ checkpoints, summary
 
-    def _checkpoint(self) -> None:
-        def save_normalizer(path: Path) -> None:
-            if self.normalizer is not None:
-                self.normalizer.save(path)
-            else:
-                path.write_text("null\n")
+    def _save_normalizer(self, path: Path) -> None:
+        if self.normalizer is not None:
+            self.normalizer.save(path)
+        else:
+            path.write_text("null\n")
 
-        self.folder.write_checkpoint(self.state, self.model.save, save_normalizer)
+    def _checkpoint(self) -> None:
+        self.folder.write_checkpoint(self.state, self.model.save, self._save_normalizer)

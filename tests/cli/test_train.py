@@ -13,7 +13,7 @@ from tests.train.trainer_helpers import make_sim
 
 runner = CliRunner()
 JSON_FIELDS = {"run_dir", "real_steps", "sim_steps", "eval_steps", "initial_artifact_id", "artifact_id",
-               "dataset_version", "eval"}  # fmt: skip
+               "dataset_version", "eval", "best"}  # fmt: skip
 TINY = ["--hp", "n_steps=64", "--hp", "batch_size=32", "--hp", "n_epochs=1", "--eval-episodes", "1",
         "--sim-eval-episodes", "1"]  # fmt: skip
 
@@ -47,6 +47,7 @@ def test_json_summary_with_a_simulator(tmp_path: Path) -> None:
     assert set(out) >= JSON_FIELDS
     assert out["real_steps"] == 300 and out["sim_steps"] == 256
     assert out["initial_artifact_id"] != out["artifact_id"]
+    assert out["best"]["by"] == "sim" and out["best"]["path"] == str(tmp_path / "run" / "best")
     assert (
         set(out["eval"]) >= {"mean_return", "std_return", "episodes"}
         and out["eval"]["episodes"] == 1
@@ -147,6 +148,9 @@ def test_human_summary_names_the_places_and_next_commands(tmp_path: Path) -> Non
     assert "128 real steps (recorded), 0 simulated steps" in result.stdout
     assert f"rehearsal datasets show {tmp_path / 'run' / 'real-data'}" in result.stdout
     assert "eval at 128 real steps" in result.stderr
+    best = tmp_path / "run" / "best"
+    assert f"best       {best}: evaluated at " in result.stdout  # real-only: by the real eval
+    assert "(picked by the real evaluation)" in result.stdout
 
 
 def test_preset_with_explicit_flags_winning(tmp_path: Path) -> None:
@@ -221,6 +225,14 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
         (
             ["--env", "CartPole-v1", "--sim-pessimism", "maybe", "--schedule", "real-only"],
             "option pessimism:",
+        ),
+        (
+            ["--env", "CartPole-v1", "--schedule", "real-only", "--keep-best", "sim"],
+            "--keep-best sim: needs --sim ARTIFACT and --sim-eval-episodes > 0",
+        ),
+        (
+            ["--env", "CartPole-v1", "--schedule", "real-only", "--keep-best", "last"],
+            "--keep-best: expected one of ['auto', 'sim', 'real', 'off'], got 'last'",
         ),
         (["--resume"], "--resume: give the run folder with --out RUN_DIR"),
         ([], "--env: required"),

@@ -213,7 +213,12 @@ def test_late_mean_and_per_run_tables_count_finished_runs_only(tmp_path: Path) -
     md = runs_markdown(per_run)
     # No run reported a velocity (not a locomotion env), so that column is left out.
     assert "| real | 0 | -1100 / -1000 / -900 | -900 | -900 | 2 min |" in md
-    assert "velocity" not in md
+    assert "velocity" not in md and "kept policy" not in md  # nor a kept policy (older runs)
+    finished[("Pendulum-v1", "real", 0)].update(
+        best_return="-950.5", best_by="sim", best_real_steps="200"
+    )
+    kept = runs_markdown(run_table(grid, rows, finished))
+    assert "| real | 0 | -1100 / -1000 / -900 | -900 | -900 | -950 (sim, 200) | 2 min |" in kept
     late_md = late_markdown(list(late.values()))
     assert "| rehearse | 2 | -500 [-500, -499] |" in late_md and "last 30% of the budget" in late_md
 

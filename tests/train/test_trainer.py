@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -277,3 +279,69 @@ def test_simulated_evaluation_is_bounded_where_the_artifact_knows_no_time_limit(
     artifact.max_episode_steps = None  # as for logs of a system that has no env
     artifact._rehearsal_sim_tables = None  # tables are cached per artifact object
     assert Simulator(artifact, cfg).eval_episode_limit() == WORST_CASE_STEPS
+
+
+def _evals(run: Path) -> list[dict[str, str]]:
+    return [r for r in RunFolder(run).read_metrics() if r["kind"] == "eval"]
+
+
+def test_the_best_evaluated_policy_is_kept_by_its_simulated_return(tmp_path) -> None:
+    _, sim = make_sim(tmp_path)
+    cfg = tiny_config(tmp_path / "run", sim=sim, real_budget=400, schedule="real:200,sim:100")
+    summary = train(cfg)
+    evals = _evals(tmp_path / "run")
+    assert len(evals) == 3
+    sims = [float(r["sim_eval_return"]) for r in evals]
+    pick = evals[int(np.argmax(sims))]  # the first of equal bests: a later tie does not replace it
+    best = summary["best"]
+    assert best["by"] == "sim" and best["score"] == pytest.approx(max(sims))
+    assert best["real_steps"] == int(pick["real_steps"])
+    assert best["eval_return"] == pytest.approx(float(pick["eval_return"]))
+    assert best["path"] == str(tmp_path / "run" / "best")
+    assert RunFolder(tmp_path / "run").read_best() == {k: v for k, v in best.items() if k != "path"}
+    # The kept policy is a policy like a checkpoint: it loads and acts on the env.
+    import gymnasium as gym
+
+    from rehearsal_data.data.policy import load_policy
+
+    env = gym.make("Pendulum-v1")
+    act, described = load_policy(best["path"], env, None, True, 0)
+    assert described["normalizer"]["kind"] == "rehearsal"  # its normalizer.json came along
+    assert env.action_space.contains(np.asarray(act(env.reset(seed=0)[0]), dtype=np.float32))
+
+
+def test_a_real_only_run_keeps_its_best_by_the_real_evaluation_and_off_keeps_none(
+    tmp_path,
+) -> None:
+    summary = train(tiny_config(tmp_path / "a", real_budget=400))
+    reals = [float(r["eval_return"]) for r in _evals(tmp_path / "a")]
+    assert summary["best"]["by"] == "real"
+    assert summary["best"]["score"] == pytest.approx(max(reals))
+    assert summary["best"]["sim_eval_return"] is None
+    off = train(tiny_config(tmp_path / "b", real_budget=200, keep_best="off"))
+    assert off["best"] is None and not (tmp_path / "b" / "best").exists()
+
+
+def test_keep_best_is_checked(tmp_path) -> None:
+    with pytest.raises(InputError, match=r"--keep-best: expected one of \['auto', 'sim'"):
+        tiny_config(tmp_path / "a", keep_best="last").validate()
+    with pytest.raises(InputError, match="--keep-best sim: needs --sim ARTIFACT"):
+        tiny_config(tmp_path / "b", keep_best="sim").validate()
+    with pytest.raises(InputError, match="--keep-best real: needs --eval-episodes > 0"):
+        tiny_config(tmp_path / "c", keep_best="real", eval_episodes=0).validate()
+
+
+def test_a_kill_during_the_swap_of_best_leaves_the_new_policy(tmp_path) -> None:
+    folder = RunFolder(tmp_path / "run")
+    folder.path.mkdir()
+    assert folder.read_best() is None
+
+    def save(path: Path) -> None:
+        path.write_text("policy\n")
+
+    folder.write_best({"score": 1.0}, save, save)
+    folder.write_best({"score": 2.0}, save, save)
+    assert folder.read_best() == {"score": 2.0}
+    # The swap removes best/ and renames best.tmp: a kill between the two is finished on read.
+    (tmp_path / "run" / "best").rename(tmp_path / "run" / "best.tmp")
+    assert folder.read_best() == {"score": 2.0} and (tmp_path / "run" / "best").is_dir()
