@@ -42,7 +42,7 @@ skipped, a killed one continues with ``--resume``::
         data/   sim0/   run/          the run's own copy of the data, first artifact, run folder
         summary.json  train.log       `rehearsal train --json` output and its log
       results.csv                     tidy: one row per evaluation of every run
-      runs.csv                        one row per run (status, wall time, final figures)
+      runs.csv                        one row per run (status, wall time, final and kept figures)
 
 Each run gets its own copy of the prior data because the trainer appends the real
 transitions it spends to its dataset; runs never see each other's data.
