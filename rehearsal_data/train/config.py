@@ -60,7 +60,7 @@ SIM_OPTION_FIELDS = (
 #: lookup (the stored transition nearest in scaled state and action within the cell),
 #: moving the state by the stored transition's change (``next_obs="delta"``), and no
 #: pessimism. Chosen on Hopper-v5 (5 seeds a config), Pendulum-v1 and
-#: InvertedPendulum-v5 (3 seeds): docs/benchmarks.md, "Defaults". The paper's full
+#: InvertedPendulum-v5 (5 seeds): docs/benchmarks.md, "Defaults". The paper's full
 #: episodes from real episode starts collapse on Hopper; HALT at a fixed threshold broke
 #: InvertedPendulum. The sim env's own defaults (``SimEnvConfig``) stay the paper's.
 #: ``horizon`` 0 means no horizon.
