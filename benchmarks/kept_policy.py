@@ -17,14 +17,15 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import csv
 from pathlib import Path
 
+from rehearsal_data.train.run import RunFolder
 
-def kept_and_last(metrics: Path) -> tuple[float, float, int] | None:
+
+def kept_and_last(run: Path) -> tuple[float, float, int] | None:
     """(last real return, kept policy's real return, its real steps); None without sim evals."""
-    with open(metrics, newline="") as fh:
-        evals = [r for r in csv.DictReader(fh) if r["eval_return"] and r.get("sim_eval_return")]
+    rows = RunFolder(run).read_metrics()
+    evals = [r for r in rows if r["eval_return"] and r.get("sim_eval_return")]
     if not evals:
         return None
     kept = max(evals, key=lambda r: float(r["sim_eval_return"]))  # the first of equal maxima
@@ -47,7 +48,7 @@ def main() -> None:
         env, config = summary.parts[-4], summary.parts[-3]
         if args.config and config not in args.config:
             continue
-        figures = kept_and_last(summary.parent / "run" / "metrics.csv")
+        figures = kept_and_last(summary.parent / "run")
         if figures is not None:
             by_config.setdefault((env, config), []).append(figures)
     for (env, config), runs in by_config.items():

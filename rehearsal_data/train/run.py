@@ -172,14 +172,7 @@ class RunFolder:
             save_normalizer: ``callable(path)`` writing the normalizer JSON.
         """
         directory = self.checkpoints / f"phase-{state.phases_done:04d}"
-        tmp = directory.with_name(directory.name + ".tmp")
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
-        save_model(tmp / MODEL_FILE)
-        save_normalizer(tmp / NORMALIZER_FILE)
-        (tmp / "state.json").write_text(json.dumps(asdict(state), indent=2) + "\n")
-        shutil.rmtree(directory, ignore_errors=True)
-        tmp.rename(directory)
+        _write_policy_folder(directory, save_model, save_normalizer, "state.json", asdict(state))
         pointer = {"checkpoint": directory.name, **asdict(state)}
         tmp_pointer = self.state_path.with_suffix(".tmp")
         tmp_pointer.write_text(json.dumps(pointer, indent=2) + "\n")
@@ -199,19 +192,12 @@ class RunFolder:
         between removing the old ``best/`` and renaming leaves that, and
         :meth:`read_best` finishes the swap.
         """
-        best, tmp = self.best_path, self.best_path.with_name("best.tmp")
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
-        save_model(tmp / MODEL_FILE)
-        save_normalizer(tmp / NORMALIZER_FILE)
-        (tmp / BEST_FILE).write_text(json.dumps(record, indent=2) + "\n")
-        shutil.rmtree(best, ignore_errors=True)
-        tmp.rename(best)
-        return best
+        _write_policy_folder(self.best_path, save_model, save_normalizer, BEST_FILE, record)
+        return self.best_path
 
     def read_best(self) -> dict[str, Any] | None:
         """The kept policy's record, or None if the run has kept none."""
-        best, tmp = self.best_path, self.best_path.with_name("best.tmp")
+        best, tmp = self.best_path, _tmp_of(self.best_path)
         if not best.exists() and (tmp / BEST_FILE).is_file():
             tmp.rename(best)  # a swap cut short by a kill
         if not (best / BEST_FILE).is_file():
@@ -299,6 +285,25 @@ class RunFolder:
         fig.savefig(self.curve_path, dpi=100)
         plt.close(fig)
         return self.curve_path
+
+
+def _tmp_of(directory: Path) -> Path:
+    return directory.with_name(directory.name + ".tmp")
+
+
+def _write_policy_folder(
+    directory: Path, save_model: Any, save_normalizer: Any, record_file: str, record: Any
+) -> None:
+    """Write a model, its normalizer and a JSON record (last) into ``NAME.tmp``, then
+    swap it in for ``directory``: a folder without ``.tmp`` is always complete."""
+    tmp = _tmp_of(directory)
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    save_model(tmp / MODEL_FILE)
+    save_normalizer(tmp / NORMALIZER_FILE)
+    (tmp / record_file).write_text(json.dumps(record, indent=2) + "\n")
+    shutil.rmtree(directory, ignore_errors=True)
+    tmp.rename(directory)
 
 
 def run_summary(
