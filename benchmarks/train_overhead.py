@@ -10,6 +10,9 @@ In one process, side by side, for the same number of steps with the same hyperpa
    simulator env (``SimEnvs``: batched simulator, VecMonitor, shared normalizer), compiled
    from the N real transitions (2) recorded. PPO's gradient steps cost the same in both;
    the difference is the env step.
+4. ``keep-best write``: writing ``RUN_DIR/best`` (``--keep-best``, at most once per
+   evaluation) against writing a checkpoint (after every phase) and against one real
+   evaluation of 10 episodes (which each keep-best write follows), on the model of (2).
 
 Usage::
 
@@ -63,8 +66,10 @@ def plain(env_id: str, steps: int, seed: int) -> tuple[float, float]:
     return end - start, end - built
 
 
-def trainer_runs(env_id: str, steps: int, seed: int, root: Path) -> tuple[float, float, float]:
-    """(seconds of the real-only run incl. its set-up, of the compile, of the sim phase)."""
+def trainer_runs(
+    env_id: str, steps: int, seed: int, root: Path
+) -> tuple[float, float, float, Trainer]:
+    """(seconds of the real-only run incl. its set-up, of the compile, of the sim phase; the trainer)."""
     out = root / f"run{seed}"
     cfg = TrainConfig(
         env_id=env_id,
@@ -84,7 +89,7 @@ def trainer_runs(env_id: str, steps: int, seed: int, root: Path) -> tuple[float,
     start = time.perf_counter()
     artifact = compile_sim(store, None, root / f"sim{seed}", CompileConfig(seed=seed))
     compile_seconds = time.perf_counter() - start
-    return real_seconds, compile_seconds, _sim_phase(trainer, artifact, steps)
+    return real_seconds, compile_seconds, _sim_phase(trainer, artifact, steps), trainer
 
 
 def _sim_phase(trainer: Trainer, artifact, steps: int) -> float:
@@ -108,6 +113,27 @@ def _sim_phase(trainer: Trainer, artifact, steps: int) -> float:
     return time.perf_counter() - start
 
 
+def keep_best_costs(trainer: Trainer, repeats: int = 5) -> tuple[float, float, float]:
+    """Median seconds of a ``best/`` write, of a checkpoint write, and one 10-episode evaluation."""
+    from rehearsal_data.train.evaluate import evaluate_policy
+
+    folder, model, save_norm = trainer.folder, trainer.model, trainer._save_normalizer
+    record = {"by": "real", "score": 0.0}
+    best, checkpoint = [], []
+    for _ in range(repeats):  # interleaved, so both see the same load
+        start = time.perf_counter()
+        folder.write_best(record, model.save, save_norm)
+        best.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        folder.write_checkpoint(trainer.state, model.save, save_norm)
+        checkpoint.append(time.perf_counter() - start)
+    env_id = trainer.config.env_id
+    start = time.perf_counter()
+    evaluate_policy(model, lambda: gym.make(env_id), trainer.normalizer, 10, 0)
+    evaluation = time.perf_counter() - start
+    return statistics.median(best), statistics.median(checkpoint), evaluation
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="Hopper-v5")
@@ -115,16 +141,17 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    plain_t, plain_all_t, real_t, compile_t, sim_t = [], [], [], [], []
+    plain_t, plain_all_t, real_t, compile_t, sim_t, keep_t = [], [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(args.repeats):
             learn_only, with_setup = plain(args.env, args.steps, seed)
             plain_t.append(learn_only)
             plain_all_t.append(with_setup)
-            r, c, s = trainer_runs(args.env, args.steps, seed, Path(tmp))
+            r, c, s, trainer = trainer_runs(args.env, args.steps, seed, Path(tmp))
             real_t.append(r)
             compile_t.append(c)
             sim_t.append(s)
+            keep_t.append(keep_best_costs(trainer))
             print(
                 f"repeat {seed}: plain learn {learn_only:.1f} s (with set-up {with_setup:.1f} s), "
                 f"trainer real-only {r:.1f} s, compile {c:.2f} s, sim phase {s:.1f} s; "
@@ -150,6 +177,11 @@ def main() -> None:
         f"x{med(ratios_sim):.2f} of plain learn (per repeat "
         + ", ".join(f"{x:.2f}" for x in ratios_sim)
         + ")"
+    )
+    b, ck, ev = (med(x[i] for x in keep_t) for i in range(3))
+    print(
+        f"  keep-best write        {b * 1000:7.1f} ms  x{b / ck:.2f} of a checkpoint write "
+        f"({ck * 1000:.1f} ms), x{b / ev:.3f} of one 10-episode evaluation ({ev:.2f} s)"
     )
 
 
