@@ -4,7 +4,14 @@ The defaults are the paper's simulator (section 3.1): episodes start at real epi
 starts, the lookup is the nearest stored action (L2, scaled) in the current cell, no
 horizon beyond the source env's time limit, no pessimism. Everything else is an option
 from the model-based RL defences (MBPO's branched rollouts, MOPO's reward penalty,
-MOReL's HALT state) or a lookup variant for noisy systems.
+MOReL's HALT state) or a lookup variant for noisy systems. :data:`SIM_PRESETS` names the
+paper's (``"paper"``) and the trainer's (``"default"``).
+
+Each option is one field declared with :func:`rehearsal_data.options.option`: its type,
+default, help and (where its outside form is not its value) parser. The flags of
+``rehearsal train`` and ``eval-sim`` (``--sim-NAME``), the keys of a bench grid
+(``sim_NAME``) and a run's ``config.json`` come from the fields, so a new option is a new
+field here plus what it does (in :mod:`.dynamics`).
 
 Example::
 
@@ -13,6 +20,8 @@ Example::
     env = gym.make("rehearsal/Sim-v0", artifact="runs/sim", config=cfg)
     # or, equivalently, the same fields as keyword arguments:
     env = gym.make("rehearsal/Sim-v0", artifact="runs/sim", start="recent", horizon=50)
+    # the trainer's options, one changed:
+    cfg = dataclasses.replace(SIM_PRESETS["default"], horizon=20)
 """
 
 from __future__ import annotations
@@ -20,33 +29,108 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import types
+import typing
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 
 from rehearsal_data.errors import InputError
+from rehearsal_data.options import OptionError, check_choices, did_you_mean, option
 
 __all__ = [
+    "HALT_REWARDS",
     "LOOKUPS",
     "NEXT_OBS",
     "PESSIMISMS",
+    "SIM_PRESETS",
     "STARTS",
     "SimEnvConfig",
     "config_from_options",
+    "sim_preset",
 ]
 
-LOOKUPS = ("action", "joint")
-STARTS = ("episode_starts", "any", "recent", "states")
-PESSIMISMS = ("none", "penalty", "halt")
-NEXT_OBS = ("stored", "delta")
+Lookup = Literal["action", "joint"]
+NextObs = Literal["stored", "delta"]
+Start = Literal["episode_starts", "any", "recent", "states"]
+Pessimism = Literal["none", "penalty", "halt"]
+LOOKUPS: tuple[str, ...] = typing.get_args(Lookup)
+NEXT_OBS: tuple[str, ...] = typing.get_args(NextObs)
+STARTS: tuple[str, ...] = typing.get_args(Start)
+PESSIMISMS: tuple[str, ...] = typing.get_args(Pessimism)
 #: The named HALT rewards (``SimEnvConfig.halt_reward``), besides a number.
 HALT_REWARDS = ("worst", "min")
+
+
+# ---------------------------------------------------------------- values from outside
+# A flag's text, a grid's TOML value or a config.json value → the field's value. Each
+# raises ValueError("expected ..."); the caller adds the field's name and what came.
+def _whole(value: Any, expected: str) -> int:
+    if isinstance(value, bool):
+        raise ValueError(expected)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, str):
+        try:
+            return int(value.strip())
+        except ValueError:
+            pass
+    raise ValueError(expected)
+
+
+def _is_none(value: Any) -> bool:
+    return value is None or (isinstance(value, str) and value.strip().lower() == "none")
+
+
+def _parse_horizon(value: Any) -> int | None:
+    if _is_none(value):
+        return None
+    steps = _whole(value, "expected an integer >= 1, or 0 or 'none' for no horizon")
+    return None if steps == 0 else steps
+
+
+def _parse_time_limit(value: Any) -> int | str | None:
+    if _is_none(value):
+        return None
+    if value == "artifact":
+        return "artifact"
+    return _whole(value, "expected 'artifact', 'none' or a number of steps")
+
+
+def _parse_halt_reward(value: Any) -> float | str | None:
+    if value is None or value in HALT_REWARDS:
+        return value
+    if isinstance(value, int | float | np.number) and not isinstance(value, bool):
+        return value
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError("expected 'worst', 'min' or a number") from None
+
+
+def _parse_weights(value: Any) -> tuple[Any, ...]:
+    if isinstance(value, str):
+        try:
+            return tuple(float(w) for w in value.split(","))
+        except ValueError:
+            pass
+    elif isinstance(value, list | tuple | np.ndarray):
+        return tuple(value)
+    raise ValueError(
+        "expected 3 or 4 comma-separated numbers (action distance, cell radius, few "
+        "actions[, stitch distance])"
+    )
 
 
 @dataclass(frozen=True, eq=False)
 class SimEnvConfig:
     """Options of :class:`~rehearsal_data.sim.env.RehearsalEnv` (and its vector env).
+
+    Each field is declared once, with its help (``rehearsal train --sim-NAME``, ``eval-sim
+    --sim-NAME``, the grid key ``sim_NAME``: :mod:`rehearsal_data.options`). Named presets:
+    :data:`SIM_PRESETS`.
 
     Attributes:
         lookup: ``"action"`` (the paper's): among the current cell's transitions, the one
@@ -67,15 +151,20 @@ class SimEnvConfig:
         joint_obs_weight: weight of the observation part in the ``"joint"`` distance:
             ``d² = w·|obs - obs_i|² + |a - a_i|²`` (scaled units).
         start: where episodes start. ``"episode_starts"`` (the paper's): the first
-            observation of a stored episode (its first stored step). ``"any"``: any stored observation (uniform
-            over transitions). ``"recent"``: one of the ``recent_n`` most recent stored
-            observations (highest episode id, then step). ``"states"``: one of the
-            observations in ``start_states`` (e.g. the states the policy visited in the
-            last real phase), each starting in its own cell with that real observation.
+            observation of a stored episode (its first stored step). ``"any"``: any stored
+            observation (uniform over transitions). ``"recent"``: one of the ``recent_n``
+            most recent stored observations (highest episode id, then step).
+            ``"states"``: one of the observations in ``start_states`` (e.g. the states the
+            policy visited in the last real phase), each starting in its own cell with
+            that real observation.
         recent_n: how many of the most recent stored observations ``"recent"`` draws from.
-        start_states: ``(n, obs_dim)`` observations for ``start="states"``.
+        start_states: ``(n, obs_dim)`` observations for ``start="states"``, required by
+            the env (:func:`config_from_options` checks it when an env is built, so that
+            a config may name ``start="states"`` before the states exist: the trainer
+            fills in the last real phase's). Not an option of a flag or grid.
         horizon: truncate simulated episodes after this many steps (MBPO's short
-            branched rollouts); ``info["end_reason"] == "horizon"``. None: no horizon.
+            branched rollouts); ``info["end_reason"] == "horizon"``. None: no horizon
+            (from outside, also 0 or ``"none"``).
         time_limit: the episode length limit. ``"artifact"`` (default): the source env's
             ``max_episode_steps`` recorded in the artifact (none if unknown); an int: that
             many steps; None: no limit. Truncates with ``end_reason == "time_limit"``.
@@ -91,33 +180,72 @@ class SimEnvConfig:
             without either), so that ending in the unknown state is never better than
             any continuation — also where every reward is negative and a plain
             termination would be an escape. ``"min"`` (or None): the lowest stored reward
-            ``r_min`` itself (before 14 Dec 2026 the default; an escape on envs with
-            negative rewards). A number: that reward.
+            ``r_min`` itself (an escape on envs with negative rewards). A number: that
+            reward.
         uncertainty_weights: weights of the parts of ``u``: (action distance, cell radius,
             few distinct actions) and optionally a fourth, the stitch distance (default 0),
             see :class:`~rehearsal_data.sim.uncertainty.Uncertainty`.
     """
 
-    lookup: Literal["action", "joint"] = "action"
-    next_obs: Literal["stored", "delta"] = "stored"
-    k: int = 1
-    joint_obs_weight: float = 1.0
-    start: Literal["episode_starts", "any", "recent", "states"] = "episode_starts"
-    recent_n: int = 20_000
-    start_states: np.ndarray | None = None
-    horizon: int | None = None
-    time_limit: int | Literal["artifact"] | None = "artifact"
-    pessimism: Literal["none", "penalty", "halt"] = "none"
-    penalty_coef: float = 1.0
-    halt_threshold: float = 1.0
-    halt_reward: float | Literal["worst", "min"] | None = "worst"
-    uncertainty_weights: tuple[float, ...] = (1.0, 1.0, 1.0)
+    lookup: Lookup = option(
+        "action",
+        help="The stored transition a step takes: action (the paper's: the nearest action "
+        "in the cell) or joint (nearest in observation and action).",
+    )
+    next_obs: NextObs = option(
+        "stored",
+        help="Where a step leads: stored (the paper's: the stored next observation) or "
+        "delta (this observation plus the stored change).",
+    )
+    k: int = option(1, help="Draw among the k nearest stored transitions.")
+    joint_obs_weight: float = option(
+        1.0, help="Weight of the observation part in the joint lookup's distance."
+    )
+    start: Start = option(
+        "episode_starts",
+        help="Where episodes start: episode_starts (the paper's), any, recent (the "
+        "recent_n latest stored states), states (the last real phase's, in training).",
+    )
+    recent_n: int = option(20_000, help="How many of the latest stored states 'recent' draws from.")
+    start_states: np.ndarray | None = option(
+        None, help="(n, obs_dim) observations for start='states'.", exposed=False
+    )
+    horizon: int | None = option(
+        None,
+        help="Truncate simulated episodes after H steps (0 or none: no horizon).",
+        parse=_parse_horizon,
+        metavar="H|none",
+    )
+    time_limit: int | Literal["artifact"] | None = option(
+        "artifact",
+        help="Episode limit: artifact (the source env's), none, or N steps.",
+        parse=_parse_time_limit,
+        metavar="artifact|none|N",
+    )
+    pessimism: Pessimism = option(
+        "none",
+        help="Where the data is thin: none, penalty (MOPO: r - λu), halt (MOReL: end in "
+        "an absorbing unknown state).",
+    )
+    penalty_coef: float = option(1.0, help="λ of the reward penalty.")
+    halt_threshold: float = option(1.0, help="HALT above this uncertainty u.")
+    halt_reward: float | Literal["worst", "min"] | None = option(
+        "worst",
+        help="Reward of the HALT step: worst (the lowest stored reward, if negative, for "
+        "the rest of the episode), min (the lowest stored reward), or a number.",
+        parse=_parse_halt_reward,
+        metavar="worst|min|R",
+    )
+    uncertainty_weights: tuple[float, ...] = option(
+        (1.0, 1.0, 1.0),
+        help="Weights of u's parts: action distance, cell radius, few actions, and "
+        "optionally stitch distance (else 0).",
+        parse=_parse_weights,
+        metavar="WA,WR,WN[,WS]",
+    )
 
     def __post_init__(self) -> None:
-        _choice("lookup", self.lookup, LOOKUPS)
-        _choice("next_obs", self.next_obs, NEXT_OBS)
-        _choice("start", self.start, STARTS)
-        _choice("pessimism", self.pessimism, PESSIMISMS)
+        check_choices(self)
         _positive_int("k", self.k)
         _positive_int("recent_n", self.recent_n)
         if self.horizon is not None:
@@ -131,9 +259,10 @@ class SimEnvConfig:
             object.__setattr__(self, "halt_reward", "min")
         elif isinstance(self.halt_reward, str):
             if self.halt_reward not in HALT_REWARDS:
-                raise InputError(
-                    f"option halt_reward: expected {' or '.join(map(repr, HALT_REWARDS))} or a "
-                    f"number, got {self.halt_reward!r}"
+                raise OptionError(
+                    "halt_reward",
+                    f"expected {' or '.join(map(repr, HALT_REWARDS))} or a number, "
+                    f"got {self.halt_reward!r}",
                 )
         else:
             _finite("halt_reward", self.halt_reward)
@@ -143,29 +272,38 @@ class SimEnvConfig:
             or not all(math.isfinite(w) and w >= 0 for w in weights)
             or not sum(weights) > 0
         ):
-            raise InputError(
-                "option uncertainty_weights: expected 3 or 4 finite weights >= 0 with a "
-                "positive sum (action distance, cell radius, few actions[, stitch "
-                f"distance]), got {self.uncertainty_weights!r}"
+            raise OptionError(
+                "uncertainty_weights",
+                "expected 3 or 4 finite weights >= 0 with a positive sum (action distance, "
+                "cell radius, few actions[, stitch distance]), got "
+                f"{self.uncertainty_weights!r}",
             )
         object.__setattr__(self, "uncertainty_weights", weights)
-        if self.start == "states":
-            if self.start_states is None:
-                raise InputError('option start_states: required with start="states", got None')
+        if self.start_states is not None:
+            if self.start != "states":
+                raise OptionError(
+                    "start_states", f'only used with start="states", got start={self.start!r}'
+                )
             states = np.asarray(self.start_states, dtype=np.float64)
             if states.ndim != 2 or states.shape[0] == 0:
-                raise InputError(
-                    f"option start_states: expected an (n, obs_dim) array with n >= 1, got shape {states.shape}"
+                raise OptionError(
+                    "start_states",
+                    f"expected an (n, obs_dim) array with n >= 1, got shape {states.shape}",
                 )
             if not np.isfinite(states).all():
-                raise InputError("option start_states: expected finite values, got NaN or inf")
+                raise OptionError("start_states", "expected finite values, got NaN or inf")
             states = states.copy()
             states.setflags(write=False)
             object.__setattr__(self, "start_states", states)
-        elif self.start_states is not None:
-            raise InputError(
-                f'option start_states: only used with start="states", got start={self.start!r}'
-            )
+
+    def __eq__(self, other: object) -> bool:
+        # By value (start_states by content), so that a run's config read back from
+        # config.json equals the one written.
+        if type(other) is not type(self):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+    __hash__ = None  # type: ignore[assignment]
 
     def to_dict(self) -> dict[str, Any]:
         """The config as plain JSON types (``start_states`` summarized by count and sha256)."""
@@ -184,7 +322,8 @@ class SimEnvConfig:
 
 
 def config_from_options(config: SimEnvConfig | None = None, **options: Any) -> SimEnvConfig:
-    """Build a :class:`SimEnvConfig` from a config and/or keyword options (options win).
+    """Build a :class:`SimEnvConfig` for an env from a config and/or keyword options
+    (options win), and check that it can serve one (``start="states"`` has its states).
 
     Raises:
         InputError: an unknown option (the message lists the valid ones) or a bad value.
@@ -194,27 +333,63 @@ def config_from_options(config: SimEnvConfig | None = None, **options: Any) -> S
     if unknown:
         raise InputError(f"unknown simulator option(s) {unknown}; valid options: {sorted(names)}")
     if config is None:
-        return SimEnvConfig(**options)
-    if not isinstance(config, SimEnvConfig):
+        config = SimEnvConfig(**options)
+    elif not isinstance(config, SimEnvConfig):
         raise InputError(f"option config: expected a SimEnvConfig, got {type(config).__name__}")
-    return dataclasses.replace(config, **options) if options else config
-
-
-def _choice(name: str, value: Any, valid: tuple[str, ...]) -> None:
-    if value not in valid:
-        raise InputError(f"option {name}: expected one of {list(valid)}, got {value!r}")
+    elif options:
+        config = dataclasses.replace(config, **options)
+    if config.start == "states" and config.start_states is None:
+        raise OptionError("start_states", 'required with start="states", got None')
+    return config
 
 
 def _positive_int(name: str, value: Any) -> None:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise InputError(f"option {name}: expected an integer >= 1, got {value!r}")
+        raise OptionError(name, f"expected an integer >= 1, got {value!r}")
 
 
 def _finite(name: str, value: Any, minimum: float | None = None) -> None:
     try:
         number = float(value)
     except (TypeError, ValueError):
-        raise InputError(f"option {name}: expected a number, got {value!r}") from None
+        raise OptionError(name, f"expected a number, got {value!r}") from None
     if not math.isfinite(number) or (minimum is not None and number < minimum):
         bound = f" >= {minimum}" if minimum is not None else ""
-        raise InputError(f"option {name}: expected a finite number{bound}, got {value!r}")
+        raise OptionError(name, f"expected a finite number{bound}, got {value!r}")
+
+
+#: Named sets of options. ``"paper"``: the sim env's own defaults, the paper's simulator
+#: (section 3.1). ``"default"``: ``rehearsal train``'s, MBPO-style short branched
+#: rollouts (50 steps from the most recent 20k real states) with the joint lookup and
+#: ``next_obs="delta"``, no pessimism; chosen on Hopper-v5 (5 seeds a config), Pendulum-v1
+#: and InvertedPendulum-v5 (5 seeds), docs/benchmarks.md, "Defaults": the paper's full
+#: episodes from real episode starts collapse on Hopper, and HALT at a fixed threshold
+#: broke InvertedPendulum.
+SIM_PRESETS: Mapping[str, SimEnvConfig] = types.MappingProxyType(
+    {
+        "paper": SimEnvConfig(),
+        "default": SimEnvConfig(
+            start="recent",
+            recent_n=20_000,
+            horizon=50,
+            lookup="joint",
+            next_obs="delta",
+            halt_reward="worst",
+        ),
+    }
+)
+
+
+def sim_preset(name: str) -> SimEnvConfig:
+    """The preset called ``name`` (:data:`SIM_PRESETS`).
+
+    Raises:
+        InputError: an unknown name (the message lists the valid ones).
+    """
+    try:
+        return SIM_PRESETS[name]
+    except KeyError:
+        raise InputError(
+            f"unknown simulator preset {name!r}{did_you_mean(name, SIM_PRESETS)}; "
+            f"valid: {sorted(SIM_PRESETS)}"
+        ) from None

@@ -1,0 +1,130 @@
+"""The simulated env's options: presets, values from outside, the checks."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+
+import numpy as np
+import pytest
+
+from rehearsal_data.errors import InputError
+from rehearsal_data.options import OptionError, options_of, parse_options
+from rehearsal_data.sim.options import (
+    SIM_PRESETS,
+    SimEnvConfig,
+    config_from_options,
+    sim_preset,
+)
+
+
+def test_presets_are_the_papers_and_the_trainers() -> None:
+    assert sim_preset("paper") == SimEnvConfig()
+    paper = SIM_PRESETS["paper"]
+    assert (paper.start, paper.horizon, paper.lookup, paper.next_obs) == (
+        "episode_starts",
+        None,
+        "action",
+        "stored",
+    )
+    default = sim_preset("default")
+    assert default == SimEnvConfig(
+        start="recent", recent_n=20_000, horizon=50, lookup="joint", next_obs="delta"
+    )
+    assert default.halt_reward == "worst" and default.pessimism == "none"
+    with pytest.raises(
+        InputError, match=re.escape("unknown simulator preset 'defualt'; did you mean default?")
+    ):
+        sim_preset("defualt")
+
+
+def test_every_field_but_the_start_states_is_an_option_with_help() -> None:
+    names = [f.name for f in dataclasses.fields(SimEnvConfig)]
+    assert [o.name for o in options_of(SimEnvConfig)] == [n for n in names if n != "start_states"]
+    assert all(o.help.endswith(".") for o in options_of(SimEnvConfig))
+    choices = {o.name: o.choices for o in options_of(SimEnvConfig) if o.choices}
+    assert choices == {
+        "lookup": ("action", "joint"),
+        "next_obs": ("stored", "delta"),
+        "start": ("episode_starts", "any", "recent", "states"),
+        "pessimism": ("none", "penalty", "halt"),
+    }
+
+
+@pytest.mark.parametrize(
+    ("given", "field", "value"),
+    [
+        ({"horizon": 0}, "horizon", None),
+        ({"horizon": "none"}, "horizon", None),
+        ({"horizon": "20"}, "horizon", 20),
+        ({"time_limit": "none"}, "time_limit", None),
+        ({"time_limit": "artifact"}, "time_limit", "artifact"),
+        ({"time_limit": "300"}, "time_limit", 300),
+        ({"halt_reward": "3"}, "halt_reward", 3.0),
+        ({"halt_reward": "min"}, "halt_reward", "min"),
+        ({"halt_reward": None}, "halt_reward", "min"),
+        ({"uncertainty_weights": "1,1,1,0"}, "uncertainty_weights", (1.0, 1.0, 1.0, 0.0)),
+        ({"uncertainty_weights": [1, 0, 1]}, "uncertainty_weights", (1.0, 0.0, 1.0)),
+    ],
+)
+def test_values_from_outside_are_parsed_by_their_field(given, field, value) -> None:
+    assert getattr(parse_options(SimEnvConfig, given), field) == value
+
+
+@pytest.mark.parametrize(
+    ("given", "message"),
+    [
+        (
+            {"horizon": "x"},
+            "option horizon: expected an integer >= 1, or 0 or 'none' for no horizon, got 'x'",
+        ),
+        ({"horizon": -2}, "option horizon: expected an integer >= 1, got -2"),
+        (
+            {"time_limit": "soon"},
+            "option time_limit: expected 'artifact', 'none' or a number of steps, got 'soon'",
+        ),
+        (
+            {"halt_reward": "low"},
+            "option halt_reward: expected 'worst', 'min' or a number, got 'low'",
+        ),
+        (
+            {"uncertainty_weights": "1,x"},
+            "option uncertainty_weights: expected 3 or 4 comma-separated numbers",
+        ),
+        (
+            {"uncertainty_weights": "1,1"},
+            "option uncertainty_weights: expected 3 or 4 finite weights",
+        ),
+        (
+            {"pessimism": "maybe"},
+            "option pessimism: expected one of ['none', 'penalty', 'halt'], got 'maybe'",
+        ),
+        ({"k": 0}, "option k: expected an integer >= 1, got 0"),
+    ],
+)
+def test_bad_values_name_the_field(given, message) -> None:
+    with pytest.raises(OptionError, match=re.escape(message)) as info:
+        parse_options(SimEnvConfig, given)
+    assert info.value.owner is SimEnvConfig and info.value.field == next(iter(given))
+
+
+def test_start_states_are_required_when_an_env_is_built() -> None:
+    later = SimEnvConfig(start="states")  # the trainer fills them in at run time
+    with pytest.raises(
+        InputError, match=re.escape('option start_states: required with start="states", got None')
+    ):
+        config_from_options(later)
+    ready = config_from_options(later, start_states=np.zeros((2, 1)))
+    assert ready.start_states.shape == (2, 1) and not ready.start_states.flags.writeable
+    with pytest.raises(
+        InputError, match=re.escape('option start_states: only used with start="states"')
+    ):
+        SimEnvConfig(start_states=np.zeros((2, 1)))
+
+
+def test_configs_compare_by_value() -> None:
+    states = np.array([[1.0], [2.0]])
+    a = SimEnvConfig(start="states", start_states=states)
+    assert a == SimEnvConfig(start="states", start_states=states.copy())
+    assert a != SimEnvConfig(start="states", start_states=states + 1)
+    assert SimEnvConfig(horizon=5) != SimEnvConfig()
