@@ -50,7 +50,9 @@ def _run_sim_options(policy: str | None) -> dict[str, Any]:
     for candidate in (path, path.parent.parent, path.parent.parent.parent):
         run = RunFolder(candidate)
         if run.is_run() and run.checkpoints.is_dir():
-            return dict(TrainConfig.load(run.config_path).sim_options)
+            from rehearsal_data.options import option_values
+
+            return option_values(TrainConfig.load(run.config_path).sim_options)
     return {}
 
 
@@ -249,12 +251,12 @@ def eval_sim_command(
         raise InputError(f"--episodes: expected an integer >= 1, got {episodes}")
     if horizon_steps is not None and horizon_steps < 1:
         raise InputError(f"--horizon-steps: expected an integer >= 1, got {horizon_steps}")
-    from rehearsal_data.train.config import DEFAULT_SIM_OPTIONS
+    from rehearsal_data.options import option_values
+    from rehearsal_data.sim.options import SIM_PRESETS
 
-    # Measure the simulator as it is trained in: a run's own options, else the trainer's
-    # (the sim env's own defaults where the trainer sets none).
+    # Measure the simulator as it is trained in: a run's own options, else the trainer's.
     trained = _run_sim_options(policy)
-    lookup_options = {**SimEnvConfig().to_dict(), **DEFAULT_SIM_OPTIONS, **trained}
+    lookup_options = {**option_values(SIM_PRESETS["default"]), **trained}
     lookup_rule = lookup.value if lookup else lookup_options["lookup"]
     next_rule = next_obs.value if next_obs else lookup_options["next_obs"]
     k = k if k is not None else int(lookup_options["k"])

@@ -9,8 +9,10 @@ from typing import Annotated, Any
 
 import typer
 
-from cli._common import emit_json, handle_errors, parse_weights, progress
+from cli._common import emit_json, handle_errors, progress
+from cli._options import Given, with_options
 from rehearsal_data.errors import InputError
+from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
 
 __all__ = ["register"]
 
@@ -33,33 +35,8 @@ def _parse_hp(items: list[str] | None) -> dict[str, Any]:
     return out
 
 
-def _parse_time_limit(text: str | None) -> int | str | None:
-    if text is None:
-        return "artifact"
-    if text in ("artifact", "none"):
-        return None if text == "none" else "artifact"
-    try:
-        return int(text)
-    except ValueError:
-        raise InputError(
-            f"--sim-time-limit: expected 'artifact', 'none' or a number of steps, got {text!r}"
-        ) from None
-
-
-def _parse_halt_reward(text: str | None) -> float | str | None:
-    from rehearsal_data.sim.options import HALT_REWARDS
-
-    if text is None or text in HALT_REWARDS:
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        raise InputError(
-            f"--sim-halt-reward: expected 'worst', 'min' or a number, got {text!r}"
-        ) from None
-
-
 @handle_errors
+@with_options(SimEnvConfig, "sim", into="sim_options", defaults=SIM_PRESETS["default"], panel=_SIM)
 def train_command(
     sim: Annotated[
         str | None, typer.Option("--sim", help="The artifact to rehearse in (from compile-sim).")
@@ -131,68 +108,7 @@ def train_command(
             "--normalizer-init/--no-normalizer-init", help="Start stats from the artifact."
         ),
     ] = None,
-    sim_lookup: Annotated[
-        str | None,
-        typer.Option(help="joint (default) or action (the paper's).", rich_help_panel=_SIM),
-    ] = None,
-    sim_next_obs: Annotated[
-        str | None,
-        typer.Option(
-            help="delta (default: this observation plus the stored change) or stored (the "
-            "paper's: the stored next observation).",
-            rich_help_panel=_SIM,
-        ),
-    ] = None,
-    sim_k: Annotated[
-        int | None, typer.Option(help="Draw among the k nearest.", rich_help_panel=_SIM)
-    ] = None,
-    sim_start: Annotated[
-        str | None,
-        typer.Option(
-            help="recent (default), episode_starts (the paper's), any, states (last real phase).",
-            rich_help_panel=_SIM,
-        ),
-    ] = None,
-    sim_recent_n: Annotated[
-        int | None, typer.Option(help="States 'recent' draws from [20000].", rich_help_panel=_SIM)
-    ] = None,
-    sim_horizon: Annotated[
-        int | None,
-        typer.Option(
-            help="Truncate simulated episodes after H steps [50]; 0: none.", rich_help_panel=_SIM
-        ),
-    ] = None,
-    sim_time_limit: Annotated[
-        str | None, typer.Option(help="artifact (default), none, or N.", rich_help_panel=_SIM)
-    ] = None,
-    sim_pessimism: Annotated[
-        str | None, typer.Option(help="none (default), penalty, halt.", rich_help_panel=_SIM)
-    ] = None,
-    sim_penalty_coef: Annotated[
-        float | None, typer.Option(help="λ of the reward penalty.", rich_help_panel=_SIM)
-    ] = None,
-    sim_halt_threshold: Annotated[
-        float | None, typer.Option(help="HALT above this uncertainty.", rich_help_panel=_SIM)
-    ] = None,
-    sim_halt_reward: Annotated[
-        str | None,
-        typer.Option(
-            metavar="worst|min|R",
-            help="Reward of the HALT step: worst (the lowest stored reward, if negative, "
-            "for the rest of the episode), min (the lowest stored reward), or a number "
-            "[default: worst].",
-            rich_help_panel=_SIM,
-        ),
-    ] = None,
-    sim_uncertainty_weights: Annotated[
-        str | None,
-        typer.Option(
-            metavar="WA,WR,WN[,WS]",
-            help="Weights of u's parts: action distance, cell radius, few actions, and "
-            "stitch distance [default: 1,1,1,0].",
-            rich_help_panel=_SIM,
-        ),
-    ] = None,
+    sim_options: Given = Given(),  # the --sim-* options, one per SimEnvConfig field
     recompile: Annotated[
         bool | None,
         typer.Option(
@@ -271,19 +187,6 @@ def train_command(
                 )
             env, where = recorded
             print(f"note: --env {env}, the env {where} was made from", file=sys.stderr)
-        sim_options = {
-            "lookup": sim_lookup, "next_obs": sim_next_obs, "k": sim_k, "start": sim_start,
-            "recent_n": sim_recent_n,
-            "horizon": sim_horizon, "pessimism": sim_pessimism, "penalty_coef": sim_penalty_coef,
-            "halt_threshold": sim_halt_threshold,
-            "halt_reward": _parse_halt_reward(sim_halt_reward),
-        }  # fmt: skip
-        if sim_time_limit is not None:
-            sim_options["time_limit"] = _parse_time_limit(sim_time_limit)
-        if sim_uncertainty_weights is not None:
-            sim_options["uncertainty_weights"] = parse_weights(
-                sim_uncertainty_weights, "--sim-uncertainty-weights"
-            )
         config = resolve_config(
             preset,
             hp=_parse_hp(hp),
@@ -291,7 +194,7 @@ def train_command(
             out=str(out or Path("runs") / f"train-{env.replace('/', '_')}-seed{seed}"), seed=seed,
             n_envs=n_envs, device=device, normalize=normalize, normalize_reward=normalize_reward,
             normalizer_update=normalizer_update, normalizer_init=normalizer_init,
-            sim_options={k: v for k, v in sim_options.items() if v is not None} or None,
+            sim_options=sim_options.values,
             recompile=recompile, refit_growth=refit_growth, eval_episodes=eval_episodes, eval_every=eval_every,
             sim_eval_episodes=sim_eval_episodes, keep_best=keep_best, well_covered=well_covered,
             bc_init=bc_init, bc_top=bc_top,

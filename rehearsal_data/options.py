@@ -99,6 +99,11 @@ class Option:
     parse: Callable[[Any], Any] | None = None
     metavar: str | None = None
 
+    @property
+    def kinds(self) -> tuple[Any, ...]:
+        """The members of the field's type other than None (``int | None`` → ``(int,)``)."""
+        return tuple(a for a in _union_args(self.type) if a is not type(None))
+
     def key(self, prefix: str) -> str:
         """Its key in a flat table: ``PREFIX_NAME``."""
         return f"{prefix}_{self.name}"
@@ -162,7 +167,8 @@ def check_choices(obj: Any) -> None:
     """
     for opt in options_of(type(obj)):
         value = getattr(obj, opt.name)
-        if opt.choices and value not in opt.choices and not (value is None and _optional(opt)):
+        optional = len(opt.kinds) < len(_union_args(opt.type))
+        if opt.choices and value not in opt.choices and not (value is None and optional):
             raise OptionError(
                 opt.name, f"expected one of {list(opt.choices)}, got {value!r}", type(obj)
             )
@@ -277,10 +283,6 @@ def _union_args(hint: Any) -> tuple[Any, ...]:
     if typing.get_origin(hint) in (typing.Union, types.UnionType):
         return typing.get_args(hint)
     return (hint,)
-
-
-def _optional(opt: Option) -> bool:
-    return type(None) in _union_args(opt.type)
 
 
 def _literal_choices(hint: Any) -> tuple[Any, ...]:

@@ -1,7 +1,7 @@
 """The trainer's configuration: one frozen dataclass, written whole into the run folder.
 
 Every field maps 1:1 onto a flag of ``rehearsal train`` (``real_budget`` ↔ ``--real-budget``,
-``sim_options["horizon"]`` ↔ ``--sim-horizon``, ...). A preset (:mod:`.presets`) fills in
+``sim_options.horizon`` ↔ ``--sim-horizon``, ...). A preset (:mod:`.presets`) fills in
 the algorithm's hyperparameters and a schedule; explicit flags win over the preset. The
 resolved config is what ``config.json`` records, so a run can be traced and resumed from
 its folder alone.
@@ -17,18 +17,19 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from rehearsal_data.errors import InputError
+from rehearsal_data.options import OptionError, option_values, parse_options
+from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
 
 __all__ = [
     "ALGORITHMS",
-    "DEFAULT_SIM_OPTIONS",
     "KEEP_BEST",
     "NORMALIZER_UPDATES",
-    "SIM_OPTION_FIELDS",
     "TrainConfig",
 ]
 
@@ -38,44 +39,11 @@ ALGORITHMS = ("ppo", "a2c", "sac")
 KEEP_BEST = ("auto", "sim", "real", "off")
 #: Which env's steps update the shared normalizer's running statistics.
 NORMALIZER_UPDATES = ("real", "both")
-#: Fields of :class:`rehearsal_data.sim.options.SimEnvConfig` the CLI exposes as
-#: ``--sim-<name>`` (``start_states`` is filled by the trainer, never by a flag).
-SIM_OPTION_FIELDS = (
-    "lookup",
-    "next_obs",
-    "k",
-    "start",
-    "recent_n",
-    "horizon",
-    "time_limit",
-    "pessimism",
-    "penalty_coef",
-    "halt_threshold",
-    "halt_reward",
-    "uncertainty_weights",
-)
-
-#: The trainer's simulator options unless a flag says otherwise: MBPO-style short
-#: branched rollouts (50 steps from the most recent 20k real states) with the joint
-#: lookup (the stored transition nearest in scaled state and action within the cell),
-#: moving the state by the stored transition's change (``next_obs="delta"``), and no
-#: pessimism. Chosen on Hopper-v5 (5 seeds a config), Pendulum-v1 and
-#: InvertedPendulum-v5 (5 seeds): docs/benchmarks.md, "Defaults". The paper's full
-#: episodes from real episode starts collapse on Hopper; HALT at a fixed threshold broke
-#: InvertedPendulum. The sim env's own defaults (``SimEnvConfig``) stay the paper's.
-#: ``horizon`` 0 means no horizon.
-DEFAULT_SIM_OPTIONS: dict[str, Any] = {
-    "start": "recent",
-    "recent_n": 20_000,
-    "horizon": 50,
-    "lookup": "joint",
-    "next_obs": "delta",
-    "halt_reward": "worst",
-}
-
-#: What a key of :data:`DEFAULT_SIM_OPTIONS` meant when a config.json written by an
-#: earlier version lacks it, where that differs from today's sim env default.
-_LEGACY_SIM_OPTIONS: dict[str, Any] = {"halt_reward": "min"}
+#: How a run's recorded simulator options read where config.json lacks a key: a config
+#: written before the trainer had its own defaults (``SIM_PRESETS["default"]``) ran on the
+#: sim env's (``"paper"``), and before HALT's ``"worst"`` reward on ``"min"``. A config
+#: written since records every option, so this changes nothing for it.
+_AS_WRITTEN_BEFORE = dataclasses.replace(SIM_PRESETS["paper"], halt_reward="min")
 
 
 @dataclass(frozen=True)
@@ -104,9 +72,12 @@ class TrainConfig:
             simulator's visiting distribution is biased by the policy); ``"both"``.
         normalizer_init: start its statistics from the artifact's transitions, so a run
             that rehearses first sees normalized inputs from step one.
-        sim_options: :class:`~rehearsal_data.sim.options.SimEnvConfig` fields, see
-            :data:`SIM_OPTION_FIELDS`, over :data:`DEFAULT_SIM_OPTIONS` (the merged
-            options are what the config holds and ``config.json`` records).
+        sim_options: the simulator's options, a
+            :class:`~rehearsal_data.sim.options.SimEnvConfig`: given as one, or as a dict
+            of its fields (values as a flag or ``config.json`` gives them: ``horizon`` 0 or
+            ``"none"`` is no horizon) laid over the trainer's preset
+            ``SIM_PRESETS["default"]``. ``start="states"`` needs no ``start_states``: the
+            trainer gathers them in each real phase. ``config.json`` records every option.
         recompile: recompile the simulator after every real phase (warm-started).
         refit_growth: at a recompile, fit the scaling and cells anew (instead of reusing
             the parent's) once the dataset holds this many times the transitions they
@@ -145,7 +116,7 @@ class TrainConfig:
     normalize_reward: bool = True
     normalizer_update: str = "real"
     normalizer_init: bool = True
-    sim_options: dict[str, Any] = field(default_factory=dict)
+    sim_options: SimEnvConfig = field(default_factory=lambda: SIM_PRESETS["default"])
     recompile: bool = True
     refit_growth: float = 0.0
     eval_episodes: int = 10
@@ -160,10 +131,7 @@ class TrainConfig:
     device: str = "cpu"
 
     def __post_init__(self) -> None:
-        options = {**DEFAULT_SIM_OPTIONS, **(self.sim_options or {})}
-        if options.get("horizon") == 0:
-            options["horizon"] = None  # --sim-horizon 0: full-length simulated episodes
-        object.__setattr__(self, "sim_options", options)
+        object.__setattr__(self, "sim_options", _sim_options(self.sim_options))
 
     def validate(self) -> TrainConfig:
         """Check every field; return self.
@@ -215,18 +183,6 @@ class TrainConfig:
                 f"--real-budget: expected a multiple of --n-envs {self.n_envs} (each vector step makes "
                 f"{self.n_envs} real transitions), got {self.real_budget}"
             )
-        unknown = sorted(set(self.sim_options) - set(SIM_OPTION_FIELDS))
-        if unknown:
-            raise InputError(f"sim options {unknown} unknown; valid: {list(SIM_OPTION_FIELDS)}")
-        if self.sim_options:
-            from rehearsal_data.sim.options import SimEnvConfig
-
-            start = self.sim_options.get("start")
-            # "states" gets its start states from the trainer; check the rest with a placeholder.
-            probe = dict(self.sim_options)
-            if start == "states":
-                probe["start"] = "any"
-            SimEnvConfig(**probe)
         if self.keep_best not in KEEP_BEST:
             raise InputError(
                 f"--keep-best: expected one of {list(KEEP_BEST)}, got {self.keep_best!r}"
@@ -248,12 +204,17 @@ class TrainConfig:
         return "real" if self.eval_episodes else None
 
     def to_dict(self) -> dict[str, Any]:
-        """The config as plain JSON types."""
-        return json.loads(json.dumps(dataclasses.asdict(self)))
+        """The config as plain JSON types (``sim_options`` as a dict of every option)."""
+        data = dataclasses.asdict(self)
+        data["sim_options"] = option_values(self.sim_options)
+        return json.loads(json.dumps(data))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         """Rebuild a config written by :meth:`to_dict` (unknown keys are refused).
+
+        ``sim_options`` keys missing from an old config read as that run used them
+        (:data:`_AS_WRITTEN_BEFORE`).
 
         Raises:
             InputError: a key that is not a field of this version's config.
@@ -265,7 +226,8 @@ class TrainConfig:
                 f"config.json: unknown fields {unknown} (written by another version of rehearsal?)"
             )
         if "sim_options" in data:
-            data = {**data, "sim_options": _as_written(data["sim_options"] or {})}
+            written = data["sim_options"] or {}
+            data = {**data, "sim_options": _sim_options(written, base=_AS_WRITTEN_BEFORE)}
         return cls(**data)
 
     def save(self, path: Path) -> None:
@@ -292,20 +254,31 @@ class TrainConfig:
         return cls.from_dict(data)
 
 
-def _as_written(options: dict[str, Any]) -> dict[str, Any]:
-    """Stored sim options as the run used them.
+def _sim_options(given: Any, base: SimEnvConfig = SIM_PRESETS["default"]) -> SimEnvConfig:
+    """``TrainConfig.sim_options`` from what was given: a config as it is, a dict over ``base``.
 
-    A config written since :data:`DEFAULT_SIM_OPTIONS` holds every one of its keys (they
-    are merged in before saving). One written before lacks some, and then ran on the sim
-    env's own defaults: those fill the gaps, so a resumed old run does not change its
-    simulator halfway through.
+    Raises:
+        OptionError: a bad or unknown option, named ``sim_options.NAME``.
     """
-    from rehearsal_data.sim.options import SimEnvConfig
-
-    defaults = {f.name: f.default for f in dataclasses.fields(SimEnvConfig)}
-    defaults.update(_LEGACY_SIM_OPTIONS)
-    missing = {key: defaults[key] for key in DEFAULT_SIM_OPTIONS if key not in options}
-    return {**missing, **options}
+    if isinstance(given, SimEnvConfig):
+        options = given
+    elif given is None or isinstance(given, Mapping):
+        try:
+            options = parse_options(SimEnvConfig, given or {}, base=base)
+        except OptionError as exc:
+            raise exc.within("sim_options") from None
+    else:
+        raise InputError(
+            f"sim_options: expected a SimEnvConfig or a dict of its fields, got {given!r}"
+        )
+    if options.start_states is not None:
+        raise OptionError(
+            "start_states",
+            "filled in by the trainer (the states of the last real phase), got an array",
+            SimEnvConfig,
+            "sim_options.start_states",
+        )
+    return options
 
 
 def _int_at_least(flag: str, value: Any, minimum: int) -> None:

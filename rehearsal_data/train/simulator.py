@@ -110,7 +110,7 @@ class Simulator:
 
     def set_last_real_tag(self, store: TransitionStore, tag: str | None) -> None:
         """Remember the states the last real phase visited (for ``start="states"``)."""
-        if self.config.sim_options.get("start") != "states" or tag is None:
+        if self.config.sim_options.start != "states" or tag is None:
             return
         data = store.read_numpy(columns=["obs", "source"])
         mask = data["source"] == tag
@@ -122,13 +122,12 @@ class Simulator:
 
     def sim_config(self) -> SimEnvConfig:
         """The training simulator's options (``start="states"`` resolved)."""
-        options = dict(self.config.sim_options)
-        if options.get("start") == "states":
-            if self.start_states is None:
-                options["start"] = "recent"
-            else:
-                options["start_states"] = self.start_states
-        return SimEnvConfig(**options)
+        options = self.config.sim_options
+        if options.start != "states":
+            return options
+        if self.start_states is None:
+            return dataclasses.replace(options, start="recent")
+        return dataclasses.replace(options, start_states=self.start_states)
 
     def eval_config(self) -> SimEnvConfig:
         """Options for the sim-vs-real gap: the training lookup, but full episodes from real

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import re
 from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
+from rehearsal_data.options import option_values, options_of
+from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
 from tests.train.trainer_helpers import make_sim
 
 runner = CliRunner()
@@ -53,15 +57,8 @@ def test_json_summary_with_a_simulator(tmp_path: Path) -> None:
         and out["eval"]["episodes"] == 1
     )
     config = json.loads((tmp_path / "run" / "config.json").read_text())
-    # The flags given, over the trainer's defaults, recorded resolved.
-    assert config["sim_options"] == {
-        "horizon": 20,
-        "start": "recent",
-        "recent_n": 20_000,
-        "lookup": "joint",
-        "next_obs": "delta",
-        "halt_reward": "worst",
-    }
+    # The flags given, over the trainer's defaults, recorded resolved: every option.
+    assert config["sim_options"] == {**option_values(SIM_PRESETS["default"]), "horizon": 20}
     assert config["dataset"] is None and out["dataset"] == str(data.resolve())
 
 
@@ -101,35 +98,45 @@ def test_sim_option_defaults_and_horizon_zero_means_none(tmp_path: Path) -> None
     assert result.exit_code == 0, result.stderr
     config = json.loads((tmp_path / "run" / "config.json").read_text())
     assert config["sim_options"] == {
+        **option_values(SIM_PRESETS["default"]),
         "horizon": None,
         "start": "episode_starts",
-        "recent_n": 20_000,
-        "lookup": "joint",
-        "next_obs": "delta",
-        "halt_reward": "worst",
         "uncertainty_weights": [1.0, 1.0, 1.0, 0.5],
     }
-    from rehearsal_data.train.config import DEFAULT_SIM_OPTIONS, TrainConfig
-
-    assert TrainConfig(env_id="Pendulum-v1", out="r").sim_options == DEFAULT_SIM_OPTIONS
-    # What was written is what is read back: the resolved options, not today's defaults.
-    assert TrainConfig.from_dict(config).sim_options == config["sim_options"]
-
-
-def test_a_config_written_before_the_trainer_defaults_resumes_on_the_sim_envs() -> None:
     from rehearsal_data.train.config import TrainConfig
 
-    # The sweep's early runs: options written as given, the rest left to the sim env.
-    old = TrainConfig(env_id="Hopper-v5", out="r").to_dict()
-    old["sim_options"] = {"start": "episode_starts"}
-    assert TrainConfig.from_dict(old).sim_options == {
-        "start": "episode_starts",
-        "recent_n": 20_000,
-        "horizon": None,
-        "lookup": "action",
-        "next_obs": "stored",
-        "halt_reward": "min",
-    }
+    # What was written is what is read back: the resolved options, not today's defaults.
+    assert option_values(TrainConfig.from_dict(config).sim_options) == config["sim_options"]
+
+
+def test_every_sim_option_is_a_flag_of_train() -> None:
+    result = runner.invoke(app, ["train", "--help"], env={"COLUMNS": "200"})
+    assert result.exit_code == 0, result.stderr
+    flags = set(re.findall(r"--sim-[a-z-]+", result.stdout)) - {"--sim-eval-episodes"}
+    assert flags == {o.flag("sim") for o in options_of(SimEnvConfig)}
+    assert len(flags) == len(dataclasses.fields(SimEnvConfig)) - 1  # all but start_states
+    assert "[default: joint]" in result.stdout  # the trainer's preset, not the paper's
+
+
+def test_the_special_sim_flags_reach_the_config(tmp_path: Path, monkeypatch) -> None:
+    seen = {}
+
+    class NoRun:  # stands in for the trainer: takes the config, trains nothing
+        def __init__(self, config, **_: object) -> None:
+            seen["config"] = config
+
+        def run(self) -> None:
+            raise SystemExit(0)
+
+    monkeypatch.setattr("rehearsal_data.train.trainer.Trainer", NoRun)
+    result = run("--env", "CartPole-v1", "--schedule", "real-only", "--out", tmp_path / "r",
+                 "--sim-time-limit", "none", "--sim-halt-reward", "3",
+                 "--sim-uncertainty-weights", "1,1,1,0", "--sim-horizon", "none")  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    options = seen["config"].sim_options
+    assert (options.time_limit, options.halt_reward, options.horizon) == (None, 3.0, None)
+    assert options.uncertainty_weights == (1.0, 1.0, 1.0, 0.0)
+    assert options.lookup == "joint"  # not given: the trainer's preset
 
 
 def test_human_summary_names_the_places_and_next_commands(tmp_path: Path) -> None:
@@ -224,7 +231,7 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
         (["--env", "CartPole-v1", "--hp", "n_steps"], "--hp 'n_steps': expected KEY=VALUE"),
         (
             ["--env", "CartPole-v1", "--sim-pessimism", "maybe", "--schedule", "real-only"],
-            "option pessimism:",
+            "--sim-pessimism: expected one of ['none', 'penalty', 'halt'], got 'maybe'",
         ),
         (
             ["--env", "CartPole-v1", "--schedule", "real-only", "--keep-best", "sim"],
@@ -242,12 +249,20 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
             "--sim-halt-reward: expected 'worst', 'min' or a number, got 'low'",
         ),
         (
+            ["--env", "CartPole-v1", "--sim-horizon", "-3", "--schedule", "real-only"],
+            "--sim-horizon: expected an integer >= 1, got -3",
+        ),
+        (
+            ["--env", "CartPole-v1", "--sim-time-limit", "soon"],
+            "--sim-time-limit: expected 'artifact', 'none' or a number of steps, got 'soon'",
+        ),
+        (
             ["--env", "CartPole-v1", "--sim-uncertainty-weights", "1,x,1"],
             "--sim-uncertainty-weights: expected 3 or 4 comma-separated numbers",
         ),
         (
             ["--env", "CartPole-v1", "--sim-uncertainty-weights", "1,1", "--schedule", "real-only"],
-            "option uncertainty_weights: expected 3 or 4 finite weights",
+            "--sim-uncertainty-weights: expected 3 or 4 finite weights",
         ),
     ],
 )

@@ -42,13 +42,12 @@ def test_every_field_but_the_start_states_is_an_option_with_help() -> None:
     names = [f.name for f in dataclasses.fields(SimEnvConfig)]
     assert [o.name for o in options_of(SimEnvConfig)] == [n for n in names if n != "start_states"]
     assert all(o.help.endswith(".") for o in options_of(SimEnvConfig))
-    choices = {o.name: o.choices for o in options_of(SimEnvConfig) if o.choices}
-    assert choices == {
-        "lookup": ("action", "joint"),
-        "next_obs": ("stored", "delta"),
-        "start": ("episode_starts", "any", "recent", "states"),
-        "pessimism": ("none", "penalty", "halt"),
-    }
+    choices = {o.name: o.choices for o in options_of(SimEnvConfig)}
+    assert choices["lookup"] == ("action", "joint")
+    assert choices["next_obs"] == ("stored", "delta")
+    assert choices["start"] == ("episode_starts", "any", "recent", "states")
+    assert choices["pessimism"] == ("none", "penalty", "halt")
+    assert choices["halt_reward"] == ()  # a number too: its parser says what it takes
 
 
 @pytest.mark.parametrize(

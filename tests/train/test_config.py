@@ -1,0 +1,110 @@
+"""``TrainConfig.sim_options``: the trainer's preset under what was given, and old run folders."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rehearsal_data.errors import InputError
+from rehearsal_data.options import option_values
+from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
+from rehearsal_data.train.config import TrainConfig
+
+
+def test_the_options_given_lie_over_the_trainers_preset() -> None:
+    assert TrainConfig(env_id="Pendulum-v1", out="r").sim_options == SIM_PRESETS["default"]
+    given = TrainConfig(env_id="Pendulum-v1", out="r", sim_options={"horizon": 0, "k": 2})
+    assert given.sim_options == dataclasses.replace(SIM_PRESETS["default"], horizon=None, k=2)
+    whole = SimEnvConfig(lookup="action")  # a whole config is taken as it is
+    assert TrainConfig(env_id="Pendulum-v1", out="r", sim_options=whole).sim_options is whole
+    # The trainer gathers the start states at run time: none are needed here.
+    states = TrainConfig(env_id="Pendulum-v1", out="r", sim="sim0", sim_options={"start": "states"})
+    assert states.validate().sim_options.start == "states"
+
+
+def test_bad_sim_options_name_the_field_not_a_flag() -> None:
+    with pytest.raises(
+        InputError, match=re.escape("sim_options.horzion: unknown option; did you mean horizon?")
+    ):
+        TrainConfig(env_id="Pendulum-v1", out="r", sim_options={"horzion": 5})
+    with pytest.raises(
+        InputError, match=re.escape("sim_options.horizon: expected an integer >= 1, got -1")
+    ):
+        TrainConfig(env_id="Pendulum-v1", out="r", sim_options={"horizon": -1})
+    with pytest.raises(
+        InputError, match=re.escape("sim_options.start_states: filled in by the trainer")
+    ):
+        TrainConfig(
+            env_id="Pendulum-v1",
+            out="r",
+            sim_options=SimEnvConfig(start="states", start_states=np.zeros((1, 3))),
+        )
+
+
+def test_config_json_records_every_option_and_reads_back_the_same(tmp_path: Path) -> None:
+    config = TrainConfig(
+        env_id="Pendulum-v1", out="r", sim_options={"uncertainty_weights": "1,1,1,0"}
+    )
+    config.save(tmp_path / "config.json")
+    written = json.loads((tmp_path / "config.json").read_text())["sim_options"]
+    assert written == {**option_values(SIM_PRESETS["default"]), "uncertainty_weights": [1, 1, 1, 0]}
+    assert "start_states" not in written
+    assert TrainConfig.load(tmp_path / "config.json") == config
+
+
+def _write_old_config(folder: Path, sim_options: object) -> Path:
+    # A config.json as earlier versions wrote it: fields of their day, options as given.
+    old = {
+        "env_id": "Hopper-v5", "out": str(folder), "sim": "sim0", "algo": "ppo",
+        "real_budget": 100000, "schedule": "real:2048,sim:8192", "dataset": None, "seed": 0,
+        "n_envs": 1, "hyperparams": {}, "policy_kwargs": {}, "normalize": True,
+        "normalize_reward": True, "normalizer_update": "real", "normalizer_init": True,
+        "sim_options": sim_options, "recompile": True, "refit_growth": 0.0,
+        "eval_episodes": 10, "eval_every": 0, "sim_eval_episodes": 5, "well_covered": 4,
+        "bc_init": False, "bc_top": 1.0, "bc_epochs": 10, "preset": None, "device": "cpu",
+    }  # fmt: skip
+    path = folder / "config.json"
+    path.write_text(json.dumps(old, indent=2))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("written", "meant"),
+    [
+        # Before the trainer had defaults of its own: the options given, the rest the sim env's.
+        ({"start": "episode_starts"}, SimEnvConfig(start="episode_starts", halt_reward="min")),
+        (None, SimEnvConfig(halt_reward="min")),
+        ({}, SimEnvConfig(halt_reward="min")),
+        # With the trainer's defaults written out, but before HALT's "worst" reward.
+        (
+            {
+                "start": "recent",
+                "recent_n": 20000,
+                "horizon": 50,
+                "lookup": "joint",
+                "next_obs": "delta",
+                "pessimism": "halt",
+                "halt_threshold": 0.7,
+            },
+            SimEnvConfig(
+                start="recent",
+                horizon=50,
+                lookup="joint",
+                next_obs="delta",
+                pessimism="halt",
+                halt_threshold=0.7,
+                halt_reward="min",
+            ),
+        ),
+        # A full-length run: horizon written as null.
+        ({"horizon": None, "halt_reward": "worst"}, SimEnvConfig(halt_reward="worst")),
+    ],
+)
+def test_an_old_config_json_loads_with_the_meaning_it_had(tmp_path: Path, written, meant) -> None:
+    config = TrainConfig.load(_write_old_config(tmp_path, written))
+    assert config.sim_options == meant
