@@ -10,7 +10,10 @@ one stored transition per row of the batch:
   the artifact's FAISS action index for the whole batch.
 - ``lookup="joint"``: nearest in joint (scaled observation, scaled action) space within
   the cell, computed over the concatenated rows of all the batch's cells at once.
-- ``k > 1``: one of the ``k`` nearest, drawn with a uniform number per episode.
+- ``k > 1``: one of the ``k`` nearest, drawn with a uniform number per episode; or, with
+  ``combine="weighted"`` / ``"linear"``, their rewards and changes combined
+  (:class:`~rehearsal_data.sim.interpolate.Interpolator`: no draw, and the step's row is
+  the nearest of them).
 - Discrete actions: the rows of the cell with that action, one drawn with the uniform; a
   cell that never saw the action falls back to the nearest stored action value (ties
   drawn the same way) and says so (``fallback``).
@@ -28,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rehearsal_data.errors import InputError
+from rehearsal_data.sim.interpolate import Interpolator
 from rehearsal_data.sim.options import SimEnvConfig
 from rehearsal_data.sim.tables import SimTables
 from rehearsal_data.sim.uncertainty import Uncertainty
@@ -149,8 +153,21 @@ class SimDynamics:
         self.config = config
         self.uncertainty = Uncertainty(tables, config.uncertainty_weights)
         self.discrete = tables.discrete
+        #: The rule combining the k nearest (combine="weighted"/"linear", Box actions).
+        self.interpolator = (
+            None
+            if config.combine == "draw" or self.discrete
+            else Interpolator(
+                tables,
+                config.combine,
+                config.k,
+                config.lookup,
+                config.joint_obs_weight,
+                config.linear_ridge,
+            )
+        )
         #: Whether each step consumes one uniform per episode.
-        self.random_steps = self.discrete or config.k > 1
+        self.random_steps = self.discrete or (config.k > 1 and self.interpolator is None)
         self.time_limit = time_limit_of(tables, config)
         #: Steps an episode may last: the horizon or the time limit (HALT's "worst").
         self.episode_limit = episode_limit(tables, config) or WORST_CASE_STEPS
@@ -247,6 +264,9 @@ class SimDynamics:
             query = np.asarray(actions, dtype=np.float64).reshape(len(cells), t.act_dim)
         scaled = t.scale_action(query)
         fallback = np.zeros(len(cells), dtype=bool)
+        if self.interpolator is not None:
+            found = self.interpolator.predict(cells, scaled_obs, scaled)
+            return found.rows, found.action_distance, fallback
         if not self.discrete:
             if cfg.lookup == "action":
                 found, _ = t.search(cells, scaled, cfg.k)
@@ -326,9 +346,12 @@ class SimDynamics:
 
     # ------------------------------------------------------------------ step
     def next_states(
-        self, obs: np.ndarray, rows: np.ndarray
+        self, obs: np.ndarray, rows: np.ndarray, change: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Where taking stored ``rows`` from observations ``obs`` leads (``next_obs``).
+
+        ``change`` (n, obs_dim), for ``next_obs="delta"``: the change to apply instead of
+        the rows' own (an interpolating lookup's prediction).
 
         Returns:
             next observations (n, obs_dim) float64, their cells (n,) int64, and whether
@@ -338,7 +361,9 @@ class SimDynamics:
         t = self.tables
         if self.config.next_obs == "stored":
             return t.next_obs[rows], t.next_cell[rows], t.dead_end[rows]
-        moved = np.asarray(obs, dtype=np.float64) + (t.next_obs[rows] - t.obs[rows])
+        if change is None:
+            change = t.next_obs[rows] - t.obs[rows]
+        moved = np.asarray(obs, dtype=np.float64) + change
         np.clip(moved, self._obs_low, self._obs_high, out=moved)
         cells = t.assign_cells(moved)
         stored_cell = t.next_cell[rows]
@@ -367,10 +392,17 @@ class SimDynamics:
         """
         t, cfg = self.tables, self.config
         scaled_obs = t.scale_obs(obs)
-        rows, distance, fallback = self.lookup(cells, scaled_obs, actions, uniforms)
+        if self.interpolator is None:
+            rows, distance, fallback = self.lookup(cells, scaled_obs, actions, uniforms)
+            reward, stored_terminal = t.reward[rows].astype(np.float64), t.terminated[rows]
+            change = None
+        else:
+            query = np.asarray(actions, dtype=np.float64).reshape(len(cells), t.act_dim)
+            p = self.interpolator.predict(cells, scaled_obs, t.scale_action(query))
+            rows, distance, fallback = p.rows, p.action_distance, np.zeros(len(cells), dtype=bool)
+            reward, stored_terminal, change = p.reward, p.terminated, p.change
         stitch = np.linalg.norm(scaled_obs - t.scaled_obs[rows], axis=1)
         u = self.uncertainty(cells, distance, stitch)
-        reward = t.reward[rows].astype(np.float64)
         penalty = np.zeros_like(reward)
         if cfg.pessimism == "penalty":
             penalty = cfg.penalty_coef * u
@@ -378,8 +410,7 @@ class SimDynamics:
         halted = (
             (u > cfg.halt_threshold) if cfg.pessimism == "halt" else np.zeros(len(rows), dtype=bool)
         )
-        stored_terminal = t.terminated[rows]
-        next_obs, next_cells, dead_end = self.next_states(obs, rows)
+        next_obs, next_cells, dead_end = self.next_states(obs, rows, change)
         new_steps = steps + 1
 
         # First reason wins: HALT distrusts the stored row altogether, a stored

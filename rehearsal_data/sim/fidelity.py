@@ -124,13 +124,15 @@ def evaluate_fidelity(
         horizon: the longest open-loop horizon; the reported horizons are those of
             ``horizons`` up to it (and ``horizon`` itself).
         horizons: candidate open-loop horizons.
-        config: the lookup options (``lookup``, ``next_obs``, ``k``) and the weights of u
+        config: the lookup options (``lookup``, ``next_obs``, ``k``, ``combine``,
+            ``linear_ridge``, ``joint_obs_weight``) and the weights of u
             (``uncertainty_weights``); start, limits and pessimism are not used. Default:
             the paper's lookup.
         seed: seeds the draws among tied Discrete transitions or ``k`` nearest.
 
     Returns:
-        ``{"artifact_id", "options": {lookup, next_obs, k, uncertainty_weights},
+        ``{"artifact_id", "options": {lookup, next_obs, k, combine, linear_ridge,
+        uncertainty_weights},
         "holdout": {...}, "one_step": {..., "uncertainty": {...}}, "open_loop": {...}}``.
 
     Raises:
@@ -146,6 +148,8 @@ def evaluate_fidelity(
         lookup=base.lookup,
         next_obs=base.next_obs,
         k=base.k,
+        combine=base.combine,
+        linear_ridge=base.linear_ridge,
         joint_obs_weight=base.joint_obs_weight,
         uncertainty_weights=base.uncertainty_weights,
         time_limit=None,
@@ -165,6 +169,8 @@ def evaluate_fidelity(
             "lookup": cfg.lookup,
             "next_obs": cfg.next_obs,
             "k": cfg.k,
+            "combine": cfg.combine,
+            "linear_ridge": cfg.linear_ridge,
             "uncertainty_weights": list(cfg.uncertainty_weights),
         },
         "holdout": {"transitions": int(n), "episodes": int(episodes)},
@@ -211,20 +217,25 @@ def _one_step(
     uniforms = rng.random(idx.size)
     acts = _actions_for(tables, action[idx])
     scaled_now = tables.scale_obs(obs[idx])
-    parts = [
-        dyn.lookup(
+    # The simulator's own step (no pessimism, no limits in this config), so that a lookup
+    # that combines several stored transitions is scored on what it predicts.
+    steps = [
+        dyn.step(
             cells[idx[lo : lo + _CHUNK]],
-            scaled_now[lo : lo + _CHUNK],
+            obs[idx[lo : lo + _CHUNK]],
+            np.zeros(min(_CHUNK, idx.size - lo), dtype=np.int64),
             acts[lo : lo + _CHUNK],
             uniforms[lo : lo + _CHUNK],
         )
         for lo in range(0, idx.size, _CHUNK)
     ]
-    rows, distance, fallback = (np.concatenate(p) for p in zip(*parts, strict=True))
+    rows, distance, fallback, predicted, sim_reward, sim_terminal = (
+        np.concatenate([getattr(b, name) for b in steps])
+        for name in ("rows", "action_distance", "fallback", "next_obs", "reward", "terminated")
+    )
     true_next = tables.scale_obs(
         np.asarray(h["next_obs"], dtype=np.float64).reshape(len(obs), -1)[idx]
     )
-    predicted, _, _ = dyn.next_states(obs[idx], rows)
     sim_err = np.linalg.norm(tables.scale_obs(predicted) - true_next, axis=1)
     stay_err = np.linalg.norm(scaled_now - true_next, axis=1)
     reward = np.asarray(h["reward"], dtype=np.float64)[idx]
@@ -232,10 +243,10 @@ def _one_step(
     majority = bool(tables.terminated.mean() > 0.5)
     out["next_obs_error"] = _pair(sim_err, stay_err, "next obs = this obs")
     out["reward_mae"] = _pair(
-        np.abs(tables.reward[rows] - reward), np.abs(tables.reward.mean() - reward), "mean reward"
+        np.abs(sim_reward - reward), np.abs(tables.reward.mean() - reward), "mean reward"
     )
     out["termination_agreement"] = _pair(
-        (tables.terminated[rows] == term).astype(np.float64),
+        (sim_terminal == term).astype(np.float64),
         (term == majority).astype(np.float64),
         "majority",
     )
@@ -247,7 +258,7 @@ def _one_step(
     out["discrete_fallbacks"] = int(fallback.sum())
     stitch = np.linalg.norm(scaled_now - tables.scaled_obs[rows], axis=1)
     out["uncertainty"] = _uncertainty_ranks(
-        dyn, cells[idx], distance, stitch, sim_err, np.abs(tables.reward[rows] - reward)
+        dyn, cells[idx], distance, stitch, sim_err, np.abs(sim_reward - reward)
     )
     return out
 

@@ -41,6 +41,7 @@ from rehearsal_data.errors import InputError
 from rehearsal_data.options import OptionError, check_choices, did_you_mean, option
 
 __all__ = [
+    "COMBINES",
     "HALT_REWARDS",
     "LOOKUPS",
     "NEXT_OBS",
@@ -53,10 +54,12 @@ __all__ = [
 ]
 
 Lookup = Literal["action", "joint"]
+Combine = Literal["draw", "weighted", "linear"]
 NextObs = Literal["stored", "delta"]
 Start = Literal["episode_starts", "any", "recent", "states"]
 Pessimism = Literal["none", "penalty", "halt"]
 LOOKUPS: tuple[str, ...] = typing.get_args(Lookup)
+COMBINES: tuple[str, ...] = typing.get_args(Combine)
 NEXT_OBS: tuple[str, ...] = typing.get_args(NextObs)
 STARTS: tuple[str, ...] = typing.get_args(Start)
 PESSIMISMS: tuple[str, ...] = typing.get_args(Pessimism)
@@ -145,9 +148,22 @@ class SimEnvConfig:
             falls in: a nearest-neighbour model of the change rather than of the state,
             so a stored transition that started elsewhere in the cell (the stitch) no
             longer teleports the episode to where that transition ended.
-        k: with ``k > 1`` the transition is drawn uniformly (env RNG) among the ``k``
-            nearest of the lookup, for noisy systems. Box actions only; a Discrete action
-            always draws among the cell's transitions with that action.
+        k: how many of the lookup's nearest stored transitions a step considers; what it
+            makes of them is ``combine``. Box actions only; a Discrete action always draws
+            among the cell's transitions with that action.
+        combine: what a step makes of the ``k`` nearest (Box actions;
+            :mod:`rehearsal_data.sim.interpolate`). ``"draw"`` (default): one of them,
+            drawn uniformly (env RNG): the nearest when ``k = 1``, a noisy system's spread
+            when ``k > 1``. ``"weighted"``: their inverse-distance weighted (``1/d²``)
+            reward and change. ``"linear"``: a local linear fit of reward and change in
+            (observation, action) over them (weighted ridge regression, ``linear_ridge``),
+            evaluated at the current observation and proposed action, so the outcome moves
+            with the action; the weighted mean where the fit is ill-conditioned. Both
+            predict a change, so they need ``next_obs="delta"``, and ``k >= 2``; both end
+            the episode when the terminating neighbours hold more than half the weight.
+        linear_ridge: ``λ`` of ``combine="linear"``, against the weighted variance of the
+            neighbours' scaled offsets (~0.1–1 a dimension in a cell); larger shrinks the
+            fit towards the weighted mean.
         joint_obs_weight: weight of the observation part in the ``"joint"`` distance:
             ``d² = w·|obs - obs_i|² + |a - a_i|²`` (scaled units).
         start: where episodes start. ``"episode_starts"`` (the paper's): the first
@@ -197,7 +213,17 @@ class SimEnvConfig:
         help="Where a step leads: stored (the paper's: the stored next observation) or "
         "delta (this observation plus the stored change).",
     )
-    k: int = option(1, help="Draw among the k nearest stored transitions.")
+    k: int = option(1, help="The k nearest stored transitions a step considers (see combine).")
+    combine: Combine = option(
+        "draw",
+        help="What a step makes of the k nearest (Box actions): draw (one of them; k=1: the "
+        "nearest), weighted (their inverse-distance weighted reward and change) or linear "
+        "(a local linear fit in observation and action); weighted and linear need "
+        "next_obs=delta and k >= 2.",
+    )
+    linear_ridge: float = option(
+        0.01, help="Ridge of combine=linear's fit (larger: nearer the weighted mean)."
+    )
     joint_obs_weight: float = option(
         1.0, help="Weight of the observation part in the joint lookup's distance."
     )
@@ -253,6 +279,20 @@ class SimEnvConfig:
         if self.time_limit is not None and self.time_limit != "artifact":
             _positive_int("time_limit", self.time_limit)
         _finite("joint_obs_weight", self.joint_obs_weight, minimum=0.0)
+        _finite("linear_ridge", self.linear_ridge, minimum=0.0)
+        if self.combine != "draw":
+            if self.next_obs != "delta":
+                raise OptionError(
+                    "combine",
+                    f"{self.combine!r} predicts a change of the observation, so it needs "
+                    f'next_obs="delta", got next_obs={self.next_obs!r}',
+                )
+            if self.k < 2:
+                raise OptionError(
+                    "combine",
+                    f"{self.combine!r} combines the k nearest stored transitions: expected "
+                    f"k >= 2, got k={self.k}",
+                )
         _finite("penalty_coef", self.penalty_coef, minimum=0.0)
         _finite("halt_threshold", self.halt_threshold)
         if self.halt_reward is None:

@@ -39,6 +39,7 @@ OPTIONS = [
     {"start": "any", "k": 2, "horizon": 4},
     {"start": "episode_starts", "lookup": "joint"},
     {"start": "recent", "recent_n": 5, "pessimism": "penalty", "penalty_coef": 0.5},
+    {"start": "any", "k": 3, "combine": "linear", "next_obs": "delta", "lookup": "joint"},
 ]
 
 
