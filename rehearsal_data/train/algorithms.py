@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from stable_baselines3 import A2C, PPO, SAC
+from stable_baselines3 import A2C, PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.utils import FloatSchedule
 from stable_baselines3.common.vec_env import VecEnv
@@ -32,7 +32,10 @@ __all__ = [
     "resolve_policy_kwargs",
 ]
 
-ALGO_CLASSES: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C, "sac": SAC}
+ALGO_CLASSES: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3}
+#: TD3's exploration noise (std of a Gaussian in [-1, 1] action units) unless
+#: ``--hp action_noise=S`` says otherwise: SB3's TD3 has none by default, rl-zoo3 uses 0.1.
+TD3_ACTION_NOISE = 0.1
 _ACTIVATIONS = {
     "relu": torch.nn.ReLU,
     "tanh": torch.nn.Tanh,
@@ -117,8 +120,13 @@ def build_model(
     progress: RealProgress,
     seed: int,
     device: str = "cpu",
+    replay: tuple[float, int] | None = None,
 ) -> BaseAlgorithm:
     """A fresh SB3 model on ``env`` whose schedules follow the real budget.
+
+    Args:
+        replay: for off-policy rehearsal, ``(sim_ratio, sim_size)`` of a
+            :class:`~.replay.MixedReplayBuffer` (None: SB3's own buffer).
 
     Raises:
         InputError: an unknown algorithm or a hyperparameter SB3 refuses.
@@ -128,6 +136,14 @@ def build_model(
     cls = ALGO_CLASSES[algo]
     kwargs = {k: v for k, v in hyperparams.items() if k not in _SCHEDULED}
     kwargs.update(_schedules(algo, hyperparams, progress))
+    noise = kwargs.pop("action_noise", TD3_ACTION_NOISE if algo == "td3" else None)
+    if noise is not None:
+        kwargs["action_noise"] = _action_noise(noise, env)
+    if replay is not None:
+        from rehearsal_data.train.replay import MixedReplayBuffer
+
+        kwargs["replay_buffer_class"] = MixedReplayBuffer
+        kwargs["replay_buffer_kwargs"] = {"sim_ratio": replay[0], "sim_size": replay[1]}
     try:
         return cls(
             "MlpPolicy",
@@ -144,6 +160,19 @@ def build_model(
         raise InputError(
             f"--hp / --n-envs: {algo.upper()} refused the configuration: {exc}"
         ) from None
+
+
+def _action_noise(value: Any, env: VecEnv) -> Any:
+    """``--hp action_noise=S`` → a Gaussian ``NormalActionNoise`` of std S ([-1, 1] units)."""
+    from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
+
+    if isinstance(value, ActionNoise):
+        return value
+    if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
+        raise InputError(f"--hp action_noise: expected a std >= 0, got {value!r}")
+    # SB3 adds it to the action in the policy's [-1, 1] units, then clips.
+    dim = int(np.prod(env.action_space.shape))
+    return NormalActionNoise(np.zeros(dim), np.full(dim, float(value)))
 
 
 def load_model(

@@ -25,16 +25,24 @@ from typing import Any
 from rehearsal_data.errors import InputError
 from rehearsal_data.options import OptionError, option_values, parse_options
 from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
+from rehearsal_data.train.rollout_options import RolloutConfig
 
 __all__ = [
     "ALGORITHMS",
     "KEEP_BEST",
     "NORMALIZER_UPDATES",
+    "OFF_POLICY",
     "TrainConfig",
 ]
 
-#: Algorithms from stable-baselines3; SAC is for real-only baselines (off-policy).
-ALGORITHMS = ("ppo", "a2c", "sac")
+#: Algorithms from stable-baselines3. The on-policy ones rehearse in simulated phases of
+#: the schedule; the off-policy ones through branched rollouts into their replay buffer.
+ALGORITHMS = ("ppo", "a2c", "sac", "td3")
+#: The off-policy algorithms (replay buffer, :mod:`.rollouts`).
+OFF_POLICY = ("sac", "td3")
+#: The schedule when none is given: simulated phases for on-policy algorithms; for
+#: off-policy ones, real phases between recompiles (their rehearsal is the rollouts).
+DEFAULT_SCHEDULES = {"on_policy": "real:2048,sim:8192", "off_policy": "real:2048"}
 #: What picks the policy kept in ``RUN_DIR/best`` (``--keep-best``).
 KEEP_BEST = ("auto", "sim", "real", "off")
 #: Which env's steps update the shared normalizer's running statistics.
@@ -54,9 +62,12 @@ class TrainConfig:
         env_id: the real Gymnasium env (``--env``).
         out: the run folder (``--out``).
         sim: the starting artifact (``--sim``); None only for a real-only schedule.
-        algo: ``"ppo"`` (default), ``"a2c"`` or ``"sac"`` (real-only).
+        algo: ``"ppo"`` (default), ``"a2c"``, ``"sac"`` or ``"td3"``.
         real_budget: real transitions to spend, exactly (``--real-budget``).
-        schedule: the schedule spec (:func:`.schedules.parse_schedule`).
+        schedule: the schedule spec (:func:`.schedules.parse_schedule`); None: the
+            algorithm's default (:data:`DEFAULT_SCHEDULES`). Off-policy algorithms take
+            real phases only (``real:N`` or ``real-only:N``): N real steps between
+            recompiles, evaluations and checkpoints.
         dataset: the store that receives every real transition; None: the artifact's
             source dataset, or ``OUT/real-data`` without an artifact.
         seed: seeds the algorithm, the envs' resets and the simulator.
@@ -94,6 +105,12 @@ class TrainConfig:
             ``"off"``.
         well_covered: a visited cell counts as well covered with at least this many
             distinct stored actions (capped at ``n`` for a Discrete(n) action space).
+        rollouts: how an off-policy algorithm rehearses (:class:`.rollouts.RolloutConfig`):
+            with a simulator and ``rollouts.ratio > 0``, branched rollouts fill a
+            simulated replay mixed into every gradient batch.
+        utd: gradient steps per real step (update-to-data ratio) of an off-policy
+            algorithm: sets SB3's ``train_freq=1`` and ``gradient_steps=utd × n_envs``.
+            None: the hyperparameters' own (SB3's default is 1).
         bc_init: behaviour-clone the policy (and fit the critic) on the dataset first.
         bc_top: keep only this fraction of the best-returning episodes for BC.
         bc_epochs: passes over the BC data.
@@ -106,7 +123,7 @@ class TrainConfig:
     sim: str | None = None
     algo: str = "ppo"
     real_budget: int = 100_000
-    schedule: str = "real:2048,sim:8192"
+    schedule: str | None = None
     dataset: str | None = None
     seed: int = 0
     n_envs: int = 1
@@ -124,6 +141,8 @@ class TrainConfig:
     sim_eval_episodes: int = 5
     keep_best: str = "auto"
     well_covered: int = 4
+    rollouts: RolloutConfig = field(default_factory=RolloutConfig)
+    utd: int | None = None
     bc_init: bool = False
     bc_top: float = 1.0
     bc_epochs: int = 10
@@ -131,6 +150,26 @@ class TrainConfig:
     device: str = "cpu"
 
     def __post_init__(self) -> None:
+        if self.schedule is None:
+            kind = "off_policy" if self.algo in OFF_POLICY else "on_policy"
+            object.__setattr__(self, "schedule", DEFAULT_SCHEDULES[kind])
+        if isinstance(self.rollouts, dict):
+            object.__setattr__(self, "rollouts", RolloutConfig(**self.rollouts))
+        elif not isinstance(self.rollouts, RolloutConfig):
+            raise InputError(
+                f"rollouts: expected a RolloutConfig or a dict of its fields, got {self.rollouts!r}"
+            )
+        if self.utd is not None and self.algo in OFF_POLICY:
+            _int_at_least("--utd", self.utd, 1)
+            steps = self.utd * self.n_envs
+            given = self.hyperparams.get("gradient_steps")
+            if given is not None and given != steps:
+                raise InputError(
+                    f"--utd {self.utd}: sets gradient_steps={steps}, but --hp gives gradient_steps={given}"
+                )
+            object.__setattr__(
+                self, "hyperparams", {**self.hyperparams, "gradient_steps": steps, "train_freq": 1}
+            )
         object.__setattr__(self, "sim_options", _sim_options(self.sim_options))
 
     def validate(self) -> TrainConfig:
@@ -168,9 +207,15 @@ class TrainConfig:
             raise InputError(
                 f"--sim: schedule {self.schedule!r} rehearses in a simulator, so --sim ARTIFACT is required"
             )
-        if schedule.uses_sim and self.algo == "sac":
+        if schedule.uses_sim and self.algo in OFF_POLICY:
             raise InputError(
-                f"--algo sac: SAC is for real-only baselines (--schedule real-only), got --schedule {self.schedule!r}"
+                f"--schedule {self.schedule!r}: {self.algo.upper()} rehearses through branched "
+                "rollouts into its replay buffer (--rollout-*), not in simulated phases; give "
+                "real phases only, e.g. --schedule real:2048 (real steps between recompiles)"
+            )
+        if self.utd is not None and self.algo not in OFF_POLICY:
+            raise InputError(
+                f"--utd: only for off-policy algorithms {list(OFF_POLICY)}, got --algo {self.algo}"
             )
         for steps in schedule.real_phase_lengths():
             if steps % self.n_envs:
@@ -194,6 +239,11 @@ class TrainConfig:
         if self.bc_init and self.sim is None and self.dataset is None:
             raise InputError("--bc-init: needs past data, give --sim ARTIFACT or --dataset PATH")
         return self
+
+    @property
+    def rehearses_off_policy(self) -> bool:
+        """Whether branched rollouts feed the replay buffer (off-policy, a simulator, ratio > 0)."""
+        return self.algo in OFF_POLICY and self.sim is not None and self.rollouts.ratio > 0
 
     def best_by(self) -> str | None:
         """The evaluation that picks the kept policy (``keep_best`` resolved), or None."""

@@ -12,6 +12,7 @@ import numpy as np
 
 from rehearsal_data.train.callbacks import PhaseStats
 from rehearsal_data.train.evaluate import EvalResult
+from rehearsal_data.train.rollouts import RolloutStats
 from rehearsal_data.train.run import RunFolder, RunState
 from rehearsal_data.train.schedules import Phase
 
@@ -45,8 +46,21 @@ class RunMetrics:
             "wall_seconds": round(wall, 1),
         })  # fmt: skip
 
-    def phase(self, state: RunState, phase: Phase, stats: PhaseStats, reason: str | None) -> None:
-        """Record a finished phase (``state`` already counts it)."""
+    def phase(
+        self,
+        state: RunState,
+        phase: Phase,
+        stats: PhaseStats,
+        reason: str | None,
+        rollouts: RolloutStats | None = None,
+    ) -> None:
+        """Record a finished phase (``state`` already counts it).
+
+        ``rollouts``: what off-policy rehearsal's branched rollouts made in the phase.
+        ``sim_sampled_share`` is the share of simulated transitions in the gradient
+        batches so far.
+        """
+        sampled = state.real_sampled + state.sim_sampled
         self._write(
             {
                 "phase": state.phases_done - 1,
@@ -65,6 +79,12 @@ class RunMetrics:
                 "halts": stats.halts if phase.kind == "sim" else None,
                 "schedule_reason": reason,
                 "wall_seconds": round(state.wall_seconds, 1),
+                "gradient_steps": state.gradient_steps,
+                "sim_sampled_share": state.sim_sampled / sampled if sampled else None,
+                "rollout_transitions": rollouts.transitions if rollouts else None,
+                "rollout_reward": rollouts.mean_reward if rollouts else None,
+                "rollout_uncertainty": rollouts.mean_uncertainty if rollouts else None,
+                "rollout_seconds": round(rollouts.seconds, 2) if rollouts else None,
             },
             # Real and simulated training returns are different quantities: two curves.
             rename={"train_return": f"{phase.kind}_train_return"},

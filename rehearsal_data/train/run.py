@@ -63,6 +63,12 @@ METRIC_COLUMNS = (
     "halts",
     "schedule_reason",
     "wall_seconds",
+    "gradient_steps",
+    "sim_sampled_share",
+    "rollout_transitions",
+    "rollout_reward",
+    "rollout_uncertainty",
+    "rollout_seconds",
 )
 
 
@@ -91,6 +97,12 @@ class RunState:
             from the states it visited use it).
         best: the kept policy's record (``best.json``), None before the first.
         wall_seconds: training time so far, across resumes.
+        gradient_steps: gradient steps taken (SB3's ``_n_updates``).
+        real_sampled: real transitions drawn into gradient batches (off-policy).
+        sim_sampled: simulated transitions drawn into gradient batches (off-policy
+            rehearsal; ``sim_steps`` counts the simulated transitions made).
+        seconds: wall time by part: ``rollouts``, ``compile``, ``eval`` (the rest is
+            acting on the real env and training).
     """
 
     run_id: str
@@ -112,6 +124,10 @@ class RunState:
     last_real_tag: str | None = None
     best: dict[str, Any] | None = None
     wall_seconds: float = 0.0
+    gradient_steps: int = 0
+    real_sampled: int = 0
+    sim_sampled: int = 0
+    seconds: dict[str, float] = field(default_factory=dict)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunState:
@@ -339,6 +355,10 @@ def run_summary(
         "best": {**state.best, "path": str(folder.best_path)} if state.best else None,
         "bc_init": bc_report,
         "wall_seconds": round(state.wall_seconds, 1),
+        "gradient_steps": state.gradient_steps,
+        "real_sampled": state.real_sampled,
+        "sim_sampled": state.sim_sampled,
+        "seconds": {k: round(v, 1) for k, v in state.seconds.items()},
         "learning_curve": str(folder.curve_path) if folder.curve_path.exists() else None,
         "metrics": str(folder.metrics_path),
     }

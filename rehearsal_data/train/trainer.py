@@ -11,6 +11,9 @@ steps (:class:`~.callbacks.PhaseBudget`).
 - After a real phase the simulator is **recompiled** from the dataset's new version,
   warm-started from the current artifact (its parent); the next rehearsal uses it.
 - A **sim** phase trains in the batched simulator. Simulated steps never touch the budget.
+- An **off-policy** learner (SAC, TD3) rehearses inside its real phases instead: every
+  few real steps, branched rollouts from real replay states through the simulator fill a
+  simulated replay that every gradient batch mixes in (:mod:`.rollouts`, :mod:`.replay`).
 - Before each real phase (a cycle's end) and at the end, the policy is **evaluated**
   deterministically on a separate, unrecorded real env (and in the simulator, for the
   sim-vs-real gap).
@@ -42,11 +45,12 @@ from rehearsal_data.errors import InputError, RehearsalError
 from rehearsal_data.train.algorithms import build_model, load_model, refill_replay_buffer
 from rehearsal_data.train.bc import behaviour_clone
 from rehearsal_data.train.callbacks import PhaseBudget, PhaseStats, RealProgress
-from rehearsal_data.train.config import TrainConfig
+from rehearsal_data.train.config import OFF_POLICY, TrainConfig
 from rehearsal_data.train.envs import RealEnvs, SimEnvs, check_env_spaces, make_gym_env
 from rehearsal_data.train.evaluate import EvalResult, evaluate_policy
 from rehearsal_data.train.metrics import RunMetrics
 from rehearsal_data.train.normalize import SharedNormalizer
+from rehearsal_data.train.rollouts import RolloutCallback, Rollouts, RolloutStats
 from rehearsal_data.train.run import RunFolder, RunState, run_summary
 from rehearsal_data.train.schedules import Phase, PhaseFeedback, parse_schedule
 from rehearsal_data.train.simulator import Simulator
@@ -161,6 +165,7 @@ class Trainer:
         self.model.set_logger(configure(str(self.folder.tensorboard / "sb3"), ["tensorboard"]))
         self.metrics = RunMetrics(self.folder)
         self.policy_changed = True
+        self._rollouts: Rollouts | None = None
 
     def _default_dataset(self) -> Path:
         if self.config.dataset:
@@ -199,6 +204,9 @@ class Trainer:
             self.progress,
             cfg.seed,
             cfg.device,
+            replay=(cfg.rollouts.ratio, cfg.rollouts.sim_size)
+            if cfg.rehearses_off_policy
+            else None,
         )
         self.bc_report = None
         if cfg.bc_init:
@@ -237,7 +245,7 @@ class Trainer:
                 f"fewer than its checkpoint's {self.state.real_steps}"
             )
         self.progress.real_steps = recorded
-        if cfg.algo == "sac":
+        if cfg.algo in OFF_POLICY:
             data = self.store.read_numpy(
                 columns=["obs", "next_obs", "action", "reward", "terminated", "source"]
             )
@@ -275,13 +283,15 @@ class Trainer:
             last_eval = self._evaluate()
         while True:
             phase = self.schedule.next_phase(self.feedback)
+            rollout_stats = None
             if phase.kind == "real":
                 if state.real_steps >= cfg.real_budget:
                     break
                 if self._eval_due():
                     last_eval = self._evaluate()
                 steps = min(phase.steps, cfg.real_budget - state.real_steps)
-                stats = self._real_phase(steps)
+                rollout_stats = RolloutStats() if cfg.rehearses_off_policy else None
+                stats = self._real_phase(steps, rollout_stats)
                 self._after_real_phase()
             else:
                 if self.carry:
@@ -304,7 +314,10 @@ class Trainer:
             state.schedule_state = self.schedule.state_dict()
             state.last_feedback = asdict(self.feedback)
             state.wall_seconds = self._elapsed()
-            self.metrics.phase(state, ran, stats, getattr(self.schedule, "reason", None))
+            self._count_updates(rollout_stats)
+            self.metrics.phase(
+                state, ran, stats, getattr(self.schedule, "reason", None), rollout_stats
+            )
             self._checkpoint()
         if cfg.eval_episodes and (self.policy_changed or last_eval is None):
             last_eval = self._evaluate()
@@ -337,8 +350,12 @@ class Trainer:
             "tag": f"train:{state.run_id}:{state.phases_done}",
         }
 
-    def _real_phase(self, steps: int) -> PhaseStats:
-        """Run ``steps`` recorded real steps (fewer if a killed run recorded some already)."""
+    def _real_phase(self, steps: int, rollout_stats: RolloutStats | None = None) -> PhaseStats:
+        """Run ``steps`` recorded real steps (fewer if a killed run recorded some already).
+
+        With ``rollout_stats`` (off-policy rehearsal), branched rollouts run inside the
+        phase and add their figures there.
+        """
         cfg, state = self.config, self.state
         remaining = steps - self.carry
         stats = PhaseStats()
@@ -363,13 +380,16 @@ class Trainer:
                     self.normalizer,
                     seed=cfg.seed * 100_003 + state.phases_done * cfg.n_envs,
                 )
+                callbacks = [PhaseBudget(remaining, on_steps), stats]
+                if rollout_stats is not None:
+                    callbacks.append(
+                        RolloutCallback(
+                            self._rollout_maker(), self._policy_obs, base, rollout_stats
+                        )
+                    )
                 try:
                     self.model.set_env(envs.venv)
-                    self.model.learn(
-                        remaining,
-                        reset_num_timesteps=False,
-                        callback=[PhaseBudget(remaining, on_steps), stats],
-                    )
+                    self.model.learn(remaining, reset_num_timesteps=False, callback=callbacks)
                 finally:
                     envs.flush()  # the episode cut by the phase's end is real data too
                     envs.close()
@@ -398,6 +418,8 @@ class Trainer:
         if self.config.recompile:
             out = self.folder.artifact_dir(self.state.artifacts_compiled + 1)
             seconds = self.sim.recompile(self.store, out)
+            self._add_seconds("compile", seconds)
+            self._rollouts = None
             self.state.artifacts_compiled += 1
             self.state.artifact_id = self.sim.artifact_id
             self.state.artifact_path = str(self.sim.path)
@@ -423,9 +445,54 @@ class Trainer:
         self.state.sim_steps += steps
         return stats
 
+    # ------------------------------------------------------------------ off-policy rehearsal
+
+    def _rollout_maker(self) -> Rollouts:
+        """The branched rollouts over the current artifact (rebuilt after a recompile)."""
+        if self.sim is None:
+            raise RehearsalError("off-policy rehearsal needs an artifact (--sim)")
+        if self._rollouts is None:
+            from rehearsal_data.sim.tables import tables_of
+
+            self._rollouts = Rollouts(
+                tables_of(self.sim.artifact),
+                self.sim.sim_config(),
+                self.config.rollouts,
+                seed=self.config.seed * 100_003 + self.state.phases_done,
+            )
+        return self._rollouts
+
+    def _policy_obs(self, obs: np.ndarray) -> np.ndarray:
+        """Raw observations → what the policy sees (the shared normalizer's scaling)."""
+        if self.normalizer is None:
+            return np.asarray(obs, dtype=np.float32)
+        return self.normalizer.normalize_obs(obs)
+
+    def _count_updates(self, rollout_stats: RolloutStats | None) -> None:
+        """Fold the phase's gradient steps, sampled transitions and rollouts into the state."""
+        state = self.state
+        state.gradient_steps = int(getattr(self.model, "_n_updates", state.gradient_steps))
+        buffer = getattr(self.model, "replay_buffer", None)
+        if buffer is not None and hasattr(buffer, "sim_sampled"):
+            state.real_sampled += buffer.real_sampled
+            state.sim_sampled += buffer.sim_sampled
+            buffer.real_sampled = buffer.sim_sampled = 0
+        if rollout_stats is not None:
+            state.sim_steps += rollout_stats.transitions
+            self._add_seconds("rollouts", rollout_stats.seconds)
+
+    def _add_seconds(self, part: str, seconds: float) -> None:
+        self.state.seconds[part] = self.state.seconds.get(part, 0.0) + seconds
+
     # ------------------------------------------------------------------ measuring
 
     def _evaluate(self) -> EvalResult:
+        started = time.monotonic()
+        res = self._run_evaluation()
+        self._add_seconds("eval", time.monotonic() - started)
+        return res
+
+    def _run_evaluation(self) -> EvalResult:
         cfg, state = self.config, self.state
         seed = cfg.seed * 100_003 + 77_777
         res = evaluate_policy(

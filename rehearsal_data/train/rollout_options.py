@@ -1,0 +1,148 @@
+"""The options of off-policy rehearsal (``rehearsal train --rollout-*``): one frozen dataclass.
+
+What each field does is in :class:`RolloutConfig`; the rollouts themselves are in
+:mod:`.rollouts`. Kept apart from them so that reading a run's config needs no torch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from rehearsal_data.errors import InputError
+
+__all__ = ["RolloutConfig", "parse_horizon"]
+
+
+def parse_horizon(spec: str | int) -> tuple[int, int, int, int]:
+    """``"5"`` → (5, 5, 0, 0); ``"1,15,20000,100000"`` → (1, 15, 20000, 100000).
+
+    Raises:
+        InputError: naming the field, the forms and what came.
+    """
+    text = str(spec).strip()
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = [int(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) == 1:
+        values = [values[0], values[0], 0, 0]
+    if (
+        len(values) != 4
+        or min(values[:2]) < 1
+        or values[2] < 0
+        or values[3] < values[2]
+        or (values[0] != values[1] and values[3] == values[2])
+    ):
+        raise InputError(
+            f"rollout horizon: expected H (an integer >= 1) or 'H0,H1,FROM,TO' (H grows from "
+            f"H0 at FROM real steps to H1 at TO, FROM < TO), got {spec!r}"
+        )
+    return values[0], values[1], values[2], values[3]
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """How an off-policy learner rehearses (``rehearsal train --rollout-*``).
+
+    Attributes:
+        ratio: share of every gradient batch drawn from simulated transitions, in [0, 1).
+            0: learn from real transitions only (the simulator still evaluates and picks
+            the kept policy, which costs no real trial).
+        every: real steps between rollout rounds.
+        count: branched rollouts per round, stepped as one batch.
+        horizon: steps per rollout: ``"H"``, or ``"H0,H1,FROM,TO"`` growing linearly
+            from H0 at FROM real steps to H1 at TO.
+        keep: rounds of rollouts the simulated buffer holds (its size is
+            ``keep × count × max H``).
+        recent_n: rollouts start at one of the real buffer's ``recent_n`` most recent
+            observations (0: any of them).
+        max_uncertainty: drop a step, and end its rollout, when its uncertainty u(s, a)
+            exceeds this (None: keep all).
+        noise: TD3's exploration noise for rollouts (std in [-1, 1] action units); SAC
+            samples its own stochastic policy.
+    """
+
+    ratio: float = field(
+        default=0.5,
+        metadata={
+            "help": "Share of each gradient batch from simulated transitions, in [0, 1); 0: real only."
+        },
+    )
+    every: int = field(default=250, metadata={"help": "Real steps between rollout rounds."})
+    count: int = field(
+        default=1000, metadata={"help": "Branched rollouts per round, stepped as one batch."}
+    )
+    horizon: str = field(
+        default="5",
+        metadata={
+            "help": "Steps per rollout: H, or H0,H1,FROM,TO (grows from H0 at FROM real steps to H1 at TO)."
+        },
+    )
+    keep: int = field(
+        default=20, metadata={"help": "Rounds of rollouts the simulated buffer keeps (FIFO)."}
+    )
+    recent_n: int = field(
+        default=0,
+        metadata={"help": "Start at one of the real buffer's N most recent observations; 0: any."},
+    )
+    max_uncertainty: float | None = field(
+        default=None,
+        metadata={"help": "Drop steps (ending their rollout) whose uncertainty u exceeds this."},
+    )
+    noise: float = field(default=0.1, metadata={"help": "TD3's rollout exploration noise (std, [-1, 1] action units)."})  # fmt: skip
+
+    def __post_init__(self) -> None:
+        if not (_number(self.ratio) and 0.0 <= float(self.ratio) < 1.0):
+            raise InputError(f"rollout ratio: expected a share in [0, 1), got {self.ratio!r}")
+        for name in ("every", "count", "keep"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise InputError(f"rollout {name}: expected an integer >= 1, got {value!r}")
+        if (
+            isinstance(self.recent_n, bool)
+            or not isinstance(self.recent_n, int)
+            or self.recent_n < 0
+        ):
+            raise InputError(f"rollout recent_n: expected an integer >= 0, got {self.recent_n!r}")
+        object.__setattr__(self, "horizon", str(self.horizon).replace(" ", ""))
+        parse_horizon(self.horizon)
+        if self.max_uncertainty is not None and not (
+            _number(self.max_uncertainty) and float(self.max_uncertainty) >= 0
+        ):
+            raise InputError(
+                f"rollout max_uncertainty: expected a number >= 0 or None, got {self.max_uncertainty!r}"
+            )
+        if not (_number(self.noise) and float(self.noise) >= 0):
+            raise InputError(f"rollout noise: expected a number >= 0, got {self.noise!r}")
+
+    def horizon_at(self, real_steps: int) -> int:
+        """The rollout horizon after ``real_steps`` real steps."""
+        h0, h1, lo, hi = parse_horizon(self.horizon)
+        if h0 == h1 or real_steps <= lo:
+            return h0
+        if real_steps >= hi:
+            return h1
+        return round(h0 + (h1 - h0) * (real_steps - lo) / (hi - lo))
+
+    @property
+    def max_horizon(self) -> int:
+        """The longest horizon the schedule reaches."""
+        h0, h1, _, _ = parse_horizon(self.horizon)
+        return max(h0, h1)
+
+    @property
+    def sim_size(self) -> int:
+        """Transitions the simulated buffer keeps."""
+        return self.keep * self.count * self.max_horizon
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types."""
+        return dataclasses.asdict(self)
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
