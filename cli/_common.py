@@ -58,17 +58,6 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())
 
 
-def parse_weights(text: str, flag: str) -> tuple[float, ...]:
-    """``"1,1,1,0.5"`` → the weights of u's parts (checked by ``SimEnvConfig``)."""
-    try:
-        return tuple(float(w) for w in text.split(","))
-    except ValueError:
-        raise InputError(
-            f"{flag}: expected 3 or 4 comma-separated numbers (action distance, cell "
-            f"radius, few actions[, stitch distance]), got {text!r}"
-        ) from None
-
-
 def emit_json(obj: Any) -> None:
     """Print exactly one JSON object on stdout."""
     sys.stdout.write(json.dumps(obj, default=_json_default) + "\n")

@@ -118,9 +118,9 @@ def with_options(
     :func:`option_parameters`.
 
     Raises (from the command):
-        InputError: a library :class:`OptionError` of one of these fields, named by the
-            flag that was typed (``--sim-horizon: expected ...``); an option given both
-            by its flag and its alias.
+        InputError: a library :class:`OptionError` of one of these fields that was
+            given, named by the flag that was typed (``--sim-horizon: expected ...``); an
+            option given both by its flag and its alias.
     """
     exclude = tuple(exclude)
     generated = option_parameters(
@@ -149,10 +149,11 @@ def with_options(
             try:
                 return fn(*args, **kwargs, **{into: given})
             except OptionError as exc:
-                if exc.owner is not None and issubclass(exc.owner, cls):
-                    flag = given.flags.get(exc.field) or _flag_of(opts, prefix, exc.field)
-                    if flag is not None:
-                        raise InputError(f"{flag}: {exc.detail}") from None
+                # Only a field given here is named by its flag: one read from elsewhere
+                # (a run's config.json) keeps the library's name for it.
+                flag = given.flags.get(exc.field)
+                if flag is not None and exc.owner is not None and issubclass(exc.owner, cls):
+                    raise InputError(f"{flag}: {exc.detail}") from None
                 raise
 
         wrapper.__signature__ = signature.replace(parameters=params)  # type: ignore[attr-defined]
@@ -182,10 +183,6 @@ def _collect(
         elif old is not None:
             values[opt.name], flags[opt.name] = old, str(alias)
     return Given(values, flags)
-
-
-def _flag_of(opts: list[Option], prefix: str, name: str) -> str | None:
-    return next((o.flag(prefix) for o in opts if o.name == name), None)
 
 
 def _alias_name(opt: Option, prefix: str) -> str:

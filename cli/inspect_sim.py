@@ -3,46 +3,43 @@ held-out data, and whether a policy exploits the simulator)."""
 
 from __future__ import annotations
 
-from enum import StrEnum
+import dataclasses
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 from rich.table import Table
 
-from cli._common import emit_json, handle_errors, parse_weights, stdout
+from cli._common import emit_json, handle_errors, stdout
+from cli._options import Given, with_options
 from rehearsal_data.errors import InputError
+from rehearsal_data.options import parse_options
+from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
 
 __all__ = ["eval_sim_command", "inspect_command", "register"]
 
 
-class Lookup(StrEnum):
-    """The simulator's lookup rule (``SimEnvConfig.lookup``)."""
-
-    action = "action"
-    joint = "joint"
-
-
-class NextObs(StrEnum):
-    """What a simulated step leads to (``SimEnvConfig.next_obs``)."""
-
-    stored = "stored"
-    delta = "delta"
-
-
-class Start(StrEnum):
-    """Where ``eval-sim --policy`` starts simulated episodes (``SimEnvConfig.start``)."""
-
-    episode_starts = "episode_starts"
-    recent = "recent"
-    any = "any"
+#: A policy that is not a run's is measured in the trainer's simulator over full episodes
+#: from real episode starts, so that its simulated return compares with the real env's.
+_UNTRAINED = dataclasses.replace(SIM_PRESETS["default"], start="episode_starts", horizon=None)
+#: The options the fidelity figures (--holdout) do not use.
+_POLICY_ONLY = ("start", "recent_n", "horizon", "time_limit")
+#: eval-sim's names of these options before they were the --sim-* ones (still accepted).
+_OLD_FLAGS = {
+    "lookup": "--lookup",
+    "next_obs": "--next-obs",
+    "k": "--k",
+    "uncertainty_weights": "--uncertainty-weights",
+    "start": "--start",
+    "horizon": "--horizon-steps",
+}
 
 
-def _run_sim_options(policy: str | None) -> dict[str, Any]:
+def _run_sim_options(policy: str | None) -> SimEnvConfig | None:
     """The simulator options a ``rehearsal train`` run trained with, when ``policy`` is
-    its run folder or one of its checkpoints (or a model zip in one); else ``{}``."""
+    its run folder or one of its checkpoints (or a model zip in one); else None."""
     if policy is None:
-        return {}
+        return None
     from rehearsal_data.train.config import TrainConfig
     from rehearsal_data.train.run import RunFolder
 
@@ -50,10 +47,17 @@ def _run_sim_options(policy: str | None) -> dict[str, Any]:
     for candidate in (path, path.parent.parent, path.parent.parent.parent):
         run = RunFolder(candidate)
         if run.is_run() and run.checkpoints.is_dir():
-            from rehearsal_data.options import option_values
+            return TrainConfig.load(run.config_path).sim_options
+    return None
 
-            return option_values(TrainConfig.load(run.config_path).sim_options)
-    return {}
+
+def _measured_options(policy: str | None, given: Given) -> SimEnvConfig:
+    """The simulator as it is trained in: a run's own options, else the trainer's (over
+    full episodes), under the options given. A run that started at its last real phase's
+    states (``"states"``) is measured from the most recent ones, the nearest thing
+    without that phase."""
+    config = parse_options(SimEnvConfig, given.values, base=_run_sim_options(policy) or _UNTRAINED)
+    return dataclasses.replace(config, start="recent") if config.start == "states" else config
 
 
 def _loaded(artifact: Path) -> tuple[Any, Any]:
@@ -117,6 +121,21 @@ def inspect_command(
 
 
 @handle_errors
+@with_options(
+    SimEnvConfig,
+    "sim",
+    into="sim_options",
+    defaults=_UNTRAINED,
+    default_note="a --policy run's own, else",
+    panel="Simulator options",
+    exclude=(
+        "pessimism",
+        "penalty_coef",
+        "halt_threshold",
+        "halt_reward",
+    ),  # u is measured, not acted on
+    aliases=_OLD_FLAGS,
+)
 def eval_sim_command(
     artifact: Annotated[
         Path, typer.Argument(help="An artifact directory made by 'rehearsal compile-sim'.")
@@ -153,21 +172,6 @@ def eval_sim_command(
             "--episodes", metavar="N", help="--policy: episodes in each env. [default: 5]"
         ),
     ] = None,
-    start: Annotated[
-        Start | None,
-        typer.Option(
-            "--start", help="--policy: where simulated episodes start. [default: episode_starts]"
-        ),
-    ] = None,
-    horizon_steps: Annotated[
-        int | None,
-        typer.Option(
-            "--horizon-steps",
-            metavar="H",
-            help="--policy: end simulated and real episodes after H steps (default: the "
-            "source env's episode limit).",
-        ),
-    ] = None,
     algo: Annotated[
         str | None,
         typer.Option(
@@ -189,36 +193,7 @@ def eval_sim_command(
     horizon: Annotated[
         int, typer.Option("--horizon", help="--holdout: longest open-loop horizon, in steps.")
     ] = 100,
-    lookup: Annotated[
-        Lookup | None,
-        typer.Option(
-            "--lookup",
-            help="The simulator's lookup rule [default: a --policy run's own, else the "
-            "trainer's default, joint].",
-        ),
-    ] = None,
-    next_obs: Annotated[
-        NextObs | None,
-        typer.Option(
-            "--next-obs",
-            help="The stored next observation, or this one plus the stored change (delta) "
-            "[default: a --policy run's own, else the trainer's default, delta].",
-        ),
-    ] = None,
-    k: Annotated[
-        int | None,
-        typer.Option("--k", help="Draw among the k nearest stored actions [default: 1]."),
-    ] = None,
-    uncertainty_weights: Annotated[
-        str | None,
-        typer.Option(
-            "--uncertainty-weights",
-            metavar="WA,WR,WN[,WS]",
-            help="--holdout: weights of u's parts (action distance, cell radius, few "
-            "actions, stitch distance) whose ranking of the errors is reported [default: a "
-            "--policy run's own, else 1,1,1,0].",
-        ),
-    ] = None,
+    sim_options: Given = Given(),  # the --sim-* options, one per SimEnvConfig field
     seed: Annotated[
         int,
         typer.Option(
@@ -230,42 +205,28 @@ def eval_sim_command(
 ) -> None:
     """How faithful a simulator is: on held-out real transitions (--holdout), each figure
     beside a trivial baseline, and for a policy (--policy) in the simulator and the real env."""
-    from rehearsal_data.sim.options import SimEnvConfig
-
     if holdout is None and policy is None:
         raise InputError("eval-sim: expected --holdout PATH[@VERSION] and/or --policy POLICY")
     if policy is None:
-        for flag, value in (
-            ("--env", env),
-            ("--episodes", episodes),
-            ("--start", start),
-            ("--horizon-steps", horizon_steps),
-            ("--algo", algo),
-            ("--vecnormalize", vecnormalize),
-        ):
+        only_policy = [("--env", env), ("--episodes", episodes), ("--algo", algo),
+                       ("--vecnormalize", vecnormalize)]  # fmt: skip
+        only_policy += [
+            (sim_options.flags[f], sim_options.values[f])
+            for f in _POLICY_ONLY
+            if f in sim_options.flags
+        ]
+        for flag, value in only_policy:
             if value is not None:
                 raise InputError(f"{flag} applies only with --policy")
     if horizon < 1:
         raise InputError(f"--horizon: expected an integer >= 1, got {horizon}")
     if episodes is not None and episodes < 1:
         raise InputError(f"--episodes: expected an integer >= 1, got {episodes}")
-    if horizon_steps is not None and horizon_steps < 1:
-        raise InputError(f"--horizon-steps: expected an integer >= 1, got {horizon_steps}")
-    from rehearsal_data.options import option_values
-    from rehearsal_data.sim.options import SIM_PRESETS
-
-    # Measure the simulator as it is trained in: a run's own options, else the trainer's.
-    trained = _run_sim_options(policy)
-    lookup_options = {**option_values(SIM_PRESETS["default"]), **trained}
-    lookup_rule = lookup.value if lookup else lookup_options["lookup"]
-    next_rule = next_obs.value if next_obs else lookup_options["next_obs"]
-    k = k if k is not None else int(lookup_options["k"])
-    weights = (
-        parse_weights(uncertainty_weights, "--uncertainty-weights")
-        if uncertainty_weights is not None
-        else tuple(lookup_options["uncertainty_weights"])
-    )
-    config = SimEnvConfig(lookup=lookup_rule, next_obs=next_rule, k=k, uncertainty_weights=weights)
+    if sim_options.flags.get("horizon") == "--horizon-steps":
+        steps = str(sim_options.values["horizon"])  # the old name took H >= 1 only
+        if not (steps.isdigit() and int(steps) >= 1):
+            raise InputError(f"--horizon-steps: expected an integer >= 1, got {steps}")
+    config = _measured_options(policy, sim_options)
     tables, loaded = _loaded(artifact)
     report: dict[str, Any] = {"artifact_id": tables.artifact_id, "path": str(artifact)}
     if holdout is not None:
@@ -289,13 +250,7 @@ def eval_sim_command(
             policy,
             env_id=env,
             episodes=DEFAULT_EPISODES if episodes is None else episodes,
-            config=SimEnvConfig(
-                lookup=lookup_rule,
-                next_obs=next_rule,
-                k=k,
-                start=start.value if start else _policy_start(trained),
-                horizon=horizon_steps if horizon_steps is not None else trained.get("horizon"),
-            ),
+            config=config,
             seed=seed,
             algo=algo,
             vecnormalize=None if vecnormalize is None else str(vecnormalize),
@@ -308,13 +263,6 @@ def eval_sim_command(
         _print_fidelity(report)
     if policy is not None:
         _print_policy(report["policy"])
-
-
-def _policy_start(trained: dict[str, Any]) -> str:
-    # A run that started at its policy's last real states ("states") is measured from the
-    # most recent ones, the nearest thing without that phase's states.
-    start = str(trained.get("start", Start.episode_starts.value))
-    return Start.recent.value if start == "states" else start
 
 
 def _print_fidelity(report: dict[str, Any]) -> None:

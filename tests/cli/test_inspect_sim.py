@@ -120,11 +120,55 @@ def test_eval_sim_reports_how_u_ranks_the_errors(setup) -> None:
     assert rho is not None and -1.0 <= rho <= 1.0
     table = run("eval-sim", setup["artifact"], "--holdout", setup["holdout"], "--horizon", "5")
     assert "does u rank the errors?" in table.stdout and "stitch distance" in table.stdout
-    for bad, says in (("1,x,1", "--uncertainty-weights"), ("1,1", "uncertainty_weights")):
+    for bad, says in (
+        ("1,x,1", "--uncertainty-weights: expected 3 or 4 comma-separated numbers"),
+        ("1,1", "--uncertainty-weights: expected 3 or 4 finite weights"),  # the flag typed
+    ):
         refused = run("eval-sim", setup["artifact"], "--holdout", setup["holdout"],
                       "--uncertainty-weights", bad)  # fmt: skip
         assert refused.exit_code == 2 and says in refused.stderr
         assert len(refused.stderr.strip().splitlines()) == 1
+
+
+def test_eval_sim_takes_the_sim_options_and_its_old_names(setup) -> None:
+    reports = {}
+    for flags in (("--sim-lookup", "action", "--sim-k", "2"), ("--lookup", "action", "--k", "2")):
+        result = run("eval-sim", setup["artifact"], "--holdout", setup["holdout"], "--json",
+                     "--horizon", "5", *flags)  # fmt: skip
+        assert result.exit_code == 0, result.stderr
+        reports[flags[0]] = json.loads(result.stdout)
+    assert reports["--sim-lookup"]["options"] == reports["--lookup"]["options"]
+    assert reports["--lookup"]["options"]["lookup"] == "action"
+    assert reports["--lookup"]["options"]["k"] == 2
+    one_line_error(
+        run("eval-sim", setup["artifact"], "--holdout", setup["holdout"], "--k", "2",
+            "--sim-k", "3"),
+        2,
+        "--k: the old name of --sim-k; give one of them, not both",
+    )  # fmt: skip
+    for flag, value in (("--sim-start", "any"), ("--sim-horizon", "10"), ("--start", "any")):
+        one_line_error(
+            run("eval-sim", setup["artifact"], "--holdout", setup["holdout"], flag, value),
+            2,
+            f"{flag} applies only with --policy",
+        )
+
+
+def test_eval_sim_help_lists_the_sim_options_it_uses() -> None:
+    from rehearsal_data.options import options_of
+    from rehearsal_data.sim.options import SimEnvConfig
+
+    result = runner.invoke(app, ["eval-sim", "--help"], env={"COLUMNS": "200"})
+    assert result.exit_code == 0
+    listed = set(re.findall(r"--sim-[a-z-]+", result.stdout))
+    acted_on = {
+        "--sim-pessimism",
+        "--sim-penalty-coef",
+        "--sim-halt-threshold",
+        "--sim-halt-reward",
+    }
+    assert listed == {o.flag("sim") for o in options_of(SimEnvConfig)} - acted_on
+    assert "--lookup" not in result.stdout and "--horizon-steps" not in result.stdout  # hidden
 
 
 def test_eval_sim_table_for_people(setup) -> None:
@@ -175,11 +219,15 @@ def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-def test_eval_sim_policy_json_is_the_policy_check(setup, model) -> None:
+@pytest.mark.parametrize(
+    "sim_flags",
+    [("--sim-horizon", "40", "--sim-start", "any"), ("--horizon-steps", "40", "--start", "any")],
+)
+def test_eval_sim_policy_json_is_the_policy_check(setup, model, sim_flags) -> None:
     from rehearsal_data.sim.options import SimEnvConfig
     from rehearsal_data.sim.policy_check import policy_check
 
-    args = ("--episodes", "2", "--horizon-steps", "40", "--start", "any", "--seed", "3")
+    args = ("--episodes", "2", *sim_flags, "--seed", "3")
     result = run(
         "eval-sim", setup["artifact"], "--policy", model, "--env", "Pendulum-v1", *args, "--json"
     )
