@@ -13,10 +13,12 @@ from cli._common import emit_json, handle_errors, progress
 from cli._options import Given, with_options
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
+from rehearsal_data.train.rollout_options import RolloutConfig
 
 __all__ = ["register"]
 
 _SIM = "Simulator options (recorded in config.json)"
+_ROLLOUT = "Off-policy rehearsal: SAC/TD3 with --sim (recorded in config.json)"
 _ALGO = "Algorithm"
 _EVAL = "Evaluation"
 
@@ -37,6 +39,7 @@ def _parse_hp(items: list[str] | None) -> dict[str, Any]:
 
 @handle_errors
 @with_options(SimEnvConfig, "sim", into="sim_options", defaults=SIM_PRESETS["default"], panel=_SIM)
+@with_options(RolloutConfig, "rollout", into="rollout_options", panel=_ROLLOUT)
 def train_command(
     sim: Annotated[
         str | None, typer.Option("--sim", help="The artifact to rehearse in (from compile-sim).")
@@ -51,7 +54,11 @@ def train_command(
     ] = None,
     algo: Annotated[
         str | None,
-        typer.Option(help="ppo (default), a2c, or sac (real-only).", rich_help_panel=_ALGO),
+        typer.Option(
+            help="ppo (default), a2c, sac or td3. With --sim, PPO and A2C rehearse in "
+            "simulated phases; SAC and TD3 through branched rollouts (--rollout-*).",
+            rich_help_panel=_ALGO,
+        ),
     ] = None,
     real_budget: Annotated[
         int | None, typer.Option(help="Real transitions to spend, exactly [default: 100000].")
@@ -108,6 +115,14 @@ def train_command(
             "--normalizer-init/--no-normalizer-init", help="Start stats from the artifact."
         ),
     ] = None,
+    utd: Annotated[
+        int | None,
+        typer.Option(
+            help="SAC/TD3: gradient steps per real step (train_freq=1) [SB3's: 1].",
+            rich_help_panel=_ALGO,
+        ),
+    ] = None,
+    rollout_options: Given = Given(),  # the --rollout-* options, one per RolloutConfig field
     sim_options: Given = Given(),  # the --sim-* options, one per SimEnvConfig field
     recompile: Annotated[
         bool | None,
@@ -194,7 +209,7 @@ def train_command(
             out=str(out or Path("runs") / f"train-{env.replace('/', '_')}-seed{seed}"), seed=seed,
             n_envs=n_envs, device=device, normalize=normalize, normalize_reward=normalize_reward,
             normalizer_update=normalizer_update, normalizer_init=normalizer_init,
-            sim_options=sim_options.values,
+            sim_options=sim_options.values, rollouts=rollout_options.values or None, utd=utd,
             recompile=recompile, refit_growth=refit_growth, eval_episodes=eval_episodes, eval_every=eval_every,
             sim_eval_episodes=sim_eval_episodes, keep_best=keep_best, well_covered=well_covered,
             bc_init=bc_init, bc_top=bc_top,

@@ -153,8 +153,12 @@ class TrainConfig:
         if self.schedule is None:
             kind = "off_policy" if self.algo in OFF_POLICY else "on_policy"
             object.__setattr__(self, "schedule", DEFAULT_SCHEDULES[kind])
-        if isinstance(self.rollouts, dict):
-            object.__setattr__(self, "rollouts", RolloutConfig(**self.rollouts))
+        if self.rollouts is None or isinstance(self.rollouts, Mapping):
+            try:
+                rollouts = parse_options(RolloutConfig, self.rollouts or {})
+            except OptionError as exc:
+                raise exc.within("rollouts") from None
+            object.__setattr__(self, "rollouts", rollouts)
         elif not isinstance(self.rollouts, RolloutConfig):
             raise InputError(
                 f"rollouts: expected a RolloutConfig or a dict of its fields, got {self.rollouts!r}"

@@ -6,12 +6,11 @@ What each field does is in :class:`RolloutConfig`; the rollouts themselves are i
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
-from rehearsal_data.errors import InputError
+from rehearsal_data.options import OptionError, option
 
 __all__ = ["RolloutConfig", "parse_horizon"]
 
@@ -37,16 +36,29 @@ def parse_horizon(spec: str | int) -> tuple[int, int, int, int]:
         or values[3] < values[2]
         or (values[0] != values[1] and values[3] == values[2])
     ):
-        raise InputError(
-            f"rollout horizon: expected H (an integer >= 1) or 'H0,H1,FROM,TO' (H grows from "
-            f"H0 at FROM real steps to H1 at TO, FROM < TO), got {spec!r}"
+        raise OptionError(
+            "horizon",
+            "expected H (an integer >= 1) or 'H0,H1,FROM,TO' (H grows from H0 at FROM real "
+            f"steps to H1 at TO, FROM < TO), got {spec!r}",
+            RolloutConfig,
         )
     return values[0], values[1], values[2], values[3]
 
 
+def _optional_number(value: Any) -> float | None:
+    """``"none"`` or None → None; a number (or its text) → float."""
+    if value is None or (isinstance(value, str) and value.strip().lower() == "none"):
+        return None
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError("expected a number or 'none'") from None
+
+
 @dataclass(frozen=True)
 class RolloutConfig:
-    """How an off-policy learner rehearses (``rehearsal train --rollout-*``).
+    """How an off-policy learner rehearses (``rehearsal train --rollout-NAME``, grid key
+    ``rollout_NAME``; each field declared once, :mod:`rehearsal_data.options`).
 
     Attributes:
         ratio: share of every gradient batch drawn from simulated transitions, in [0, 1).
@@ -66,58 +78,60 @@ class RolloutConfig:
             samples its own stochastic policy.
     """
 
-    ratio: float = field(
-        default=0.5,
-        metadata={
-            "help": "Share of each gradient batch from simulated transitions, in [0, 1); 0: real only."
-        },
+    ratio: float = option(
+        0.5,
+        help="Share of each gradient batch drawn from simulated transitions, in [0, 1); 0: real only.",
     )
-    every: int = field(default=250, metadata={"help": "Real steps between rollout rounds."})
-    count: int = field(
-        default=1000, metadata={"help": "Branched rollouts per round, stepped as one batch."}
+    every: int = option(250, help="Real steps between rollout rounds.")
+    count: int = option(1000, help="Branched rollouts per round, stepped as one batch.")
+    horizon: str = option(
+        "5",
+        help="Steps per rollout: H, or H0,H1,FROM,TO (H grows from H0 at FROM real steps to H1 at TO).",
+        metavar="H|H0,H1,FROM,TO",
     )
-    horizon: str = field(
-        default="5",
-        metadata={
-            "help": "Steps per rollout: H, or H0,H1,FROM,TO (grows from H0 at FROM real steps to H1 at TO)."
-        },
+    keep: int = option(20, help="Rounds of rollouts the simulated buffer keeps (FIFO).")
+    recent_n: int = option(
+        0, help="Start rollouts at one of the real buffer's N most recent observations; 0: any."
     )
-    keep: int = field(
-        default=20, metadata={"help": "Rounds of rollouts the simulated buffer keeps (FIFO)."}
+    max_uncertainty: float | None = option(
+        None,
+        help="Drop steps (and end their rollout) whose uncertainty u exceeds this; none: keep all.",
+        parse=_optional_number,
+        metavar="U|none",
     )
-    recent_n: int = field(
-        default=0,
-        metadata={"help": "Start at one of the real buffer's N most recent observations; 0: any."},
+    noise: float = option(
+        0.1, help="TD3's rollout exploration noise (std in [-1, 1] action units)."
     )
-    max_uncertainty: float | None = field(
-        default=None,
-        metadata={"help": "Drop steps (ending their rollout) whose uncertainty u exceeds this."},
-    )
-    noise: float = field(default=0.1, metadata={"help": "TD3's rollout exploration noise (std, [-1, 1] action units)."})  # fmt: skip
 
     def __post_init__(self) -> None:
         if not (_number(self.ratio) and 0.0 <= float(self.ratio) < 1.0):
-            raise InputError(f"rollout ratio: expected a share in [0, 1), got {self.ratio!r}")
+            raise OptionError(
+                "ratio", f"expected a share in [0, 1), got {self.ratio!r}", RolloutConfig
+            )
         for name in ("every", "count", "keep"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise InputError(f"rollout {name}: expected an integer >= 1, got {value!r}")
+                raise OptionError(name, f"expected an integer >= 1, got {value!r}", RolloutConfig)
         if (
             isinstance(self.recent_n, bool)
             or not isinstance(self.recent_n, int)
             or self.recent_n < 0
         ):
-            raise InputError(f"rollout recent_n: expected an integer >= 0, got {self.recent_n!r}")
+            raise OptionError(
+                "recent_n", f"expected an integer >= 0, got {self.recent_n!r}", RolloutConfig
+            )
         object.__setattr__(self, "horizon", str(self.horizon).replace(" ", ""))
         parse_horizon(self.horizon)
         if self.max_uncertainty is not None and not (
             _number(self.max_uncertainty) and float(self.max_uncertainty) >= 0
         ):
-            raise InputError(
-                f"rollout max_uncertainty: expected a number >= 0 or None, got {self.max_uncertainty!r}"
+            raise OptionError(
+                "max_uncertainty",
+                f"expected a number >= 0 or none, got {self.max_uncertainty!r}",
+                RolloutConfig,
             )
         if not (_number(self.noise) and float(self.noise) >= 0):
-            raise InputError(f"rollout noise: expected a number >= 0, got {self.noise!r}")
+            raise OptionError("noise", f"expected a number >= 0, got {self.noise!r}", RolloutConfig)
 
     def horizon_at(self, real_steps: int) -> int:
         """The rollout horizon after ``real_steps`` real steps."""
@@ -138,10 +152,6 @@ class RolloutConfig:
     def sim_size(self) -> int:
         """Transitions the simulated buffer keeps."""
         return self.keep * self.count * self.max_horizon
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON types."""
-        return dataclasses.asdict(self)
 
 
 def _number(value: Any) -> bool:

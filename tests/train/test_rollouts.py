@@ -117,11 +117,11 @@ def test_horizon_schedules() -> None:
     assert mbpo.horizon == "1,15,20000,100000"
     assert [mbpo.horizon_at(s) for s in (0, 20_000, 60_000, 100_000, 200_000)] == [1, 1, 8, 15, 15]
     assert mbpo.sim_size == 20 * 1000 * 15
-    with pytest.raises(InputError, match=r"rollout horizon: expected H .* got '0'"):
+    with pytest.raises(InputError, match=r"option horizon: expected H .* got '0'"):
         RolloutConfig(horizon="0")
-    with pytest.raises(InputError, match=r"rollout horizon: .* got '1,5,100,100'"):
+    with pytest.raises(InputError, match=r"option horizon: .* got '1,5,100,100'"):
         RolloutConfig(horizon="1,5,100,100")
-    with pytest.raises(InputError, match=r"rollout ratio: expected a share in \[0, 1\), got 1"):
+    with pytest.raises(InputError, match=r"option ratio: expected a share in \[0, 1\), got 1"):
         RolloutConfig(ratio=1)
-    with pytest.raises(InputError, match="rollout every: expected an integer >= 1, got 0"):
+    with pytest.raises(InputError, match="option every: expected an integer >= 1, got 0"):
         RolloutConfig(every=0)
