@@ -30,6 +30,10 @@ A grid is a TOML file (see ``benchmarks/grids/``)::
     [configs.ppo-rehearse-grid.compile]   # this config's own compile flags, over [compile]
     discretizer = "grid"                  # (its first artifact; recompiles keep its cells)
 
+A ``sim_NAME`` key is the option ``NAME`` of the simulator
+(:class:`~rehearsal_data.sim.options.SimEnvConfig`), checked when the grid is loaded: an
+unknown name is refused with the nearest known one, a bad value as the option refuses it.
+
 Every run is one ``rehearsal train`` process, so a run in a sweep is exactly what a user
 would run by hand; up to ``jobs`` run at once (one per core by default). The sweep folder
 holds everything and makes the sweep resumable: a finished run (``summary.json``) is
@@ -51,6 +55,7 @@ transitions it spends to its dataset; runs never see each other's data.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import shutil
@@ -65,6 +70,8 @@ from pathlib import Path
 from typing import Any
 
 from rehearsal_data.errors import InputError, RehearsalError
+from rehearsal_data.options import option_text, options_from_keys
+from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
 
 __all__ = [
     "BenchGrid",
@@ -76,6 +83,10 @@ __all__ = [
     "plan_jobs",
     "run_grid",
 ]
+
+#: The options dataclasses whose fields are keys of a grid's config, by prefix, with the
+#: options their keys are laid over (the trainer's): ``sim_horizon`` ↔ ``--sim-horizon``.
+GRID_OPTIONS: dict[str, tuple[type, Any]] = {"sim": (SimEnvConfig, SIM_PRESETS["default"])}
 
 #: What :func:`export_sweep` keeps of a finished run (paths inside its folder).
 EXPORTED_RUN_FILES = (
@@ -191,11 +202,32 @@ def _int_list(value: Any) -> bool:
     )
 
 
+def _check_option_keys(flags: dict[str, Any], where: str) -> None:
+    """Check a config's option keys (:data:`GRID_OPTIONS`) against their fields and values.
+
+    A list value becomes the flag's comma-separated text (``[1, 1, 1, 0]`` → ``1,1,1,0``).
+
+    Raises:
+        InputError: ``WHERE: sim_horzion: unknown key; did you mean sim_horizon?``, or a
+            bad value under its key.
+    """
+    from rehearsal_data.train.config import TrainConfig
+
+    # The trainer's own fields that share a prefix (sim_eval_episodes) are no option keys.
+    trainer_fields = [f.name for f in dataclasses.fields(TrainConfig) if f.name != "sim_options"]
+    for prefix, (cls, base) in GRID_OPTIONS.items():
+        _, rest = options_from_keys(cls, flags, prefix, base=base, also=trainer_fields, where=where)
+        for key in set(flags) - set(rest):
+            if isinstance(flags[key], list):
+                flags[key] = option_text(flags[key])
+
+
 def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
     """Read and check a grid file.
 
     Raises:
-        InputError: a missing file, bad TOML, or a missing or ill-typed key (named).
+        InputError: a missing file, bad TOML, a missing or ill-typed key (named), or an
+            unknown or bad ``sim_*`` key (with the nearest known one).
     """
     path = Path(path)
     if not path.is_file():
@@ -264,6 +296,7 @@ def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
                 raise InputError(
                     f"{where} [configs.{cname}]: '{reserved}' is set by the bench for every run; remove it"
                 )
+        _check_option_keys(flags, f"{where} [configs.{cname}]")
     budgets = tuple(int(b) for b in data.get("budgets", []))
     compile_flags = data.get("compile", {})
     if not isinstance(compile_flags, dict):

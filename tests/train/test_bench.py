@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import re
 from pathlib import Path
 
@@ -40,6 +41,9 @@ schedule = "real:100,sim:400"
 sim_horizon = 20
 bc_init = true
 """
+
+
+MORE = '[configs.more]\nschedule = "real:100,sim:400"\n'
 
 
 def _grid(tmp_path: Path, text: str = GRID) -> Path:
@@ -129,6 +133,48 @@ def test_flags_map_one_to_one() -> None:
 def test_bad_grids(tmp_path: Path, text: str, message: str) -> None:
     with pytest.raises(InputError, match=re.escape(message)):
         load_grid(_grid(tmp_path, text))
+
+
+@pytest.mark.parametrize(
+    ("line", "message"),
+    [
+        ("sim_horzion = 50", "[configs.more]: sim_horzion: unknown key; did you mean sim_horizon?"),
+        ("sim_eval_episode = 0", "sim_eval_episode: unknown key; did you mean sim_eval_episodes?"),
+        ("sim_horizon = -3", "[configs.more]: sim_horizon: expected an integer >= 1, got -3"),
+        (
+            'sim_lookup = "nearest"',
+            "sim_lookup: expected one of ['action', 'joint'], got 'nearest'",
+        ),
+        ('sim_time_limit = "soon"', "sim_time_limit: expected 'artifact', 'none' or a number"),
+    ],
+)
+def test_sim_keys_are_checked_against_the_options_at_load(tmp_path: Path, line, message) -> None:
+    with pytest.raises(InputError, match=re.escape(message)):
+        load_grid(_grid(tmp_path, GRID + MORE + line + "\n"))
+
+
+def test_every_sim_option_is_a_grid_key(tmp_path: Path) -> None:
+    from rehearsal_data.options import options_of
+    from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
+
+    default = SIM_PRESETS["default"]
+    keys = "".join(
+        f"{o.key('sim')} = {_toml(getattr(default, o.name))}\n" for o in options_of(SimEnvConfig)
+    )
+    flags = load_grid(_grid(tmp_path, GRID + MORE + keys)).configs["more"]
+    assert {k for k in flags if k.startswith("sim_")} == {
+        o.key("sim") for o in options_of(SimEnvConfig)
+    }
+    assert flags["sim_uncertainty_weights"] == "1,1,1"  # a TOML list as the flag takes it
+
+
+def _toml(value: object) -> str:
+    """A TOML value as a grid writes it (None as the flag's ``none``)."""
+    return (
+        '"none"'
+        if value is None
+        else json.dumps(list(value) if isinstance(value, tuple) else value)
+    )
 
 
 def test_missing_grid(tmp_path: Path) -> None:
