@@ -38,7 +38,7 @@ from typing import Any, Literal
 import numpy as np
 
 from rehearsal_data.errors import InputError
-from rehearsal_data.options import OptionError, check_choices, did_you_mean, option
+from rehearsal_data.options import OptionError, check_choices, option
 
 __all__ = [
     "COMBINES",
@@ -50,7 +50,6 @@ __all__ = [
     "STARTS",
     "SimEnvConfig",
     "config_from_options",
-    "sim_preset",
 ]
 
 Lookup = Literal["action", "joint"]
@@ -418,18 +417,3 @@ SIM_PRESETS: Mapping[str, SimEnvConfig] = types.MappingProxyType(
         ),
     }
 )
-
-
-def sim_preset(name: str) -> SimEnvConfig:
-    """The preset called ``name`` (:data:`SIM_PRESETS`).
-
-    Raises:
-        InputError: an unknown name (the message lists the valid ones).
-    """
-    try:
-        return SIM_PRESETS[name]
-    except KeyError:
-        raise InputError(
-            f"unknown simulator preset {name!r}{did_you_mean(name, SIM_PRESETS)}; "
-            f"valid: {sorted(SIM_PRESETS)}"
-        ) from None

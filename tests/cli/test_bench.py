@@ -114,7 +114,9 @@ def test_bench_refuses_a_misspelt_sim_key_at_load(tmp_path: Path) -> None:
     assert not (tmp_path / "s").exists()  # refused before anything ran
 
 
-def test_a_grid_key_of_every_sim_option_reaches_the_trainer(tmp_path: Path, monkeypatch) -> None:
+def test_a_grid_key_of_every_sim_option_reaches_the_trainer(
+    tmp_path: Path, trained_configs
+) -> None:
     from rehearsal_data.options import options_of
     from rehearsal_data.sim.options import SimEnvConfig
     from rehearsal_data.train.bench import flags_to_args, load_grid
@@ -126,20 +128,10 @@ def test_a_grid_key_of_every_sim_option_reaches_the_trainer(tmp_path: Path, monk
     grid = tmp_path / "g.toml"
     grid.write_text(TINY + '[configs.every]\nschedule = "real:100,sim:200"\n' + keys)
     flags = load_grid(grid).configs["every"]
-    seen = {}
-
-    class NoRun:  # stands in for the trainer: takes the config, trains nothing
-        def __init__(self, config, **_: object) -> None:
-            seen["config"] = config
-
-        def run(self) -> None:
-            raise SystemExit(0)
-
-    monkeypatch.setattr("rehearsal_data.train.trainer.Trainer", NoRun)
     args = ["train", "--env", "Pendulum-v1", "--sim", "sim0", "--out", str(tmp_path / "r")]
     result = CliRunner().invoke(app, [*args, *flags_to_args(flags)])
     assert result.exit_code == 0, result.output
-    assert seen["config"].sim_options == SimEnvConfig(**values)
+    assert trained_configs[0].sim_options == SimEnvConfig(**values)
 
 
 def _toml(value: object) -> str:

@@ -118,22 +118,12 @@ def test_every_sim_option_is_a_flag_of_train() -> None:
     assert "[default: joint]" in result.stdout  # the trainer's preset, not the paper's
 
 
-def test_the_special_sim_flags_reach_the_config(tmp_path: Path, monkeypatch) -> None:
-    seen = {}
-
-    class NoRun:  # stands in for the trainer: takes the config, trains nothing
-        def __init__(self, config, **_: object) -> None:
-            seen["config"] = config
-
-        def run(self) -> None:
-            raise SystemExit(0)
-
-    monkeypatch.setattr("rehearsal_data.train.trainer.Trainer", NoRun)
+def test_the_special_sim_flags_reach_the_config(tmp_path: Path, trained_configs) -> None:
     result = run("--env", "CartPole-v1", "--schedule", "real-only", "--out", tmp_path / "r",
                  "--sim-time-limit", "none", "--sim-halt-reward", "3",
                  "--sim-uncertainty-weights", "1,1,1,0", "--sim-horizon", "none")  # fmt: skip
     assert result.exit_code == 0, result.stderr
-    options = seen["config"].sim_options
+    options = trained_configs[0].sim_options
     assert (options.time_limit, options.halt_reward, options.horizon) == (None, 3.0, None)
     assert options.uncertainty_weights == (1.0, 1.0, 1.0, 0.0)
     assert options.lookup == "joint"  # not given: the trainer's preset

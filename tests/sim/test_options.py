@@ -14,28 +14,23 @@ from rehearsal_data.sim.options import (
     SIM_PRESETS,
     SimEnvConfig,
     config_from_options,
-    sim_preset,
 )
 
 
 def test_presets_are_the_papers_and_the_trainers() -> None:
-    assert sim_preset("paper") == SimEnvConfig()
     paper = SIM_PRESETS["paper"]
+    assert paper == SimEnvConfig()
     assert (paper.start, paper.horizon, paper.lookup, paper.next_obs) == (
         "episode_starts",
         None,
         "action",
         "stored",
     )
-    default = sim_preset("default")
+    default = SIM_PRESETS["default"]
     assert default == SimEnvConfig(
         start="recent", recent_n=20_000, horizon=50, lookup="joint", next_obs="delta"
     )
     assert default.halt_reward == "worst" and default.pessimism == "none"
-    with pytest.raises(
-        InputError, match=re.escape("unknown simulator preset 'defualt'; did you mean default?")
-    ):
-        sim_preset("defualt")
 
 
 def test_every_field_but_the_start_states_is_an_option_with_help() -> None:
