@@ -227,7 +227,8 @@ class Trainer:
         self.model = load_model(
             cfg.algo, directory / MODEL_FILE, cfg.hyperparams, self.progress, cfg.device
         )
-        self.schedule.load_state_dict(self.state.schedule_state)
+        if self.state.schedule_state:  # the checkpoint before phase 0 has none yet
+            self.schedule.load_state_dict(self.state.schedule_state)
         self.feedback = (
             PhaseFeedback(
                 Phase(**self.state.last_feedback.pop("phase")), **self.state.last_feedback

@@ -80,3 +80,25 @@ def test_sigkill_mid_phase_then_resume_spends_the_budget_exactly(tmp_path: Path)
     # The recovered episodes and the rest of phase 1 together make exactly the phase's 1000.
     phase1 = [v.added_transitions for v in mine if v.source.get("phase") == 1]
     assert sum(phase1) == 1000 and len(phase1) == 2
+
+
+@pytest.mark.parametrize("schedule", ["real:300,sim:200", "real-only:300"])
+def test_a_run_killed_in_its_first_real_phase_resumes(tmp_path, monkeypatch, schedule) -> None:
+    from rehearsal_data.train.trainer import Trainer
+    from tests.train.trainer_helpers import make_sim, tiny_config
+
+    data, sim = make_sim(tmp_path)
+    cfg = tiny_config(tmp_path / "run", sim=sim, real_budget=600, schedule=schedule)
+    original = Trainer._after_real_phase
+
+    def die(self):  # the first real phase is recorded; its checkpoint never written
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Trainer, "_after_real_phase", die)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg)
+    monkeypatch.setattr(Trainer, "_after_real_phase", original)
+    assert _phases_done(tmp_path / "run") == 0
+    summary = train(TrainConfig(env_id="Pendulum-v1", out=str(tmp_path / "run")), resume=True)
+    assert summary["real_steps"] == 600
+    assert sum(run_transitions(data, summary["run_id"])) == 600
