@@ -31,8 +31,10 @@ A grid is a TOML file (see ``benchmarks/grids/``)::
     discretizer = "grid"                  # (its first artifact; recompiles keep its cells)
 
 A ``sim_NAME`` key is the option ``NAME`` of the simulator
-(:class:`~rehearsal_data.sim.options.SimEnvConfig`), checked when the grid is loaded: an
-unknown name is refused with the nearest known one, a bad value as the option refuses it.
+(:class:`~rehearsal_data.sim.options.SimEnvConfig`), a ``rollout_NAME`` key one of
+off-policy rehearsal (:class:`~rehearsal_data.train.rollout_options.RolloutConfig`), both
+checked when the grid is loaded: an unknown name is refused with the nearest known one, a
+bad value as the option refuses it.
 
 Every run is one ``rehearsal train`` process, so a run in a sweep is exactly what a user
 would run by hand; up to ``jobs`` run at once (one per core by default). The sweep folder
@@ -72,6 +74,7 @@ from typing import Any
 from rehearsal_data.errors import InputError, RehearsalError
 from rehearsal_data.options import option_text, options_from_keys
 from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
+from rehearsal_data.train.rollout_options import RolloutConfig
 
 __all__ = [
     "BenchGrid",
@@ -86,7 +89,10 @@ __all__ = [
 
 #: The options dataclasses whose fields are keys of a grid's config, by prefix, with the
 #: options their keys are laid over (the trainer's): ``sim_horizon`` ↔ ``--sim-horizon``.
-GRID_OPTIONS: dict[str, tuple[type, Any]] = {"sim": (SimEnvConfig, SIM_PRESETS["default"])}
+GRID_OPTIONS: dict[str, tuple[type, Any]] = {
+    "sim": (SimEnvConfig, SIM_PRESETS["default"]),
+    "rollout": (RolloutConfig, RolloutConfig()),
+}
 
 #: What :func:`export_sweep` keeps of a finished run (paths inside its folder).
 EXPORTED_RUN_FILES = (

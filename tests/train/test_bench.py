@@ -146,6 +146,15 @@ def test_bad_grids(tmp_path: Path, text: str, message: str) -> None:
             "sim_lookup: expected one of ['action', 'joint'], got 'nearest'",
         ),
         ('sim_time_limit = "soon"', "sim_time_limit: expected 'artifact', 'none' or a number"),
+        (
+            "rollout_ratoi = 0.5",
+            "[configs.more]: rollout_ratoi: unknown key; did you mean rollout_ratio?",
+        ),
+        (
+            "rollout_ratio = 1.5",
+            "[configs.more]: rollout_ratio: expected a share in [0, 1), got 1.5",
+        ),
+        ('rollout_horizon = "0"', "rollout_horizon: expected H (an integer >= 1)"),
     ],
 )
 def test_sim_keys_are_checked_against_the_options_at_load(tmp_path: Path, line, message) -> None:
@@ -311,3 +320,11 @@ def test_plot_legend_counts_unfinished_seeds_apart(tmp_path: Path, monkeypatch) 
     assert "rehearse (3 seeds)" in figures[-1].axes[0].get_legend_handles_labels()[1]
     for fig in figures:
         close(fig)
+
+
+@pytest.mark.parametrize(
+    "grid", sorted((Path(__file__).resolve().parents[2] / "benchmarks" / "grids").glob("*.toml"))
+)
+def test_the_shipped_grids_load(grid: Path) -> None:
+    loaded = load_grid(grid)
+    assert loaded.configs and loaded.seeds
