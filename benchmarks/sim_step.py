@@ -13,6 +13,18 @@ time with pre-drawn random actions (so only stepping is measured, resets include
   observation moved by the stored change, its cell assigned anew), beside the stored
   mode in the same process.
 
+With ``--batch-step`` it times instead what off-policy rehearsal calls: ``SimDynamics.step``
+with the trainer's default simulator options (``SIM_PRESETS["default"]``: the joint lookup,
+``next_obs="delta"``) as branched rollouts use them (no horizon or time limit of the env's
+own), on batches of 1024 and 4096 states: each batch starts at observations drawn from
+the artifact's ``recent_n`` most recent rows (where rollouts start: recent real states),
+is stepped with uniform random actions for ``--horizon`` steps (an ended rollout starts
+again at a fresh state, so the batch stays full), then starts anew. Real Hopper-v5 steps
+and simulated batches alternate in rounds of ``--seconds`` each, and each round's ratio
+is taken against the real rate of the same round (the median over ``--rounds`` rounds is
+reported), so a machine shared with other jobs slows both sides alike. ``--threads N``
+caps the BLAS and FAISS (OpenMP) threads at N; the rows name the counts in force.
+
 Run::
 
     .venv/bin/python benchmarks/sim_step.py --env Hopper-v5 --transitions 100000 --seconds 3
@@ -22,13 +34,19 @@ named by ``--env`` is still the baseline)::
 
     .venv/bin/python benchmarks/sim_step.py --artifact RUN/artifacts/0049 --seconds 3
 
+or, for batched rollout steps (the trainer's benchmark runs pin one thread a run)::
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/sim_step.py --artifact A --batch-step
+
 Prints a table and, with ``--json``, one JSON object.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -43,8 +61,11 @@ from rehearsal_data.data.sources.gym import collect
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.sim.artifact import SimArtifact
 from rehearsal_data.sim.compiler import CompileConfig, compile_sim
+from rehearsal_data.sim.dynamics import SimDynamics
 from rehearsal_data.sim.env import RehearsalEnv
+from rehearsal_data.sim.options import SIM_PRESETS
 from rehearsal_data.sim.sb3_vec import SB3VecEnv
+from rehearsal_data.sim.tables import SimTables, tables_of
 from rehearsal_data.sim.vector_env import RehearsalVectorEnv
 
 
@@ -92,6 +113,122 @@ def time_vector(venv: Any, seconds: float, seed: int, sb3: bool = False) -> floa
             return steps / elapsed
 
 
+def rollout_dynamics(tables: SimTables) -> SimDynamics:
+    """The trainer's default simulator, as branched rollouts step it (their own horizon)."""
+    config = dataclasses.replace(SIM_PRESETS["default"], horizon=None, time_limit=None, start="any")
+    return SimDynamics(tables, config)
+
+
+class BatchRollouts:
+    """Batches of branched rollouts through ``SimDynamics.step``, timed step by step."""
+
+    def __init__(self, dynamics: SimDynamics, n: int, horizon: int, seed: int) -> None:
+        t = dynamics.tables
+        self.dynamics, self.n, self.horizon = dynamics, n, horizon
+        self.rng = np.random.default_rng(seed)
+        order = np.lexsort((t.step, t.episode_id))
+        self.start_rows = order[-dynamics.config.recent_n :]
+        space = t.action_space
+        self.low, self.high = space.low, space.high
+        self._new_batch()
+
+    def _new_batch(self) -> None:
+        t = self.dynamics.tables
+        rows = self.rng.choice(self.start_rows, self.n)
+        self.obs, self.cells = t.obs[rows].copy(), t.cell[rows].copy()
+        self.steps = np.zeros(self.n, dtype=np.int64)
+
+    def run(self, seconds: float) -> float:
+        """Simulated steps/s over ``seconds`` of ``step`` calls (drawing and bookkeeping
+        outside the clock)."""
+        t, total, steps = self.dynamics.tables, 0.0, 0
+        uniforms = np.zeros(self.n)
+        while total < seconds:
+            actions = self.rng.uniform(self.low, self.high, (self.n, t.act_dim))
+            start = time.perf_counter()
+            b = self.dynamics.step(self.cells, self.obs, self.steps, actions, uniforms)
+            total += time.perf_counter() - start
+            steps += self.n
+            if int(b.steps[0]) >= self.horizon:
+                self._new_batch()
+                continue
+            self.obs, self.cells, self.steps = b.next_obs, b.next_cells, b.steps
+            ended = np.flatnonzero(b.terminated | b.truncated)
+            if len(ended):
+                rows = self.rng.choice(self.start_rows, len(ended))
+                self.obs[ended], self.cells[ended] = t.obs[rows], t.cell[rows]
+        return steps / total
+
+
+def thread_counts() -> dict[str, int]:
+    """The BLAS and FAISS (OpenMP) thread counts in force."""
+    import faiss
+    from threadpoolctl import threadpool_info
+
+    blas = [p["num_threads"] for p in threadpool_info() if p.get("user_api") == "blas"]
+    return {"blas": max(blas, default=1), "faiss": int(faiss.omp_get_max_threads())}
+
+
+def batch_step(artifact: SimArtifact, args: argparse.Namespace) -> dict[str, Any]:
+    """Real Hopper-v5 steps and batched rollout steps, in alternating rounds."""
+    tables = tables_of(artifact)
+    batches = {
+        n: BatchRollouts(rollout_dynamics(tables), n, args.horizon, args.seed) for n in (1024, 4096)
+    }
+    for b in batches.values():  # first use builds the joint index and the crowded cells'
+        b.run(0.2)
+    real_env = gym.make(args.env)
+    rounds: list[dict[str, float]] = []
+    for r in range(args.rounds):
+        row = {"real": time_single(real_env, args.seconds, args.seed + r)}
+        for n, b in batches.items():
+            row[str(n)] = b.run(args.seconds)
+        rounds.append(row)
+    counts = np.diff(artifact.cell_offsets)
+    out: dict[str, Any] = {
+        "env": args.env,
+        "transitions": artifact.n_transitions,
+        "cells": artifact.n_cells,
+        "largest_cell": int(counts.max()),
+        "row_weighted_cell_size": round(
+            float((counts.astype(np.float64) ** 2).sum() / counts.sum())
+        ),
+        "threads": thread_counts(),
+        "horizon": args.horizon,
+        "rounds": args.rounds,
+        "real_steps_per_s": round(statistics.median(r["real"] for r in rounds)),
+        "rows": [],
+    }
+    for n in batches:
+        out["rows"].append(
+            {
+                "num_states": n,
+                "steps_per_s": round(statistics.median(r[str(n)] for r in rounds)),
+                "x_real": round(statistics.median(r[str(n)] / r["real"] for r in rounds), 1),
+                "x_real_range": [
+                    round(min(r[str(n)] / r["real"] for r in rounds), 1),
+                    round(max(r[str(n)] / r["real"] for r in rounds), 1),
+                ],
+            }
+        )
+    return out
+
+
+def print_batch_step(result: dict[str, Any]) -> None:
+    print(
+        f"{result['env']}: {result['transitions']} transitions, {result['cells']} cells "
+        f"(largest {result['largest_cell']}, {result['row_weighted_cell_size']} a row's cell "
+        f"on average); threads {result['threads']}; {result['rounds']} rounds"
+    )
+    print(f"real {result['env']}: {result['real_steps_per_s']:,d} steps/s (median)")
+    print(f"{'SimDynamics.step, states':28s} {'steps/s':>12s} {'x real':>8s} {'range':>14s}")
+    for row in result["rows"]:
+        lo, hi = row["x_real_range"]
+        print(
+            f"{row['num_states']:28d} {row['steps_per_s']:12,d} {row['x_real']:8.1f} {lo:6.1f}-{hi:.1f}"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--env", default="Hopper-v5")
@@ -110,8 +247,22 @@ def main() -> None:
         default="stored",
         help="the simulator's next_obs option; both: each simulator row in both modes",
     )
+    parser.add_argument(
+        "--batch-step",
+        action="store_true",
+        help="time SimDynamics.step on batches of 1024 and 4096 rollouts instead",
+    )
+    parser.add_argument("--horizon", type=int, default=5, help="--batch-step: rollout steps")
+    parser.add_argument("--rounds", type=int, default=5, help="--batch-step: alternating rounds")
+    parser.add_argument("--threads", type=int, help="cap BLAS and FAISS threads at this many")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
+    if args.threads is not None:
+        import faiss
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(args.threads)
+        faiss.omp_set_num_threads(args.threads)
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
@@ -132,6 +283,10 @@ def main() -> None:
             )
             compile_s = time.perf_counter() - t0
 
+        if args.batch_step:
+            result = batch_step(artifact, args)
+            print(json.dumps(result)) if args.json else print_batch_step(result)
+            return
         s, seed = args.seconds, args.seed
         rows: list[tuple[str, int, float]] = []
         real = time_single(gym.make(args.env), s, seed)

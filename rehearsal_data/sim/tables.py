@@ -151,36 +151,24 @@ class SimTables:
         """The ``k`` stored transitions nearest in joint (action, observation) space.
 
         Within each query's cell, by ``d² = |a - a_i|² + weight·|o - o_i|²`` on scaled
-        values, on a FAISS index of the joint vectors built on first use for this weight
-        (``n × (act_dim + obs_dim)`` float32; the cells are its inverted lists, as for the
-        action index). Rows -1 past the cell's size; distances are ``d`` (not squared).
+        values, on a :class:`~rehearsal_data.sim.joint_index.JointIndex` built on first use
+        for this weight (a FAISS index of the joint vectors whose inverted lists are the
+        cells, and matrix products for the batch's crowded cells; ties as described
+        there). Rows -1 past the cell's size; distances are ``d`` (not squared).
         """
         index = self._joint_indexes.get(weight)
         if index is None:
-            from rehearsal_data.sim.action_index import ActionIndex
+            from rehearsal_data.sim.joint_index import JointIndex
 
-            stored = _joint_vectors(self.scaled_action, self.scaled_obs, weight)
-            index = self._joint_indexes[weight] = ActionIndex.build(stored, self.cell_offsets)
-        query = _joint_vectors(scaled_actions, scaled_obs, weight)
-        return index.search(np.asarray(cells, dtype=np.int64), query, k)
+            index = self._joint_indexes[weight] = JointIndex(
+                self.scaled_action, self.scaled_obs, self.cell_offsets, weight
+            )
+        return index.search(cells, scaled_actions, scaled_obs, k)
 
     @classmethod
     def from_artifact(cls, artifact: Any) -> SimTables:
         """Read the tables of a loaded :class:`~rehearsal_data.sim.artifact.SimArtifact`."""
         return cls(**_artifact_arrays(artifact))
-
-
-def _joint_vectors(scaled_action: np.ndarray, scaled_obs: np.ndarray, weight: float) -> np.ndarray:
-    """``[a, √w·o]`` rows, whose squared L2 distances are the joint lookup's ``d²``."""
-    if weight == 0:
-        return np.ascontiguousarray(scaled_action, dtype=np.float32)
-    # Filled in place, in float32: no float64 copy of the table on the way.
-    act_dim = scaled_action.shape[1]
-    out = np.empty((len(scaled_action), act_dim + scaled_obs.shape[1]), dtype=np.float32)
-    out[:, :act_dim] = scaled_action
-    out[:, act_dim:] = scaled_obs
-    out[:, act_dim:] *= np.float32(np.sqrt(weight))
-    return out
 
 
 def load_tables(artifact: Any) -> tuple[SimTables, Any]:

@@ -6,8 +6,10 @@ about 6 s where ``MiniBatchKMeans`` took 53 s on the same 2 cores, and both are 
 (``benchmarks/compile_sim.py --kmeans-baseline``). FAISS trains on a seeded subsample of
 ``max_points_per_cell`` points per centroid: 64 rather than FAISS's 256 made a
 4096-cell fit on 1M Hopper-like observations 4× faster (55 s → 13 s) for a 2.5% higher
-mean squared distance to the centroids. Assignment is an exact nearest-centroid search
-(FAISS ``IndexFlatL2``), batched.
+mean squared distance to the centroids. Assignment is an exact nearest-centroid search,
+batched: FAISS ``IndexFlatL2`` for :meth:`transform`, blocked matrix products
+(:class:`~rehearsal_data.sim.nearest.NearestPoints`) for the simulator's per-step
+:meth:`assign`; the two agree but on centres equally near to within float32 rounding.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from sklearn.utils._param_validation import Interval
 
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.discretizers.base import Discretizer
+from rehearsal_data.sim.nearest import NearestPoints
 
 __all__ = ["KMeansDiscretizer"]
 
@@ -138,9 +141,12 @@ class KMeansDiscretizer(Discretizer):
         return self._center_search(self._new_center_index(), X)
 
     def _assign_fast(self, X: np.ndarray) -> np.ndarray:
-        # One flat index of the centres, built on first use and again after a refit: the
-        # simulator assigns a few rows per step, and each new index copies every centre.
+        # The simulator's calls: batches of moved observations every step. FAISS's flat
+        # search scans the centres one query at a time (~50 ms for 1024 queries against
+        # 4096 centres here); blocked matrix products with a float64 check of near-ties
+        # give the float64 nearest centre in a fraction of that. Built on first use and
+        # again after a refit.
         cached = getattr(self, "_center_index", None)
         if cached is None or cached[0] is not self.cell_centers_:
-            cached = self._center_index = (self.cell_centers_, self._new_center_index())
-        return self._center_search(cached[1], X)
+            cached = self._center_index = (self.cell_centers_, NearestPoints(self.cell_centers_))
+        return cached[1](X)
