@@ -206,7 +206,7 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
         ),
         (
             ["--env", "CartPole-v1", "--algo", "dqn"],
-            "--algo: expected one of ['ppo', 'a2c', 'sac'], got 'dqn'",
+            "--algo: expected one of ['ppo', 'a2c', 'sac', 'td3'], got 'dqn'",
         ),
         (
             ["--env", "CartPole-v1", "--refit-growth", "0.5"],
