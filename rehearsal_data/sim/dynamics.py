@@ -380,8 +380,16 @@ class SimDynamics:
     ) -> StepBatch:
         """One simulated step for a batch of episodes.
 
+        The batch is the unit of work: one lookup, one cell assignment for the whole
+        batch, so a caller steps thousands of episodes in one call (branched rollouts:
+        ``tables.assign_cells`` on the start observations, then ``next_obs`` and
+        ``next_cells`` of each step fed back; ``docs/benchmarks.md``, "Batched rollout
+        speed").
+
         Args:
-            cells: (n,) int64 current cells.
+            cells: (n,) int64 current cells: each observation's own (``tables.assign_cells``
+                for one from outside, ``next_cells`` after a step), holding stored
+                transitions (``tables.counts[cells] > 0``).
             obs: (n, obs_dim) float64 current observations.
             steps: (n,) int64 steps taken so far in each episode.
             actions: (n, act_dim) float64 (Box) or (n,) int64 (Discrete).
