@@ -67,9 +67,9 @@ class JointIndex:
         self.index = ActionIndex.build(
             joint_vectors(scaled_action, scaled_obs, weight), self.cell_offsets
         )
-        self._scaled = (scaled_action, scaled_obs)
-        #: (n, dim) float64 joint rows, made when a batch first has a crowded cell.
-        self._rows: np.ndarray | None = None
+        self._scaled_action, self._scaled_obs = scaled_action, scaled_obs
+        #: The crowded cells' searches, built when a batch first crowds each (holding
+        #: that cell's float64 joint rows: memory grows with the crowded cells only).
         self._crowded: dict[int, NearestPoints] = {}
 
     def query_vectors(self, scaled_actions: np.ndarray, scaled_obs: np.ndarray) -> np.ndarray:
@@ -98,7 +98,6 @@ class JointIndex:
         crowded = self._crowded_queries(cells)
         if not crowded.any():
             return self.index.search(cells, query, k)
-        joint = self._joint_rows()
         rows = np.empty((len(cells), 1), dtype=np.int64)
         dist = np.empty((len(cells), 1), dtype=np.float32)
         scan = np.flatnonzero(~crowded)
@@ -108,9 +107,9 @@ class JointIndex:
         order = picked[np.argsort(cells[picked], kind="stable")]
         for group in np.split(order, np.flatnonzero(np.diff(cells[order])) + 1):
             cell = int(cells[group[0]])
-            found = self._cell_search(cell, joint)(query[group]) + self.cell_offsets[cell]
+            found = self._cell_search(cell)(query[group]) + self.cell_offsets[cell]
             rows[group, 0] = found
-            diff = joint[found] - query[group]
+            diff = self._joint_rows(found) - query[group]
             dist[group, 0] = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         return rows, dist
 
@@ -119,15 +118,13 @@ class JointIndex:
         per_cell = np.bincount(cells, minlength=len(self.counts))
         return (per_cell * self.counts >= CROWDED_PAIRS)[cells]
 
-    def _joint_rows(self) -> np.ndarray:
-        """(n, dim) float64 joint rows of the table, made on the first crowded batch."""
-        if self._rows is None:
-            self._rows = self.query_vectors(*self._scaled)
-        return self._rows
+    def _joint_rows(self, rows: np.ndarray | slice) -> np.ndarray:
+        """(len(rows), dim) float64 joint vectors of stored rows."""
+        return self.query_vectors(self._scaled_action[rows], self._scaled_obs[rows])
 
-    def _cell_search(self, cell: int, joint: np.ndarray) -> NearestPoints:
+    def _cell_search(self, cell: int) -> NearestPoints:
         near = self._crowded.get(cell)
         if near is None:
             lo, hi = self.cell_offsets[cell], self.cell_offsets[cell + 1]
-            near = self._crowded[cell] = NearestPoints(joint[lo:hi])
+            near = self._crowded[cell] = NearestPoints(self._joint_rows(slice(lo, hi)))
         return near
