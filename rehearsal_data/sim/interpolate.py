@@ -171,11 +171,12 @@ class Interpolator:
         weights = np.where(valid, 1.0 / np.maximum(d2, _EXACT**2), 0.0)
         weights /= weights.sum(axis=1, keepdims=True)
 
-        y = self._targets[rows]
-        mean = np.matmul(weights[:, None, :], y)[:, 0]
         fitted = np.zeros(len(cells), dtype=bool)
+        coef = weights
         if self.combine == "linear":
-            mean, fitted = self._linear(x, y, weights, valid, mean)
+            coef, fitted = self._linear_coefficients(x, weights, valid)
+        # Both rules are linear in the neighbours' answers: Σ coef_i · (r_i, Δ_i).
+        mean = np.matmul(coef[:, None, :], self._targets[rows])[:, 0]
         votes = np.matmul(weights[:, None, :], t.terminated[rows, None].astype(np.float64))
         return Prediction(
             rows=rows[:, 0].astype(np.int64),
@@ -193,35 +194,39 @@ class Interpolator:
             return np.asarray(scaled_actions, dtype=np.float64)
         return np.hstack([scaled_actions, np.sqrt(self.joint_obs_weight) * scaled_obs])
 
-    def _linear(
-        self,
-        x: np.ndarray,
-        y: np.ndarray,
-        weights: np.ndarray,
-        valid: np.ndarray,
-        mean: np.ndarray,
+    def _linear_coefficients(
+        self, x: np.ndarray, weights: np.ndarray, valid: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Weighted ridge fits, one per query, evaluated at the query (``x = 0``).
+        """Weighted ridge fits, one per query, evaluated at the query (``x = 0``), as
+        coefficients on the neighbours' answers.
 
-        With the inputs centred on their weighted mean ``x̄`` (``X̃ = X − x̄``), the slope
-        is ``B = (X̃ᵀWX̃ + λI)⁻¹ X̃ᵀWY`` (centring ``Y`` too would change nothing, as
-        ``X̃ᵀW1 = 0``) and the value at ``x = 0`` is ``ȳ − x̄·B``: the intercept is not
-        penalized.
+        With the inputs centred on their weighted mean ``x̄`` (``x̃_i = x_i − x̄``), the
+        slope is ``B = (X̃ᵀWX̃ + λI)⁻¹ X̃ᵀWY`` and the value at ``x = 0`` is ``ȳ − x̄·B``
+        (the intercept is not penalized). That is ``Σ_i c_i·y_i`` with
+        ``c_i = w_i·(1 − x̃_i·z)``, ``z = (X̃ᵀWX̃ + λI)⁻¹ x̄``: one solve with one right-hand
+        side per query, whatever the number of targets.
 
         Returns:
-            the predictions (n, 1 + obs_dim) and whether each is a fit (n,) bool.
+            the coefficients (n, k) (the weights themselves where the fit is not
+            trusted) and whether each query's are a fit (n,) bool.
         """
         x_bar = np.matmul(weights[:, None, :], x)  # (n, 1, dim)
-        root_w = np.sqrt(weights)[:, :, None]
-        xw = (x - x_bar) * root_w
+        xc = x - x_bar
+        xw = xc * np.sqrt(weights)[:, :, None]
         gram = np.matmul(xw.transpose(0, 2, 1), xw)
+        # The unregularized Gram matrix is PSD, so the regularized one's eigenvalues lie in
+        # [λ, trace + λ]: where that bound already keeps the condition number below the
+        # limit, the (costly) eigenvalues are not needed.
+        bounded = np.trace(gram, axis1=1, axis2=2) + self.ridge <= MAX_CONDITION * self.ridge
         gram += self.ridge * np.eye(x.shape[2])
-        rhs = np.matmul(xw.transpose(0, 2, 1), y * root_w)
-        eig = np.linalg.eigvalsh(gram)  # ascending; the Gram matrix is symmetric PSD
-        ok = (valid.sum(axis=1) >= 2) & (eig[:, 0] > 0) & (eig[:, -1] <= MAX_CONDITION * eig[:, 0])
-        if not ok.any():
-            return mean, ok
-        slope = np.linalg.solve(gram[ok], rhs[ok])
-        out = mean.copy()
-        out[ok] -= np.matmul(x_bar[ok], slope)[:, 0]
-        return out, ok
+        enough = valid.sum(axis=1) >= 2
+        ok = enough & bounded
+        check = np.flatnonzero(enough & ~bounded)
+        if check.size:
+            eig = np.linalg.eigvalsh(gram[check])  # ascending
+            ok[check] = (eig[:, 0] > 0) & (eig[:, -1] <= MAX_CONDITION * eig[:, 0])
+        coef = weights.copy()
+        if ok.any():
+            z = np.linalg.solve(gram[ok], x_bar[ok].transpose(0, 2, 1))  # (m, dim, 1)
+            coef[ok] *= 1.0 - np.matmul(xc[ok], z)[:, :, 0]
+        return coef, ok
