@@ -265,10 +265,18 @@ def eval_sim_command(
         _print_policy(report["policy"])
 
 
+def _combined(opts: dict[str, Any]) -> str:
+    """How the lookup's k nearest are combined, when they are (``", linear fit of 32"``)."""
+    if opts.get("combine", "draw") == "draw":
+        return f", drawn among {opts['k']}" if opts["k"] > 1 else ""
+    return f", {'weighted mean' if opts['combine'] == 'weighted' else 'linear fit'} of {opts['k']}"
+
+
 def _print_fidelity(report: dict[str, Any]) -> None:
     one, opts = report["one_step"], report["options"]
     stdout.print(
-        f"artifact {report['artifact_id']} ({opts['lookup']} lookup, {opts['next_obs']} next obs) "
+        f"artifact {report['artifact_id']} ({opts['lookup']} lookup{_combined(opts)}, "
+        f"{opts['next_obs']} next obs) "
         f"on {report['holdout']['path']}@{report['holdout']['version']}: "
         f"{one['transitions']} of {report['holdout']['transitions']} held-out transitions in covered cells "
         f"({100 * one['covered_share']:.1f}%)"

@@ -337,3 +337,21 @@ def test_eval_sim_policy_refusals(setup, model) -> None:
     one_line_error(
         run("eval-sim", art, "--policy", model, "--horizon-steps", "0"), 2, "--horizon-steps"
     )
+
+
+def test_eval_sim_scores_a_combining_lookup(setup) -> None:
+    flags = ("--sim-combine", "linear", "--sim-k", "8", "--sim-next-obs", "delta")
+    result = run("eval-sim", setup["artifact"], "--holdout", setup["holdout"], "--json",
+                 "--horizon", "5", *flags)  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    options = json.loads(result.stdout)["options"]
+    assert (options["combine"], options["k"], options["linear_ridge"]) == ("linear", 8, 0.01)
+    table = run("eval-sim", setup["artifact"], "--holdout", setup["holdout"], "--horizon", "5",
+                *flags)  # fmt: skip
+    assert "(joint lookup, linear fit of 8, delta next obs)" in " ".join(table.stdout.split())
+    one_line_error(
+        run("eval-sim", setup["artifact"], "--holdout", setup["holdout"], "--sim-combine",
+            "weighted", "--sim-next-obs", "stored", "--sim-k", "4"),
+        2,
+        "'weighted' predicts a change of the observation, so it needs next_obs=\"delta\"",
+    )  # fmt: skip
