@@ -6,7 +6,7 @@ VENV ?= .venv
 PYTHON ?= python3
 BIN := $(VENV)/bin
 
-.PHONY: setup demo test lint clean-demo
+.PHONY: setup demo test lint checks clean-demo
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -22,10 +22,16 @@ demo: $(VENV)/.installed
 test: $(VENV)/.installed
 	$(BIN)/python -m pytest -n 2 --durations=15
 
-lint: $(VENV)/.installed
+lint: checks
 	$(BIN)/pip install --quiet -c constraints.txt ruff
 	$(BIN)/ruff check rehearsal_data cli tests benchmarks
 	$(BIN)/ruff format --check rehearsal_data cli tests benchmarks
+
+# The checks that keep the architecture (docs/architecture.md): types, and the wings'
+# import contracts (pyproject.toml [tool.mypy], [tool.importlinter]). CI runs them too.
+checks: $(VENV)/.installed
+	$(BIN)/mypy
+	$(BIN)/lint-imports
 
 clean-demo:
 	rm -rf demo

@@ -80,7 +80,11 @@ def progress(
 ) -> Iterator[Callable[[int], None]]:
     """A progress bar on stderr (shown only on a terminal); yields ``advance(n)``."""
     if not enabled or not stderr.is_terminal:
-        yield lambda n=1: None
+
+        def skip(n: int = 1) -> None:
+            pass
+
+        yield skip
         return
     bar = Progress(
         TextColumn("[bold]{task.description}"),
@@ -93,4 +97,8 @@ def progress(
     )
     with bar:
         task = bar.add_task(description, total=total)
-        yield lambda n=1: bar.advance(task, n)
+
+        def advance(n: int = 1) -> None:
+            bar.advance(task, n)
+
+        yield advance

@@ -165,7 +165,8 @@ def check_choices(obj: Any) -> None:
     Raises:
         OptionError: ``option NAME: expected one of [...], got ...``.
     """
-    for opt in options_of(type(obj)):
+    cls: type = type(obj)
+    for opt in options_of(cls):
         value = getattr(obj, opt.name)
         optional = len(opt.kinds) < len(_union_args(opt.type))
         if opt.choices and value not in opt.choices and not (value is None and optional):
@@ -255,7 +256,8 @@ def options_from_keys(
 
 def option_values(obj: Any) -> dict[str, Any]:
     """The exposed options of ``obj`` as plain JSON types (tuples become lists)."""
-    return {opt.name: _plain(getattr(obj, opt.name)) for opt in options_of(type(obj))}
+    cls: type = type(obj)
+    return {opt.name: _plain(getattr(obj, opt.name)) for opt in options_of(cls)}
 
 
 def option_text(value: Any) -> str:

@@ -34,7 +34,7 @@ import os
 import struct
 import time
 import uuid
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -176,7 +176,8 @@ class _HeaderTemplate:
         one, two = header(rng.random((1, width))), header(rng.random((2, width)))
         if one is None or two is None or len(one) != len(two):
             return None
-        fields, covered = [], set()
+        fields: list[tuple[int, int]] = []
+        covered: set[int] = set()
         for off in range(0, len(one) - 7, 8):
             a, b = struct.unpack_from("<q", one, off)[0], struct.unpack_from("<q", two, off)[0]
             if a != b:
@@ -335,7 +336,7 @@ class EpisodeWriter:
         )
         return self._write(self.layout.pack(valid), valid.get("info"))
 
-    def add_packed(self, rows: np.ndarray, info: list[str | None] | None = None) -> int:
+    def add_packed(self, rows: np.ndarray, info: Sequence[str | None] | None = None) -> int:
         """:meth:`add_episode` for rows already packed as :attr:`layout` lays them out.
 
         What the :class:`~rehearsal_data.data.recorder.Recorder` calls: the same checks as
@@ -376,7 +377,7 @@ class EpisodeWriter:
     def _where(self) -> str:
         return f"episode {self.recorded_episodes} of {self._where_kind}"
 
-    def _message(self, rows: np.ndarray, info: list[str | None] | None = None) -> bytes:
+    def _message(self, rows: np.ndarray, info: Sequence[str | None] | None = None) -> bytes:
         """The packed rows as one Arrow IPC record batch message, built by pyarrow."""
         assert self._stream is not None
         arrays = [pa.FixedSizeListArray.from_arrays(pa.array(rows.reshape(-1)), self.layout.width)]
@@ -387,7 +388,7 @@ class EpisodeWriter:
             )
         return pa.RecordBatch.from_arrays(arrays, schema=self._stream).serialize().to_pybytes()
 
-    def _write(self, rows: np.ndarray, info: list[str | None] | None) -> int:
+    def _write(self, rows: np.ndarray, info: Sequence[str | None] | None) -> int:
         assert self._stream is not None  # open while not closed
         n = rows.shape[0]
         if self._header is not None:
@@ -478,7 +479,9 @@ def _journal_columns(
     """The store's columns of a journal's batches (one episode per batch when packed)."""
     if _LAYOUT_KEY not in (schema.metadata or {}):  # the earlier layout: the store's columns
         table = pa.Table.from_batches(batches, schema=schema).cast(arrow_schema(with_info=True))
-        cols = columns_from_arrow(table.drop_columns(["source"]), store.vector_widths())
+        cols: dict[str, Any] = columns_from_arrow(
+            table.drop_columns(["source"]), store.vector_widths()
+        )
         if "info" in cols:
             cols["info"] = list(cols["info"])
         return cols

@@ -34,6 +34,7 @@ from rehearsal_data.data.spaces import describe_space, first_mismatch
 from rehearsal_data.errors import InputError
 
 if TYPE_CHECKING:
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
     from stable_baselines3.common.vec_env import VecNormalize
 
 __all__ = [
@@ -281,7 +282,10 @@ def _load_normalizer_json(
     if not (np.isfinite(mean).all() and np.isfinite(var).all() and (var >= 0).all()):
         raise InputError(f"{where}: obs_mean and obs_var must be finite, obs_var ≥ 0")
     normalizer = _stand_in(env, clip_obs=clip)
-    normalizer.obs_rms.mean, normalizer.obs_rms.var, normalizer.obs_rms.count = mean, var, count
+    # A Box observation space: one RunningMeanStd. SB3 leaves obs_rms unannotated, so mypy
+    # takes its type from the first assignment in VecNormalize.__init__ (a Dict space's dict).
+    rms: RunningMeanStd = normalizer.obs_rms  # type: ignore[assignment]
+    rms.mean, rms.var, rms.count = mean, var, count
     return normalizer, {**info, "norm_obs": True}
 
 

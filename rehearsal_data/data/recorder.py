@@ -37,7 +37,7 @@ def _clip(a: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
 
 
 if isinstance(_umath_clip, np.ufunc):
-    _clip = _umath_clip  # type: ignore[assignment]
+    _clip = _umath_clip
 
 
 def _jsonable(value: Any) -> Any:

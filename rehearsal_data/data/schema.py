@@ -223,8 +223,8 @@ def validate_columns(
         _check_box(name, out[name], cast(spaces.Box, observation_space), where)
     if isinstance(action_space, spaces.Box):
         _check_box("action", out["action"], action_space, where)
-    else:
-        _check_discrete(out["action"], action_space, where)
+    else:  # action_dim() above has refused anything but a Box or a Discrete
+        _check_discrete(out["action"], cast(spaces.Discrete, action_space), where)
     _check_unique_steps(out["episode_id"], out["step"], where)
     if "info" in columns and columns["info"] is not None:
         info = list(columns["info"])

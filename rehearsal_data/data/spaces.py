@@ -25,6 +25,7 @@ from rehearsal_data.errors import InputError
 
 __all__ = [
     "action_dim",
+    "box_shape",
     "check_supported",
     "describe_space",
     "first_mismatch",
@@ -99,9 +100,14 @@ def check_supported(observation_space: spaces.Space[Any], action_space: spaces.S
 
 def obs_dim(space: spaces.Space[Any]) -> int:
     """Width of a flattened observation vector."""
+    return int(np.prod(box_shape(space)))
+
+
+def box_shape(space: spaces.Space[Any]) -> tuple[int, ...]:
+    """The shape of observations from a Box space (the only kind rehearsal models)."""
     if not isinstance(space, spaces.Box):
         raise InputError(f"observations must come from a Box space, got {type(space).__name__}")
-    return int(np.prod(space.shape))
+    return space.shape
 
 
 def action_dim(space: spaces.Space[Any]) -> int:

@@ -21,6 +21,7 @@ Example:
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import faiss
 import numpy as np
@@ -97,7 +98,9 @@ class ActionIndex:
         index = faiss.IndexIVFFlat(quantizer, dim, n_cells, faiss.METRIC_L2)
         index.is_trained = True
         index.own_fields = True
-        quantizer.this.disown()  # the IVF index owns (and frees) its quantizer now
+        # The IVF index owns (and frees) its quantizer now; `this` is SWIG's proxy handle,
+        # which faiss's stubs do not declare.
+        quantizer.this.disown()  # type: ignore[attr-defined]
         if len(x):
             ids = np.arange(len(x), dtype=np.int64)
             index.add_core(len(x), faiss.swig_ptr(x), faiss.swig_ptr(ids), faiss.swig_ptr(cells))
@@ -137,7 +140,10 @@ class ActionIndex:
         list_nos = np.ascontiguousarray(cells.reshape(-1, 1))
         # IVFFlat's L2 results do not depend on coarse distances; zeros skip computing them.
         coarse = np.zeros((len(cells), 1), dtype=np.float32)
-        sq_dist, rows = self.index.search_preassigned(xq, k, list_nos, coarse)
+        # faiss's stubs declare the raw SWIG signature; at import faiss replaces it with
+        # the numpy form search_preassigned(x, k, Iq, Dq) -> (D, I) (faiss/class_wrappers.py).
+        search_preassigned: Any = self.index.search_preassigned
+        sq_dist, rows = search_preassigned(xq, k, list_nos, coarse)
         missing = rows < 0
         dist = np.sqrt(np.maximum(sq_dist, 0.0)).astype(np.float32)
         dist[missing] = np.inf

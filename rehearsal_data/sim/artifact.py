@@ -22,7 +22,7 @@ import hashlib
 import json
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from gymnasium import spaces
@@ -220,8 +220,17 @@ class SimArtifact:
         )
 
 
+class ObsScaler(Protocol):
+    """What :func:`cell_coverage` needs of a scaler (a :class:`.scaling.Scaler` is one)."""
+
+    def transform_obs(self, obs: np.ndarray) -> np.ndarray: ...
+
+
 def cell_coverage(
-    columns: dict[str, np.ndarray], cell_offsets: np.ndarray, scaler: Scaler, batch: int = 65_536
+    columns: dict[str, np.ndarray],
+    cell_offsets: np.ndarray,
+    scaler: ObsScaler,
+    batch: int = 65_536,
 ) -> dict[str, np.ndarray]:
     """The per-cell coverage arrays (:data:`COVERAGE_FIELDS`) of rows sorted by cell.
 

@@ -426,7 +426,7 @@ def _assign_all(discretizer: Any, scaler: Scaler, obs: np.ndarray) -> np.ndarray
 def _read_all(source: _Source, progress: Progress | None) -> dict[str, np.ndarray]:
     od, ad = obs_dim(source.observation_space), action_dim(source.action_space)
     n = source.n
-    cols = {
+    cols: dict[str, np.ndarray] = {
         "obs": np.empty((n, od), dtype=np.float32),
         "action": np.empty((n, ad), dtype=np.float32),
         "reward": np.empty(n, dtype=np.float64),

@@ -32,11 +32,12 @@ Example::
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import error as gym_error
+from gymnasium import spaces
 
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.dynamics import END_REASONS, SimDynamics, StepBatch
@@ -66,7 +67,9 @@ class RehearsalEnv(gym.Env[np.ndarray, Any]):
         InputError: an unknown option or bad value, an artifact that cannot serve them.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    # Gymnasium declares metadata as an instance attribute of this type; a class value
+    # like its own.
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
 
     def __init__(
         self,
@@ -189,7 +192,7 @@ def check_actions(tables: SimTables, action: Any, batch: int) -> np.ndarray:
         arr = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError):
         raise InputError(f"action: expected numbers for {space}, got {action!r}") from None
-    if tables.discrete:
+    if isinstance(space, spaces.Discrete):
         if arr.size != batch:
             raise InputError(f"action: expected {batch} Discrete action(s), got shape {arr.shape}")
         arr = arr.reshape(batch)
@@ -204,7 +207,8 @@ def check_actions(tables: SimTables, action: Any, batch: int) -> np.ndarray:
             )
         return arr.astype(np.int64)
     if arr.size != batch * tables.act_dim:
-        expected = space.shape if batch == 1 else (batch, *space.shape)
+        shape = space.shape or ()
+        expected = shape if batch == 1 else (batch, *shape)
         raise InputError(f"action: expected shape {expected} for {space}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise InputError("action: expected finite values, got NaN or inf")

@@ -101,7 +101,7 @@ def _parse_time_limit(value: Any) -> int | str | None:
     return _whole(value, "expected 'artifact', 'none' or a number of steps")
 
 
-def _parse_halt_reward(value: Any) -> float | str | None:
+def _parse_halt_reward(value: Any) -> float | np.number | str | None:
     if value is None or value in HALT_REWARDS:
         return value
     if isinstance(value, int | float | np.number) and not isinstance(value, bool):

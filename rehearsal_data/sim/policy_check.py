@@ -380,7 +380,7 @@ def check_policy(
 
 def real_uncertainty(
     dynamics: SimDynamics, obs: np.ndarray, actions: Any, seed: int = 0
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The u the simulator would assign to real (observation, action) pairs.
 
     Each pair goes through the simulator's own step: the observation's cell, the lookup of
@@ -471,7 +471,8 @@ def _real(
     uncovered = fallbacks = 0
     for k in range(episodes):
         obs, _ = env.reset(seed=seed + k)
-        seen, taken = [], []
+        seen: list[np.ndarray] = []
+        taken: list[np.ndarray] = []
         total, terminated, truncated = 0.0, False, False
         while not (terminated or truncated) and len(taken) < max_steps:
             action = act(obs)

@@ -108,9 +108,9 @@ class SB3VecEnv(VecEnv):
         if dones.any():
             final_obs = info["final_obs"]
             reset = _rows({"cell": info["cell"], "row": info["row"]}, self.num_envs)
-            for i in np.flatnonzero(dones):
-                infos[i]["terminal_observation"] = final_obs[i]
-                self.reset_infos[i] = reset[i]
+            for done in np.flatnonzero(dones):
+                infos[done]["terminal_observation"] = final_obs[done]
+                self.reset_infos[done] = reset[done]
         return obs, rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:

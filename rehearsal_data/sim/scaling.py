@@ -111,32 +111,32 @@ class DimensionScaler:
     @property
     def dim(self) -> int:
         """The number of dimensions the scaler was fitted on."""
-        self._check_fitted()
-        assert self.mean_ is not None  # for the type checker; _check_fitted raised otherwise
-        return len(self.mean_)
+        mean, _ = self._fitted()
+        return len(mean)
 
     def transform(self, x: np.ndarray) -> np.ndarray:
         """Scale ``x: (n, dim)``; returns (n, dim) float32 (what FAISS and the discretizers use)."""
-        self._check_fitted()
+        mean, scale = self._fitted()
         x = np.asarray(x)
-        if x.ndim != 2 or x.shape[1] != self.dim:
-            raise InputError(f"expected an array of shape (n, {self.dim}), got {x.shape}")
-        return ((x - self.mean_) / self.scale_).astype(np.float32)
+        if x.ndim != 2 or x.shape[1] != len(mean):
+            raise InputError(f"expected an array of shape (n, {len(mean)}), got {x.shape}")
+        return ((x - mean) / scale).astype(np.float32)
 
     def inverse_transform(self, x: np.ndarray) -> np.ndarray:
         """Undo :meth:`transform`; returns (n, dim) float64."""
-        self._check_fitted()
-        return np.asarray(x, dtype=np.float64) * self.scale_ + self.mean_
+        mean, scale = self._fitted()
+        return np.asarray(x, dtype=np.float64) * scale + mean
 
-    def _check_fitted(self) -> None:
+    def _fitted(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(mean_, scale_)``; RuntimeError if the scaler is not fitted."""
         if self.scale_ is None or self.mean_ is None:
             raise RuntimeError("this scaler is not fitted yet; call fit() or finish() first")
+        return self.mean_, self.scale_
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready state (floats written with full precision by ``json``)."""
-        self._check_fitted()
-        assert self.mean_ is not None and self.scale_ is not None
-        return {"method": self.method, "mean": self.mean_.tolist(), "scale": self.scale_.tolist()}
+        mean, scale = self._fitted()
+        return {"method": self.method, "mean": mean.tolist(), "scale": scale.tolist()}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DimensionScaler:

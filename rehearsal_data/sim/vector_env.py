@@ -31,6 +31,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from rehearsal_data.data.spaces import box_shape
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.dynamics import END_REASONS, SimDynamics, StepBatch
 from rehearsal_data.sim.env import check_actions
@@ -276,7 +277,7 @@ class RehearsalVectorEnv(VectorEnv):
 
     def _observations(self) -> np.ndarray:
         space = self.single_observation_space
-        return self._obs.astype(space.dtype).reshape(self.num_envs, *space.shape)
+        return self._obs.astype(space.dtype).reshape(self.num_envs, *box_shape(space))
 
 
 def _scatter(info: dict[str, Any], values: dict[str, np.ndarray], idx: np.ndarray, n: int) -> None:

@@ -171,7 +171,7 @@ def _action_noise(value: Any, env: VecEnv) -> Any:
     if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
         raise InputError(f"--hp action_noise: expected a std >= 0, got {value!r}")
     # SB3 adds it to the action in the policy's [-1, 1] units, then clips.
-    dim = int(np.prod(env.action_space.shape))
+    dim = int(np.prod(env.action_space.shape or ()))
     return NormalActionNoise(np.zeros(dim), np.full(dim, float(value)))
 
 

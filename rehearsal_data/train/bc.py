@@ -30,6 +30,7 @@ from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from rehearsal_data.data.spaces import box_shape
 from rehearsal_data.errors import InputError
 from rehearsal_data.train.normalize import SharedNormalizer
 
@@ -130,7 +131,7 @@ def behaviour_clone(
     if normalizer is not None:
         targets = targets * normalizer.reward_scale()
     # The store keeps observations flat; the policy (and the normalizer) take the env's shape.
-    obs = data["obs"][mask].reshape(-1, *model.observation_space.shape)
+    obs = data["obs"][mask].reshape(-1, *box_shape(model.observation_space))
     obs = normalizer.normalize_obs(obs) if normalizer is not None else obs.astype(np.float32)
     actions = data["action"][mask]
     device = model.device
@@ -167,7 +168,7 @@ def behaviour_clone(
             c_sum += float(critic_loss.detach()) * len(idx)
         history.append((a_sum / len(order), c_sum / len(order)))
     model.policy.set_training_mode(False)
-    if is_sac:
+    if isinstance(model, SAC):
         model.critic_target.load_state_dict(model.critic.state_dict())
     return BCReport(
         transitions=int(mask.sum()),
@@ -198,5 +199,6 @@ def _sac_losses(
     sac: Any = model
     actor = torch.nn.functional.mse_loss(sac.actor(o, deterministic=True), a)
     qs = sac.critic(o, a)
-    critic = sum(torch.nn.functional.mse_loss(q.flatten(), g) for q in qs) / len(qs)
+    losses = [torch.nn.functional.mse_loss(q.flatten(), g) for q in qs]
+    critic = sum(losses[1:], losses[0]) / len(losses)
     return actor, critic

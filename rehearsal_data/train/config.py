@@ -151,8 +151,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.schedule is None:
-            kind = "off_policy" if self.algo in OFF_POLICY else "on_policy"
-            object.__setattr__(self, "schedule", DEFAULT_SCHEDULES[kind])
+            object.__setattr__(self, "schedule", self.schedule_spec)
         if self.rollouts is None or isinstance(self.rollouts, Mapping):
             try:
                 rollouts = parse_options(RolloutConfig, self.rollouts or {})
@@ -175,6 +174,13 @@ class TrainConfig:
                 self, "hyperparams", {**self.hyperparams, "gradient_steps": steps, "train_freq": 1}
             )
         object.__setattr__(self, "sim_options", _sim_options(self.sim_options))
+
+    @property
+    def schedule_spec(self) -> str:
+        """The schedule spec: the one given, else the algorithm's default."""
+        if self.schedule is not None:
+            return self.schedule
+        return DEFAULT_SCHEDULES["off_policy" if self.algo in OFF_POLICY else "on_policy"]
 
     def validate(self) -> TrainConfig:
         """Check every field; return self.
@@ -206,7 +212,7 @@ class TrainConfig:
             raise InputError(
                 f"--normalizer-update: expected one of {list(NORMALIZER_UPDATES)}, got {self.normalizer_update!r}"
             )
-        schedule = parse_schedule(self.schedule)
+        schedule = parse_schedule(self.schedule_spec)
         if schedule.uses_sim and self.sim is None:
             raise InputError(
                 f"--sim: schedule {self.schedule!r} rehearses in a simulator, so --sim ARTIFACT is required"

@@ -16,6 +16,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.vec_env import (
     DummyVecEnv,
     VecEnv,
@@ -167,7 +168,9 @@ class _SpacesAs(VecEnvWrapper):
 
     def step_wait(self) -> Any:
         obs, rewards, dones, infos = self.venv.step_wait()
-        return obs.astype(self.observation_space.dtype, copy=False), rewards, dones, infos
+        # The simulator's observations: one array (a Box space), never a dict or tuple.
+        obs = np.asarray(obs).astype(self.observation_space.dtype, copy=False)
+        return obs, rewards, dones, infos
 
 
 class SimEnvs:
@@ -199,7 +202,7 @@ class SimEnvs:
         self.sim.seed(seed)
         tables = self.sim.venv.tables
         need = well_covered
-        if tables.discrete:
+        if isinstance(tables.action_space, spaces.Discrete):
             need = min(need, int(tables.action_space.n))
         #: (n_cells,) bool: a cell with at least ``need`` distinct stored actions.
         self.covered: np.ndarray = cell_coverage(tables).distinct_actions >= need

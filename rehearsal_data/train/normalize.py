@@ -79,7 +79,9 @@ class SharedNormalizer:
             gamma=self.gamma,
         )
         # The point of this class: both attributes are the same objects in every wrapper.
-        wrapped.obs_rms = self.obs_rms
+        # SB3 leaves obs_rms unannotated, so mypy takes its type from the first assignment
+        # in VecNormalize.__init__, the Dict-space branch's dict.
+        wrapped.obs_rms = self.obs_rms  # type: ignore[assignment]
         wrapped.ret_rms = self.ret_rms
         return wrapped
 
@@ -139,8 +141,9 @@ class SharedNormalizer:
             self.obs_rms.var.shape
         )
         self.obs_rms.count = float(state["obs_count"])
-        self.ret_rms.mean = np.float64(state["ret_mean"])
-        self.ret_rms.var = np.float64(state["ret_var"])
+        # 0-d arrays, as RunningMeanStd(shape=()) holds them.
+        self.ret_rms.mean = np.asarray(state["ret_mean"], dtype=np.float64)
+        self.ret_rms.var = np.asarray(state["ret_var"], dtype=np.float64)
         self.ret_rms.count = float(state["ret_count"])
 
     def save(self, path: Path) -> None:

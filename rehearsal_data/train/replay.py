@@ -67,7 +67,9 @@ class SimulatedBuffer(ReplayBuffer):
         #: Transitions ever added (the FIFO keeps the last ``buffer_size``).
         self.added = 0
 
-    def extend(
+    # SB3's BaseBuffer.extend(*args, **kwargs) is a loop of add(); this is the batched
+    # form, with its own signature.
+    def extend(  # type: ignore[override]
         self,
         obs: np.ndarray,
         next_obs: np.ndarray,
@@ -184,11 +186,9 @@ class MixedReplayBuffer(ReplayBuffer):
         sim = self.simulated.sample(n_sim, env=env)
         self.sim_sampled += n_sim
         # Fields SB3 leaves None (e.g. n-step ``discounts``) stay None.
-        return ReplayBufferSamples(
-            *(
-                None if a is None else torch.cat((a, b), dim=0)
-                for a, b in zip(real, sim, strict=True)
-            )
+        return ReplayBufferSamples._make(
+            None if a is None or b is None else torch.cat((a, b), dim=0)
+            for a, b in zip(real, sim, strict=True)
         )
 
 

@@ -350,8 +350,9 @@ def config_colours(n: int) -> list[tuple[float, float, float]]:
     """A colour per config: tab10's for up to 10, tab20's for up to 20, then they repeat."""
     from matplotlib import colormaps
 
-    palette = colormaps["tab10" if n <= 10 else "tab20"].colors
-    return [tuple(palette[i % len(palette)]) for i in range(n)]
+    cmap = colormaps["tab10" if n <= 10 else "tab20"]  # lists of cmap.N colours
+    rgb = [cmap(i) for i in range(cmap.N)]
+    return [(float(r), float(g), float(b)) for r, g, b, _ in (rgb[i % len(rgb)] for i in range(n))]
 
 
 def plot_curves(

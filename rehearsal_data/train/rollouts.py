@@ -197,9 +197,17 @@ class RolloutCallback(BaseCallback):
         self.real_steps = real_steps
         self.stats = stats
 
+    @property
+    def buffer(self) -> MixedReplayBuffer:
+        """The model's replay buffer (the trainer builds off-policy models with this one)."""
+        buffer = getattr(self.model, "replay_buffer", None)
+        if not isinstance(buffer, MixedReplayBuffer):
+            raise TypeError(f"expected a MixedReplayBuffer, got {type(buffer).__name__}")
+        return buffer
+
     def _on_training_start(self) -> None:
         # After a restart the simulated buffer is empty: refill it before the first update.
-        if self.model.replay_buffer.simulated.size() == 0:
+        if self.buffer.simulated.size() == 0:
             self._round()
 
     def _on_step(self) -> bool:
@@ -212,6 +220,4 @@ class RolloutCallback(BaseCallback):
 
     def _round(self) -> None:
         horizon = self.rollouts.config.horizon_at(self.real_steps)
-        self.stats.add(
-            self.rollouts.run(self.model, self.model.replay_buffer, self.normalize_obs, horizon)
-        )
+        self.stats.add(self.rollouts.run(self.model, self.buffer, self.normalize_obs, horizon))

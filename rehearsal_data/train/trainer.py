@@ -40,6 +40,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from rehearsal_data.data.policy import MODEL_FILE, NORMALIZER_FILE
+from rehearsal_data.data.spaces import box_shape
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.errors import InputError, RehearsalError
 from rehearsal_data.train.algorithms import build_model, load_model, refill_replay_buffer
@@ -103,7 +104,7 @@ class Trainer:
         cfg = self.config
         probe = make_gym_env(cfg.env_id)
         self.real_spaces = (probe.observation_space, probe.action_space)
-        self.schedule = parse_schedule(cfg.schedule)
+        self.schedule = parse_schedule(cfg.schedule_spec)
         self.progress = RealProgress(cfg.real_budget)
         checkpoint = self._open_checkpoint() if self.resume else None
         state = checkpoint[0] if checkpoint else None
@@ -136,7 +137,7 @@ class Trainer:
         self.store = TransitionStore.open_or_create(dataset, *self.real_spaces, env_id=cfg.env_id)
         self.normalizer = (
             SharedNormalizer(
-                self.real_spaces[0].shape,
+                box_shape(self.real_spaces[0]),
                 float(cfg.hyperparams.get("gamma", 0.99)),
                 norm_reward=cfg.normalize_reward,
             )

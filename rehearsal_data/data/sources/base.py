@@ -159,7 +159,7 @@ class Transitions:
             next_obs=np.concatenate([b.next_obs for b in blocks]),
             terminated=np.concatenate([b.terminated for b in blocks]),
             truncated=np.concatenate([b.truncated for b in blocks]),
-            info=np.concatenate([b.info for b in blocks]) if keep_info else None,  # type: ignore[misc]
+            info=np.concatenate([b.info for b in blocks]) if keep_info else None,
         )
 
 

@@ -166,9 +166,10 @@ def read_files(
             ignored = [c for c in ignored if c != "source"]
         if ignored:
             notes.append(f"{file.name}: ignored columns {', '.join(ignored)}")
+    first = records[0] if records else None
     recorded = (
-        records[0]
-        if records and all(r is not None and _same_spaces(r, records[0]) for r in records)
+        first
+        if first is not None and all(r is not None and _same_spaces(r, first) for r in records)
         else None
     )
     return FileData(Transitions.concat(blocks), integer_actions, files, notes, recorded)
@@ -336,9 +337,9 @@ def _to_block(
     # Before sorting, so the message names the file's own row and episode id; infer_spaces
     # needs finite values, and this is the better message than the store's.
     _check_finite(vectors, reward, step, episode_raw, where)
-    order = np.lexsort((step, episode))  # stable: by episode, then step
-    if (np.diff(order) == 1).all():
-        order = slice(None)  # already in order (the usual case): no copies of the data
+    sort = np.lexsort((step, episode))  # stable: by episode, then step
+    # Already in order (the usual case): a slice, so no copies of the data.
+    order: np.ndarray | slice = slice(None) if (np.diff(sort) == 1).all() else sort
     episode, step = episode[order], step[order]
     _check_steps(episode, step, episode_raw[order], where)
     block = Transitions(

@@ -185,6 +185,7 @@ class AutoDiscretizer(Discretizer):
         X, weights = self._validate_fit_input(X, sample_weight)
         if (score_cells is None) != (score_y is None):
             raise ValueError("score_cells and score_y go together: give both or neither")
+        actions: np.ndarray | None
         if score_y is not None:
             actions = np.asarray(score_y)
             actions = actions.reshape(len(actions), -1)

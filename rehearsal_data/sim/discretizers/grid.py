@@ -14,7 +14,7 @@ samples at once (one vectorized step per tree level).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from numbers import Integral, Real
 from typing import Any
 
@@ -301,7 +301,7 @@ class _TreeBuilder:
         return feat, thr, ok, n_left
 
 
-def _number_leaves(children: np.ndarray, rounds: list[tuple[np.ndarray, ...]]) -> np.ndarray:
+def _number_leaves(children: np.ndarray, rounds: Sequence[tuple[np.ndarray, ...]]) -> np.ndarray:
     """Cell id of each leaf, numbered left to right (depth first); -1 for inner nodes.
 
     Children are always created after their parent, round by round, so leaf counts go up
