@@ -3,6 +3,7 @@ the budget and the recording exact, and a crashed run resumes."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from rehearsal_data.data.store import TransitionStore
@@ -98,11 +99,15 @@ def test_a_crashed_off_policy_run_resumes_with_its_buffers_rebuilt(tmp_path, mon
 
 def test_off_policy_options_are_checked(tmp_path) -> None:
     _, sim = make_sim(tmp_path)
-    with pytest.raises(InputError, match=r"SAC rehearses through branched rollouts .* --schedule real:2048"):
+    with pytest.raises(
+        InputError, match=r"SAC rehearses through branched rollouts .* --schedule real:2048"
+    ):
         _config(tmp_path, sim, schedule="real:100,sim:100").validate()
     with pytest.raises(InputError, match=r"--utd: only for off-policy algorithms"):
         tiny_config(tmp_path / "p", sim=sim, utd=4).validate()
-    with pytest.raises(InputError, match="--utd 2: sets gradient_steps=2, but --hp gives gradient_steps=3"):
+    with pytest.raises(
+        InputError, match="--utd 2: sets gradient_steps=2, but --hp gives gradient_steps=3"
+    ):
         _config(tmp_path, sim, utd=2, hyperparams={"gradient_steps": 3})
     assert TrainConfig(env_id="Pendulum-v1", out="r", algo="td3").schedule == "real:2048"
     assert TrainConfig(env_id="Pendulum-v1", out="r").schedule == "real:2048,sim:8192"
@@ -110,3 +115,20 @@ def test_off_policy_options_are_checked(tmp_path) -> None:
     assert cfg.hyperparams["gradient_steps"] == 3 and cfg.hyperparams["train_freq"] == 1
     again = TrainConfig.from_dict(cfg.to_dict())
     assert again.rollouts == cfg.rollouts and again.hyperparams == cfg.hyperparams
+
+
+def test_off_policy_rehearsal_on_a_users_env_of_matrix_observations(tmp_path) -> None:
+    """(2, 3) observations: the simulator steps them flat, the replay buffers keep them shaped."""
+    from tests.shaped_env import ENV_ID
+
+    _, sim = make_sim(tmp_path, env_id=ENV_ID, steps=400, cells=10)
+    cfg = _config(tmp_path, sim, algo="td3", env_id=ENV_ID, real_budget=200)
+    trainer = Trainer(cfg)
+    summary = trainer.run()
+    assert summary["real_steps"] == 200 and summary["sim_steps"] > 0
+    simulated = trainer.model.replay_buffer.simulated
+    assert simulated.observations.shape[2:] == (2, 3)
+    n = simulated.size()
+    # Shaped2D moves each row by 0.1 × its action: the delta simulator's steps stay near that.
+    step = simulated.next_observations[:n, 0] - simulated.observations[:n, 0]
+    assert np.abs(step).max() <= 0.1 + 1e-5
