@@ -33,8 +33,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
-import subprocess
 import sys
 import tempfile
 import time
@@ -45,6 +43,8 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 from gymnasium import spaces
+
+from _child import last_json, peak_rss_mb, run_python
 
 OBS_DIM, ACT_DIM, EPISODE = 11, 3, 1000
 BATCH = 65 * EPISODE  # whole episodes per batch, so next_obs is the next row's obs
@@ -75,6 +75,9 @@ class GeneratedStore:
 
     def fingerprint(self, version: int | None = None) -> str:
         return f"generated-hopper:{self.n}:{self.seed}"
+
+    def vector_widths(self) -> dict[str, int]:
+        return {"obs": OBS_DIM, "next_obs": OBS_DIM, "action": ACT_DIM}
 
     def scan(
         self, version: int | None = None, columns: Any = None, batch_size: int = BATCH
@@ -110,10 +113,6 @@ def _vectors(x: np.ndarray) -> pa.FixedSizeListArray:
     return pa.FixedSizeListArray.from_arrays(pa.array(x.reshape(-1)), x.shape[1])
 
 
-def _maxrss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
-
-
 def child(
     n: int, discretizer: str, cells: str, warm: bool, profile: bool = False
 ) -> dict[str, Any]:
@@ -125,7 +124,7 @@ def child(
     from rehearsal_data.sim.compiler import CompileConfig, compile_sim
 
     store = GeneratedStore(n)
-    base_rss = _maxrss_mb()
+    base_rss = peak_rss_mb()
     t = time.perf_counter()
     rows = sum(batch.num_rows for batch in store.scan())
     scan_s = time.perf_counter() - t
@@ -174,7 +173,7 @@ def child(
             "compile_cpu_s": round(compile_cpu_s, 2),
             "ratio_to_scan": round(compile_s / scan_s, 1),
             "base_rss_mb": round(base_rss),
-            "peak_rss_mb": round(_maxrss_mb()),
+            "peak_rss_mb": round(peak_rss_mb()),
             "artifact_mb": round(
                 sum(f.stat().st_size for f in (Path(tmp) / "sim").rglob("*") if f.is_file()) / 2**20
             ),
@@ -298,19 +297,8 @@ def main() -> None:
     for n in args.sizes:
         for name, disc, cells in configs:
             warm = "1" if n <= 1_000_000 else "0"
-            proc = subprocess.run(
-                [
-                    sys.executable,
-                    __file__,
-                    "--child",
-                    str(n),
-                    disc,
-                    cells,
-                    warm,
-                    "1" if args.profile else "0",
-                ],
-                capture_output=True,
-                text=True,
+            proc = run_python(
+                [__file__, "--child", str(n), disc, cells, warm, "1" if args.profile else "0"],
                 check=False,
             )
             load = os.getloadavg()[0]
@@ -320,7 +308,7 @@ def main() -> None:
                 last = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
                 print(f"| {n:,} | {name} | failed: {last} ||||||||||||")
                 continue
-            r = json.loads(proc.stdout.strip().splitlines()[-1])
+            r = last_json(proc.stdout)
             r.update(config=name, load_avg=round(load, 1))
             results.append(r)
             print(

@@ -52,7 +52,6 @@ import json
 import os
 import shutil
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -68,6 +67,8 @@ from gymnasium import spaces
 
 from rehearsal_data.data.schema import REQUIRED_COLUMNS
 from rehearsal_data.data.store import TransitionStore
+
+from _child import reset_peak_rss, rss_mb, run_child
 
 ENV_ID = "Hopper-v5"
 OBS_DIM, ACT_DIM, EPISODE_LEN = 11, 3, 1000
@@ -277,16 +278,6 @@ def time_pair(runner: Runner, export: str, base: str, repeats: int) -> dict[str,
 # -- memory (one child process per call) ------------------------------------------------
 
 
-def _status_mb() -> dict[str, float]:
-    mb = {}
-    with open("/proc/self/status") as fh:
-        for line in fh:
-            if line.startswith(("VmRSS:", "VmHWM:")):
-                key, value = line.split(":")
-                mb[key] = int(value.split()[0]) / 1024
-    return mb
-
-
 #: What a memory child can run: the four calls, and references for the reading.
 MEMORY_CALLS = (
     "parquet",
@@ -398,11 +389,10 @@ def child(what: str, dataset: Path, scratch: Path) -> None:
 
         make_env().close()
 
-    with open("/proc/self/clear_refs", "w") as fh:
-        fh.write("5")  # reset the peak-RSS mark (VmHWM) to the current RSS
-    before = _status_mb()["VmRSS"]
+    reset_peak_rss()
+    before = rss_mb()["VmRSS"]
     call()
-    peak = _status_mb()["VmHWM"]
+    peak = rss_mb()["VmHWM"]
     if what in ("parquet-files", "parquet-dataset"):
         out.unlink()
     elif what != "scan":
@@ -411,13 +401,7 @@ def child(what: str, dataset: Path, scratch: Path) -> None:
 
 
 def measure_memory(what: str, dataset: Path, scratch: Path) -> dict[str, float]:
-    proc = subprocess.run(
-        [sys.executable, __file__, "--child", what, str(dataset), str(scratch)],
-        check=True,
-        capture_output=True,
-        text=True,
-    )
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    return run_child([__file__, "--child", what, str(dataset), str(scratch)])
 
 
 # -- the report -------------------------------------------------------------------------

@@ -23,7 +23,6 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -35,6 +34,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rehearsal_data.data.sources import IngestOptions, ingest
+
+from _child import run_child
 
 ENV_ID = "Hopper-v5"
 TIMED_ID = "bench/TimedHopper-v5"
@@ -266,8 +267,10 @@ def write_synthetic(path: Path, rows: int, seed: int = 0) -> None:
 
 
 _CHILD = """
-import json, resource, sys, time
-mode, file, out = sys.argv[1:4]
+import json, sys, time
+mode, file, out, here = sys.argv[1:5]
+sys.path.insert(0, here)
+from _child import peak_rss_mb
 import pyarrow.parquet as pq
 from rehearsal_data.data.sources import ingest
 t0 = time.perf_counter()  # after the imports, which any command pays once
@@ -276,19 +279,13 @@ if mode == "read":
 else:
     rows = ingest(file, out).added_transitions
 seconds = time.perf_counter() - t0
-print(json.dumps({"rows": rows, "seconds": seconds,
-                  "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+print(json.dumps({"rows": rows, "seconds": seconds, "peak_rss_mb": peak_rss_mb()}))
 """
 
 
 def child(mode: str, file: Path, out: Path) -> dict:
-    proc = subprocess.run(
-        [sys.executable, "-c", _CHILD, mode, str(file), str(out)],
-        check=True,
-        capture_output=True,
-        text=True,
-    )
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    here = str(Path(__file__).resolve().parent)
+    return run_child(["-c", _CHILD, mode, str(file), str(out), here])
 
 
 def parquet_import(rows: int) -> dict:

@@ -14,6 +14,7 @@ from cli._options import Given, with_options
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
 from rehearsal_data.train.rollout_options import RolloutConfig
+from rehearsal_data.train.run import RunFolder
 
 __all__ = ["register"]
 
@@ -243,7 +244,7 @@ def _print_summary(s: dict[str, Any], config: Any) -> None:
         f"final evaluation on {config.env_id}: return {ret} over {ev.get('episodes', 0)} deterministic episodes{velocity}",
         f"dataset    {s['dataset']} (now at version {s['dataset_version']})",
     ]
-    lines += _eval_table(Path(s["metrics"]))
+    lines += _eval_table(RunFolder(Path(s["run_dir"])).read_metrics())
     if s.get("best"):
         b = s["best"]
         sim = "" if b["sim_eval_return"] is None else f", in the sim {b['sim_eval_return']:.1f}"
@@ -271,14 +272,9 @@ def _print_summary(s: dict[str, Any], config: Any) -> None:
     print("\n".join(lines))
 
 
-def _eval_table(metrics: Path) -> list[str]:
+def _eval_table(metrics: list[dict[str, str]]) -> list[str]:
     """The run's evaluations, one line each (real steps, return, velocity, the simulator's)."""
-    import csv
-
-    if not metrics.exists():
-        return []
-    with metrics.open(newline="") as fh:
-        rows = [r for r in csv.DictReader(fh) if r["kind"] == "eval"]
+    rows = [r for r in metrics if r["kind"] == "eval"]
     if not rows:
         return []
     out = [

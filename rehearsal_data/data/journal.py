@@ -36,13 +36,14 @@ import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 import pyarrow as pa
 from gymnasium import spaces
 
 from rehearsal_data.data.schema import (
+    SIDE_DIR,
     arrow_schema,
     box_limits,
     columns_from_arrow,
@@ -51,10 +52,7 @@ from rehearsal_data.data.schema import (
 from rehearsal_data.data.spaces import action_dim, obs_dim
 from rehearsal_data.errors import InputError
 
-if TYPE_CHECKING:
-    from rehearsal_data.data.store import TransitionStore
-
-__all__ = ["PACKED_HEAD", "EpisodeWriter", "PackedLayout", "recover"]
+__all__ = ["PACKED_HEAD", "EpisodeWriter", "JournalTarget", "PackedLayout", "recover"]
 
 _SOURCE_KEY = b"rehearsal.source"
 #: The IPC stream's end marker (continuation token, then a zero length).
@@ -144,9 +142,45 @@ class PackedLayout:
         return rows
 
 
-def _journal_dir(store: TransitionStore) -> Path:
-    from rehearsal_data.data.store import SIDE_DIR
+class JournalTarget(Protocol):
+    """What the journal needs of a dataset (a :class:`~.store.TransitionStore` is one).
 
+    The journal writes through this and never imports the store, which imports it.
+    """
+
+    @property
+    def path(self) -> Path:
+        """The dataset's folder (journals live under ``PATH/_rehearsal/journal``)."""
+        ...
+
+    @property
+    def observation_space(self) -> spaces.Space[Any]: ...
+
+    @property
+    def action_space(self) -> spaces.Space[Any]: ...
+
+    def vector_widths(self) -> dict[str, int]:
+        """The widths of ``obs``, ``next_obs`` and ``action``."""
+        ...
+
+    def check_spaces(
+        self, observation_space: spaces.Space[Any], action_space: spaces.Space[Any], what: str
+    ) -> None:
+        """Refuse data of other spaces than the dataset's (what a recorder checks first)."""
+        ...
+
+    def committed_journals(self, last: int = 50) -> set[str]:
+        """Ids of the journals the last ``last`` versions committed."""
+        ...
+
+    def commit_validated(
+        self, valid: dict[str, Any], source: dict[str, Any], journal_id: str | None = None
+    ) -> int:
+        """Commit columns :func:`~.schema.validate_columns` has checked, as one version."""
+        ...
+
+
+def _journal_dir(store: JournalTarget) -> Path:
     return store.path / SIDE_DIR / "journal"
 
 
@@ -227,7 +261,7 @@ class EpisodeWriter:
 
     def __init__(
         self,
-        store: TransitionStore,
+        store: JournalTarget,
         source: dict[str, Any],
         *,
         sync_seconds: float = 1.0,
@@ -474,7 +508,7 @@ def _read_journal(path: Path) -> tuple[list[pa.RecordBatch], pa.Schema | None, d
 
 
 def _journal_columns(
-    store: TransitionStore, batches: list[pa.RecordBatch], schema: pa.Schema
+    store: JournalTarget, batches: list[pa.RecordBatch], schema: pa.Schema
 ) -> dict[str, Any]:
     """The store's columns of a journal's batches (one episode per batch when packed)."""
     if _LAYOUT_KEY not in (schema.metadata or {}):  # the earlier layout: the store's columns
@@ -503,7 +537,7 @@ def _journal_columns(
 
 
 def _commit_journal(
-    store: TransitionStore,
+    store: JournalTarget,
     batches: list[pa.RecordBatch],
     schema: pa.Schema,
     source: dict[str, Any],
@@ -512,10 +546,10 @@ def _commit_journal(
     cols = _journal_columns(store, batches, schema)
     if "info" in cols and all(v is None for v in cols["info"]):
         cols.pop("info")
-    return store._commit(cols, source, journal_id=journal_id)
+    return store.commit_validated(cols, source, journal_id=journal_id)
 
 
-def recover(store: TransitionStore) -> list[int]:
+def recover(store: JournalTarget) -> list[int]:
     """Commit journals left by writers that died; returns the versions made.
 
     A journal still locked by a live writer is left alone.

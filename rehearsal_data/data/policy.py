@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 import gymnasium as gym
 import numpy as np
 
-from rehearsal_data.data.spaces import describe_space, first_mismatch
+from rehearsal_data.data.spaces import check_same_spaces, describe_space
 from rehearsal_data.errors import InputError
 
 if TYPE_CHECKING:
@@ -158,15 +158,13 @@ def load_policy(
         raise InputError(
             f"--policy {policy!r}: cannot load as {name.upper()} ({type(exc).__name__}: {exc})"
         ) from None
-    bad = first_mismatch(
-        (env.observation_space, env.action_space), (model.observation_space, model.action_space)
+    check_same_spaces(
+        (env.observation_space, env.action_space),
+        (model.observation_space, model.action_space),
+        lambda what, mine, theirs: (
+            f"--policy {policy!r}: the model's {what} space {theirs} does not match the env's {mine}"
+        ),
     )
-    if bad is not None:
-        what, mine, theirs = bad
-        raise InputError(
-            f"--policy {policy!r}: the model's {what} space {describe_space(theirs)} "
-            f"does not match the env's {describe_space(mine)}"
-        )
     if vecnormalize is not None:
         normalizer, normalizer_info = _load_vecnormalize(Path(vecnormalize), env)
     elif beside.exists():

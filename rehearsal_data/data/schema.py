@@ -24,6 +24,7 @@ from rehearsal_data.errors import InputError
 __all__ = [
     "PARQUET_META_KEY",
     "REQUIRED_COLUMNS",
+    "SIDE_DIR",
     "VECTOR_COLUMNS",
     "Columns",
     "arrow_schema",
@@ -50,6 +51,9 @@ VECTOR_COLUMNS = ("obs", "action", "next_obs")
 #: ``env_id``, ``observation_space``, ``action_space``, ``spaces_inferred``, ...), which the
 #: files source reads back so that an exported dataset re-ingests with its own spaces.
 PARQUET_META_KEY = b"rehearsal"
+#: A dataset's side files (journals, the append lock) live in this folder inside it; Delta
+#: ignores directories starting with "_".
+SIDE_DIR = "_rehearsal"
 
 #: Validated columns: ``obs``/``next_obs`` (n, obs_dim) float64, ``action`` (n, act_dim)
 #: float64, ``reward`` (n,) float64, ``episode_id``/``step`` (n,) int64, ``terminated``/

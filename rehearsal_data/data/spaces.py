@@ -16,6 +16,7 @@ Example:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -26,9 +27,9 @@ from rehearsal_data.errors import InputError
 __all__ = [
     "action_dim",
     "box_shape",
+    "check_same_spaces",
     "check_supported",
     "describe_space",
-    "first_mismatch",
     "obs_dim",
     "space_from_dict",
     "space_to_dict",
@@ -137,16 +138,35 @@ def spaces_match(a: spaces.Space[Any], b: spaces.Space[Any]) -> bool:
     return False
 
 
-def first_mismatch(
-    mine: tuple[spaces.Space[Any], spaces.Space[Any]],
-    theirs: tuple[spaces.Space[Any], spaces.Space[Any]],
-) -> tuple[str, spaces.Space[Any], spaces.Space[Any]] | None:
-    """The first of ``(observation, action)`` spaces that differ, as ``(name, mine,
-    theirs)``, or None when both match (:func:`spaces_match`); callers word the refusal."""
-    for name, a, b in zip(("observation", "action"), mine, theirs, strict=True):
-        if not spaces_match(a, b):
-            return name, a, b
-    return None
+def check_same_spaces(
+    expected: tuple[spaces.Space[Any], spaces.Space[Any]],
+    given: tuple[spaces.Space[Any], spaces.Space[Any]],
+    refuse: Callable[[str, str, str], str],
+) -> None:
+    """Refuse ``given`` spaces that are not ``expected``'s: the one space check of the package.
+
+    The spaces are compared with :func:`spaces_match`; the message is the caller's, who
+    knows what the two are (a dataset and an env, an artifact and a policy, ...).
+
+    Args:
+        expected: ``(observation_space, action_space)`` the data must fit.
+        given: ``(observation_space, action_space)`` that came.
+        refuse: ``(name, expected, given) -> message`` for the first pair that differs:
+            ``name`` is ``"observation"`` or ``"action"``, the spaces as
+            :func:`describe_space` words them.
+
+    Raises:
+        InputError: with ``refuse``'s message.
+
+    Example:
+        >>> box, other = spaces.Box(-1, 1, (3,)), spaces.Box(-1, 1, (4,))
+        >>> check_same_spaces((box, box), (other, box), lambda n, e, g: f"{n}: {g} is not {e}")
+        Traceback (most recent call last):
+        rehearsal_data.errors.InputError: observation: Box(4,) float32 [-1, 1] is not Box(3,) float32 [-1, 1]
+    """
+    for name, mine, theirs in zip(("observation", "action"), expected, given, strict=True):
+        if not spaces_match(mine, theirs):
+            raise InputError(refuse(name, describe_space(mine), describe_space(theirs)))
 
 
 def describe_space(space: spaces.Space[Any]) -> str:

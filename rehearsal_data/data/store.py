@@ -39,7 +39,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -54,7 +54,10 @@ from deltalake import (
 from deltalake.exceptions import TableNotFoundError
 from gymnasium import spaces
 
+from rehearsal_data.data.journal import EpisodeWriter
+from rehearsal_data.data.journal import recover as recover_journals
 from rehearsal_data.data.schema import (
+    SIDE_DIR,
     VECTOR_COLUMNS,
     arrow_schema,
     columns_from_arrow,
@@ -63,25 +66,19 @@ from rehearsal_data.data.schema import (
 )
 from rehearsal_data.data.spaces import (
     action_dim,
+    check_same_spaces,
     check_supported,
-    describe_space,
-    first_mismatch,
     obs_dim,
     space_from_dict,
     space_to_dict,
 )
 from rehearsal_data.errors import InputError
 
-if TYPE_CHECKING:
-    from rehearsal_data.data.journal import EpisodeWriter
-
 __all__ = ["FORMAT", "FORMAT_VERSION", "TransitionStore", "VersionInfo", "parse_ref"]
 
 FORMAT = "rehearsal.transitions"
 FORMAT_VERSION = 1
 _META_KEY = "rehearsal"
-#: Side files of the store (journal, lock) live here; Delta ignores directories starting with "_".
-SIDE_DIR = "_rehearsal"
 
 
 #: Dictionary encoding only where values repeat (the source tag, episode ids, infos): on
@@ -285,15 +282,13 @@ class TransitionStore:
         self, observation_space: spaces.Space[Any], action_space: spaces.Space[Any], what: str
     ) -> None:
         """Refuse data whose spaces differ from the dataset's, naming both."""
-        bad = first_mismatch(
-            (self.observation_space, self.action_space), (observation_space, action_space)
+        check_same_spaces(
+            (self.observation_space, self.action_space),
+            (observation_space, action_space),
+            lambda name, mine, theirs: (
+                f"{self.path}: {what} has {name} space {theirs}, the dataset has {mine}"
+            ),
         )
-        if bad is not None:
-            name, mine, theirs = bad
-            raise InputError(
-                f"{self.path}: {what} has {name} space {describe_space(theirs)}, "
-                f"the dataset has {describe_space(mine)}"
-            )
 
     # -- versions -------------------------------------------------------------------------
 
@@ -394,12 +389,26 @@ class TransitionStore:
             self.action_space,
             where=str(source.get("path", source_tag(source))),
         )
-        return self._commit(valid, dict(source))
+        return self.commit_validated(valid, dict(source))
 
-    def _commit(
+    def commit_validated(
         self, valid: dict[str, Any], source: dict[str, Any], journal_id: str | None = None
     ) -> int:
-        """Commit already-validated columns (renumbering episodes) under the append lock."""
+        """Commit columns already checked, as one version: what :meth:`append` does after
+        :func:`~rehearsal_data.data.schema.validate_columns`, and what a writer's journal
+        (:mod:`.journal`) does with its episodes.
+
+        Episode ids are renumbered after the dataset's last one, under the append lock.
+
+        Args:
+            valid: columns as ``validate_columns`` returns them.
+            source: recorded with the version (needs ``kind``).
+            journal_id: the journal the rows come from, recorded so that recovering it
+                again commits nothing (:meth:`committed_journals`).
+
+        Returns:
+            The new version number.
+        """
         order, new_ids, n_episodes = _group_by_episode(valid["episode_id"])
         with self._append_lock():
             # Re-read the log under the lock: another writer may have committed meanwhile
@@ -468,16 +477,12 @@ class TransitionStore:
         Episodes left in journals by a writer that crashed are committed first (their
         version's source says ``"recovered": true``).
         """
-        from rehearsal_data.data.journal import EpisodeWriter, recover
-
-        recover(self)
+        recover_journals(self)
         return EpisodeWriter(self, dict(source), sync_seconds=sync_seconds, keep_info=keep_info)
 
     def recover(self) -> list[int]:
         """Commit the episodes of crashed writers' journals; returns the new versions."""
-        from rehearsal_data.data.journal import recover
-
-        return recover(self)
+        return recover_journals(self)
 
     # -- reading --------------------------------------------------------------------------
 

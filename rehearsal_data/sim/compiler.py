@@ -43,8 +43,8 @@ from gymnasium import spaces
 from rehearsal_data.data.schema import REQUIRED_COLUMNS, columns_from_arrow
 from rehearsal_data.data.spaces import (
     action_dim,
+    check_same_spaces,
     check_supported,
-    first_mismatch,
     obs_dim,
     space_to_dict,
 )
@@ -491,15 +491,13 @@ def _check_columns(columns: Mapping[str, np.ndarray], od: int, ad: int) -> dict[
 
 
 def _check_parent(parent: SimArtifact, source: _Source) -> None:
-    bad = first_mismatch(
+    check_same_spaces(
         (source.observation_space, source.action_space),
         (parent.observation_space, parent.action_space),
-    )
-    if bad is not None:
-        what, mine, theirs = bad
-        raise InputError(
+        lambda what, mine, theirs: (
             f"--parent {parent.path}: its {what} space {theirs} differs from the dataset's {mine}"
-        )
+        ),
+    )
 
 
 def _existing_artifact(out_dir: Path, artifact_id: str) -> SimArtifact | None:

@@ -38,7 +38,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from rehearsal_data.data.spaces import describe_space, first_mismatch
+from rehearsal_data.data.spaces import check_same_spaces
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.dynamics import (
     END_REASONS,
@@ -306,16 +306,13 @@ def check_env_spaces(tables: SimTables, env: gym.Env[Any, Any], what: str) -> No
     Raises:
         InputError: the observation or action spaces differ.
     """
-    bad = first_mismatch(
+    check_same_spaces(
         (tables.observation_space, tables.action_space),
         (env.observation_space, env.action_space),
+        lambda name, mine, theirs: (
+            f"{what}: the env's {name} space {theirs} is not the artifact's {mine}"
+        ),
     )
-    if bad is not None:
-        name, mine, theirs = bad
-        raise InputError(
-            f"{what}: the env's {name} space {describe_space(theirs)} is not the "
-            f"artifact's {describe_space(mine)}"
-        )
 
 
 def check_policy(

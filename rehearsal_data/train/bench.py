@@ -75,6 +75,7 @@ from rehearsal_data.errors import InputError, RehearsalError
 from rehearsal_data.options import option_text, options_from_keys
 from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
 from rehearsal_data.train.rollout_options import RolloutConfig
+from rehearsal_data.train.run import RunFolder
 
 __all__ = [
     "BenchGrid",
@@ -570,21 +571,17 @@ def collect_results(grid: BenchGrid, sweep: Path) -> list[dict[str, Any]]:
     """Gather every evaluation of every run into ``results.csv`` (tidy, one row each)."""
     rows = []
     for job in plan_jobs(grid):
-        metrics = job.folder(sweep) / "run" / "metrics.csv"
-        if not metrics.is_file():
-            continue
-        with open(metrics, newline="") as fh:
-            for m in csv.DictReader(fh):
-                if m.get("eval_return", "") == "":
-                    continue
-                rows.append(
-                    {
-                        "env": job.env.env_id,
-                        "config": job.config,
-                        "seed": job.seed,
-                        **{k: m.get(k, "") for k in RESULT_COLUMNS[3:]},
-                    }
-                )
+        for m in RunFolder(job.folder(sweep) / "run").read_metrics():
+            if m.get("eval_return", "") == "":
+                continue
+            rows.append(
+                {
+                    "env": job.env.env_id,
+                    "config": job.config,
+                    "seed": job.seed,
+                    **{k: m.get(k, "") for k in RESULT_COLUMNS[3:]},
+                }
+            )
     _write_csv(sweep / "results.csv", RESULT_COLUMNS, rows)
     return rows
 

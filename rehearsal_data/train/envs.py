@@ -27,7 +27,7 @@ from stable_baselines3.common.vec_env import (
 
 from rehearsal_data.data.journal import EpisodeWriter
 from rehearsal_data.data.recorder import Recorder
-from rehearsal_data.data.spaces import describe_space, spaces_match
+from rehearsal_data.data.spaces import check_same_spaces
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.coverage import cell_coverage
 from rehearsal_data.sim.options import SimEnvConfig
@@ -90,21 +90,19 @@ def check_env_spaces(
     Raises:
         InputError: naming ``what``, both spaces and the env.
     """
-    for kind, theirs, ours in (
-        ("observation", observation_space, env.observation_space),
-        ("action", action_space, env.action_space),
-    ):
-        if not spaces_match(theirs, ours):
-            hint = (
-                f" (its data names no env, so its spaces are the data's own; files ingested "
-                f"into a new dataset with --env {env_id} take the env's)"
-                if inferred
-                else ""
-            )
-            raise InputError(
-                f"{what}: its {kind} space {describe_space(theirs)} does not match --env {env_id}'s "
-                f"{describe_space(ours)}{hint}"
-            )
+    hint = (
+        f" (its data names no env, so its spaces are the data's own; files ingested "
+        f"into a new dataset with --env {env_id} take the env's)"
+        if inferred
+        else ""
+    )
+    check_same_spaces(
+        (env.observation_space, env.action_space),
+        (observation_space, action_space),
+        lambda kind, ours, theirs: (
+            f"{what}: its {kind} space {theirs} does not match --env {env_id}'s {ours}{hint}"
+        ),
+    )
 
 
 class RealEnvs:
