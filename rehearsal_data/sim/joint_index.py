@@ -64,6 +64,7 @@ class JointIndex:
         self.weight = weight
         self.cell_offsets = np.asarray(cell_offsets, dtype=np.int64)
         self.counts = np.diff(self.cell_offsets)
+        self._largest = int(self.counts.max()) if len(self.counts) else 0
         self.index = ActionIndex.build(
             joint_vectors(scaled_action, scaled_obs, weight), self.cell_offsets
         )
@@ -92,18 +93,24 @@ class JointIndex:
             rows (m, k) int64 (-1 past the cell's size) and distances (m, k) float32, ``d``.
         """
         cells = np.asarray(cells, dtype=np.int64).reshape(-1)
-        query = self.query_vectors(scaled_actions, scaled_obs)
+        scanned = joint_vectors(scaled_actions, scaled_obs, self.weight)
         if k != 1 or not len(cells) or cells.min() < 0 or cells.max() >= len(self.counts):
-            return self.index.search(cells, query, k)  # (which names bad cells)
-        crowded = self._crowded_queries(cells)
+            return self.index.search(cells, scanned, k)  # (which names bad cells)
+        # No cell can be crowded when the whole batch in the largest one would not be.
+        crowded = (
+            self._crowded_queries(cells)
+            if len(cells) * self._largest >= CROWDED_PAIRS
+            else np.zeros(len(cells), dtype=bool)
+        )
         if not crowded.any():
-            return self.index.search(cells, query, k)
+            return self.index.search(cells, scanned, k)
         rows = np.empty((len(cells), 1), dtype=np.int64)
         dist = np.empty((len(cells), 1), dtype=np.float32)
         scan = np.flatnonzero(~crowded)
         if len(scan):
-            rows[scan], dist[scan] = self.index.search(cells[scan], query[scan], 1)
+            rows[scan], dist[scan] = self.index.search(cells[scan], scanned[scan], 1)
         picked = np.flatnonzero(crowded)
+        query = self.query_vectors(scaled_actions, scaled_obs)
         order = picked[np.argsort(cells[picked], kind="stable")]
         for group in np.split(order, np.flatnonzero(np.diff(cells[order])) + 1):
             cell = int(cells[group[0]])

@@ -16,6 +16,8 @@ bound on the product's rounding, the best is the nearest in exact arithmetic too
 few queries whose two best scores fall within that bound (near-ties) are decided again
 by float64 distances over all points, where an exact tie goes to the lowest index. So
 the answer is always the float64 nearest point, lowest index first on equal distances.
+A batch of a few queries (under :data:`SCAN_PAIRS` pairs: a single env's step) takes
+FAISS's flat scan for its best two instead, with the same check.
 
 Memory is bounded: one block of scores holds at most :data:`BLOCK_SCORES` values, the
 queries and the points being cut into blocks to fit.
@@ -23,12 +25,18 @@ queries and the points being cut into blocks to fit.
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
 
-__all__ = ["BLOCK_SCORES", "NearestPoints"]
+__all__ = ["BLOCK_SCORES", "SCAN_PAIRS", "NearestPoints"]
 
 #: Scores (float32) one block of the product may hold: 4 MB, about an L2/L3 cache's worth.
 BLOCK_SCORES = 1 << 20
+#: Below this many (query, point) pairs a batch takes FAISS's flat scan instead of the
+#: products: for one query against 500 points the scan is several times faster.
+SCAN_PAIRS = 1 << 13
 #: Queries one block of the product takes at most.
 QUERY_BLOCK = 256
 #: float32's unit roundoff.
@@ -62,6 +70,10 @@ class NearestPoints:
         lhs[:dim] = -2.0 * centred.T
         lhs[dim] = np.einsum("ij,ij->i", centred, centred)
         self._scores_of = lhs
+        #: FAISS flat index of the centred points, for batches of a few queries.
+        self._flat: Any = None
+        #: The rounding bound's factor (see __call__).
+        self._bound = 4.0 * (dim + 3) * _EPS32
 
     def __call__(self, queries: np.ndarray) -> np.ndarray:
         """The index of each query's nearest point.
@@ -75,10 +87,59 @@ class NearestPoints:
         """
         q = np.asarray(queries, dtype=np.float64).reshape(-1, self.dim)
         m, n = len(q), self.n_points
-        best = np.zeros(m, dtype=np.int64)
         if m == 0 or n <= 1:
-            return best
+            return np.zeros(m, dtype=np.int64)
         centred = q - self._mean
+        scan = m * n < SCAN_PAIRS
+        if scan and m == 1:
+            return self._one(q, centred)
+        sq_norms = np.einsum("ij,ij->i", centred, centred)
+        best, first, second = self._scan(centred, sq_norms) if scan else self._products(centred)
+        # A bound on the float32 rounding of a score |p|² - 2 q·p (or of a distance, which
+        # FAISS's scan may compute either way): the inputs rounded to float32 and a dot
+        # product of dim + 1 terms, each at most (|q| + |p|)² <= (2|q| + |q - p|)² in
+        # size, with |q - p|² = score + |q|² largest for the second best. Doubled for
+        # margin, for the best and the second best alike: within it, the two may be in
+        # either order.
+        reach = 2.0 * np.sqrt(sq_norms) + np.sqrt(np.maximum(second + sq_norms, 0.0))
+        unsure = np.flatnonzero(second - first <= self._bound * reach * reach)
+        if len(unsure):
+            best[unsure] = self._exact(q[unsure])
+        return best
+
+    def _one(self, q: np.ndarray, centred: np.ndarray) -> np.ndarray:
+        """:meth:`__call__` for one query (a single env's step), its check in Python floats:
+        for one query, each numpy call on a one-element array costs more than the scan."""
+        dist, found = self._flat_search(centred)
+        sq_norm = float(centred[0] @ centred[0])
+        first, second = float(dist[0, 0]) - sq_norm, float(dist[0, 1]) - sq_norm
+        reach = 2.0 * math.sqrt(sq_norm) + math.sqrt(max(second + sq_norm, 0.0))  # as above
+        if second - first > self._bound * reach * reach:
+            return found[0, :1].astype(np.int64)
+        return self._exact(q)
+
+    def _scan(
+        self, centred: np.ndarray, sq_norms: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Best index and the best two scores of a few queries, from FAISS's flat scan
+        (one query at a time: faster than a product for a handful of queries)."""
+        dist, found = self._flat_search(centred)
+        scores = dist.astype(np.float64) - sq_norms[:, None]
+        return found[:, 0].astype(np.int64), scores[:, 0], scores[:, 1]
+
+    def _flat_search(self, centred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The two nearest centred points by FAISS's flat scan: (distances², indices)."""
+        if self._flat is None:
+            import faiss
+
+            self._flat = faiss.IndexFlatL2(self.dim)
+            self._flat.add(np.ascontiguousarray(self.points - self._mean, dtype=np.float32))
+        return self._flat.search(np.ascontiguousarray(centred, dtype=np.float32), 2)
+
+    def _products(self, centred: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Best index and the best two scores of each query, from blocked products."""
+        m, n = len(centred), self.n_points
+        best = np.zeros(m, dtype=np.int64)
         rows = np.zeros((m, self._width), dtype=np.float32)
         rows[:, : self.dim] = centred
         rows[:, self.dim] = 1.0
@@ -103,29 +164,14 @@ class NearestPoints:
                 scores[at, arg] = np.inf
                 low2 = scores.min(axis=1)
                 # Merge with the earlier point blocks; on equal scores the earlier block
-                # (lower index) keeps the place and the pair counts as a near-tie below.
+                # (lower index) keeps the place and the pair counts as a near-tie.
                 better = low < first[part]
                 second[part] = np.where(
                     better, np.minimum(first[part], low2), np.minimum(second[part], low)
                 )
                 first[part] = np.where(better, low, first[part])
                 best[part] = np.where(better, arg + p0, best[part])
-        # A bound on the float32 rounding of a score |p|² - 2 q·p: the inputs rounded to
-        # float32 and a dot product of dim + 1 terms, each at most (|q| + |p|)² in size,
-        # where |p| <= |q| + |q - p| and |q - p|² = score + |q|². Doubled for margin, for
-        # the best and the second best alike; within it, the two may be in either order.
-        sq_norms = np.einsum("ij,ij->i", centred, centred)
-        norms = np.sqrt(sq_norms)
-        low, high = first.astype(np.float64), second.astype(np.float64)
-        near = np.sqrt(np.maximum(low + sq_norms, 0.0))
-        far = np.sqrt(np.maximum(high + sq_norms, 0.0))
-        bound = 2.0 * (self.dim + 3) * _EPS32
-        unsure = np.flatnonzero(
-            high - low <= bound * ((2 * norms + near) ** 2 + (2 * norms + far) ** 2)
-        )
-        if len(unsure):
-            best[unsure] = self._exact(q[unsure])
-        return best
+        return best, first.astype(np.float64), second.astype(np.float64)
 
     def _exact(self, queries: np.ndarray) -> np.ndarray:
         """Float64 nearest for a few queries (argmin: the lowest index on equal distances)."""

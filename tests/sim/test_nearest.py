@@ -29,6 +29,27 @@ def test_the_float64_nearest_on_random_batches(n: int, dim: int, offset: float) 
     np.testing.assert_array_equal(got, reference(points.astype(np.float64), queries))
 
 
+@pytest.mark.parametrize("path", ["products", "scan", "one query at a time"])
+def test_every_path_gives_the_float64_nearest(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Batches of a few queries take FAISS's flat scan (top two, then the same check), and
+    # a lone query its own short cut; all answer as the products do.
+    monkeypatch.setattr(nearest, "SCAN_PAIRS", 1 if path == "products" else 1 << 40)
+    rng = np.random.default_rng(3)
+    points = rng.normal(size=(600, 6)).astype(np.float32)
+    queries = np.concatenate([rng.normal(size=(200, 6)), points[:20]]).astype(np.float32)
+    near = NearestPoints(points)
+    if path == "one query at a time":
+        got = np.concatenate([near(q[None]) for q in queries])
+    else:
+        got = near(queries)
+    np.testing.assert_array_equal(got, reference(points.astype(np.float64), queries))
+    # Near-ties beyond float32's resolution, decided in float64 on every path.
+    close = NearestPoints(np.array([[1.0, 0.0], [-1.0 + 1e-9, 0.0], [5.0, 5.0]]))
+    ties = np.array([[0.0, 0.0], [1e-8, 0.0]])
+    singly = [int(close(t[None])[0]) for t in ties]
+    assert close(ties).tolist() == singly == [1, 0]
+
+
 def test_exact_ties_go_to_the_lowest_index() -> None:
     rng = np.random.default_rng(0)
     points = np.repeat(rng.normal(size=(40, 3)), 3, axis=0)  # each point three times
