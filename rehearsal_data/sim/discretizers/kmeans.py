@@ -121,7 +121,7 @@ class KMeansDiscretizer(Discretizer):
         return self
 
     def __getstate__(self) -> dict[str, Any]:
-        # The cached FAISS index is rebuilt on demand; it does not pickle.
+        # The cached centre search is rebuilt on demand; it holds a FAISS index (no pickle).
         state = dict(super().__getstate__())
         state.pop("_center_index", None)
         return state
