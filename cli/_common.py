@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import json
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -21,6 +20,7 @@ from rich.progress import (
 )
 
 from rehearsal_data.errors import InputError, RehearsalError
+from rehearsal_data.jsonable import dumps
 
 P = ParamSpec("P")
 R = TypeVar("R")
@@ -60,18 +60,8 @@ def _one_line(exc: BaseException) -> str:
 
 def emit_json(obj: Any) -> None:
     """Print exactly one JSON object on stdout."""
-    sys.stdout.write(json.dumps(obj, default=_json_default) + "\n")
+    sys.stdout.write(dumps(obj) + "\n")
     sys.stdout.flush()
-
-
-def _json_default(value: Any) -> Any:
-    import numpy as np
-
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    return str(value)
 
 
 @contextmanager

@@ -6,7 +6,7 @@ import sys
 import warnings
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
@@ -96,7 +96,7 @@ def compile_command(
             artifact = compile_sim(store, version, out, config, parent=parent, progress=advance)
     for warning in caught:
         print(f"warning: {' '.join(str(warning.message).split())}", file=sys.stderr)
-    result = summary(artifact)
+    result = artifact.summary()
     if json_output:
         emit_json(result)
         return
@@ -105,25 +105,6 @@ def compile_command(
         f"{result['transitions']} transitions from {result['dataset']['path']}@"
         f"{result['dataset']['version']} ({result['empty_cells']} empty cells)"
     )
-
-
-def summary(artifact: Any) -> dict[str, Any]:
-    """The public JSON object of ``compile-sim`` (fields are added, never renamed)."""
-    manifest = artifact.manifest
-    coverage = artifact.coverage
-    return {
-        "artifact_id": artifact.artifact_id,
-        "path": str(artifact.path),
-        "cells": artifact.n_cells,
-        "transitions": artifact.n_transitions,
-        "dataset": {"path": manifest["dataset"]["path"], "version": manifest["dataset"]["version"]},
-        "parent": artifact.parent_id,
-        "discretizer": manifest.get("discretizer"),
-        "config": manifest["config"],
-        "empty_cells": int((coverage["transitions"] == 0).sum()),
-        "env_id": artifact.env_id,
-        "max_episode_steps": artifact.max_episode_steps,
-    }
 
 
 def register(app: typer.Typer) -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 from typing import Annotated, Any
@@ -22,20 +21,6 @@ _SIM = "Simulator options (recorded in config.json)"
 _ROLLOUT = "Off-policy rehearsal: SAC/TD3 with --sim (recorded in config.json)"
 _ALGO = "Algorithm"
 _EVAL = "Evaluation"
-
-
-def _parse_hp(items: list[str] | None) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, raw = item.partition("=")
-        if not sep or not key.strip():
-            raise InputError(f"--hp {item!r}: expected KEY=VALUE, e.g. --hp n_steps=512")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw  # a plain string such as lin_3e-4
-        out[key.strip()] = value
-    return out
 
 
 @handle_errors
@@ -182,7 +167,7 @@ def train_command(
     """Train a policy on --env, rehearsing in --sim between real phases; every real step is recorded."""
     from rehearsal_data.train.config import TrainConfig
     from rehearsal_data.train.envs import recorded_env_id
-    from rehearsal_data.train.presets import resolve_config
+    from rehearsal_data.train.presets import parse_hyperparams, resolve_config
     from rehearsal_data.train.trainer import Trainer
 
     if resume:
@@ -205,7 +190,7 @@ def train_command(
             print(f"note: --env {env}, the env {where} was made from", file=sys.stderr)
         config = resolve_config(
             preset,
-            hp=_parse_hp(hp),
+            hp=parse_hyperparams(hp, name="--hp"),
             env_id=env, sim=sim, algo=algo, real_budget=real_budget, schedule=schedule, dataset=dataset,
             out=str(out or Path("runs") / f"train-{env.replace('/', '_')}-seed{seed}"), seed=seed,
             n_envs=n_envs, device=device, normalize=normalize, normalize_reward=normalize_reward,

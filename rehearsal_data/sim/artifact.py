@@ -203,6 +203,26 @@ class SimArtifact:
         """Nearest stored actions within each cell; see :meth:`ActionIndex.search`."""
         return self.action_index.search(cells, scaled_actions, k)
 
+    def summary(self) -> dict[str, Any]:
+        """The public JSON object of ``compile-sim --json`` (fields are added, never renamed)."""
+        manifest = self.manifest
+        return {
+            "artifact_id": self.artifact_id,
+            "path": str(self.path),
+            "cells": self.n_cells,
+            "transitions": self.n_transitions,
+            "dataset": {
+                "path": manifest["dataset"]["path"],
+                "version": manifest["dataset"]["version"],
+            },
+            "parent": self.parent_id,
+            "discretizer": manifest.get("discretizer"),
+            "config": manifest["config"],
+            "empty_cells": int((self.coverage["transitions"] == 0).sum()),
+            "env_id": self.env_id,
+            "max_episode_steps": self.max_episode_steps,
+        }
+
     def _check_consistent(self) -> None:
         n = len(self.reward)
         bad = [name for name in TRANSITION_COLUMNS if len(getattr(self, name)) != n]

@@ -11,10 +11,10 @@ A grid is a TOML file (see ``benchmarks/grids/``)::
     initial_steps = 10000                 # random-policy prior data each run starts from
     plateau = 1100                        # report the share of seeds above this return
 
-    [compile]                             # flags of `rehearsal compile-sim`
+    [compile]                             # options of `rehearsal compile-sim` (CompileConfig)
     cells = "auto"
 
-    [configs.ppo-real]                    # flags of `rehearsal train`, 1:1
+    [configs.ppo-real]                    # options of `rehearsal train`, 1:1 (TrainConfig)
     preset = "zoo-ppo-hopper"
     schedule = "real-only"
 
@@ -36,17 +36,22 @@ off-policy rehearsal (:class:`~rehearsal_data.train.rollout_options.RolloutConfi
 checked when the grid is loaded: an unknown name is refused with the nearest known one, a
 bad value as the option refuses it.
 
-Every run is one ``rehearsal train`` process, so a run in a sweep is exactly what a user
-would run by hand; up to ``jobs`` run at once (one per core by default). The sweep folder
-holds everything and makes the sweep resumable: a finished run (``summary.json``) is
-skipped, a killed one continues with ``--resume``::
+A config's keys are named as the flags of ``rehearsal train`` (``sim_horizon`` for
+``--sim-horizon``, ``hp = ["n_steps=512"]`` for ``--hp``) and become its
+:class:`~rehearsal_data.train.config.TrainConfig` through
+:func:`~rehearsal_data.train.presets.config_from_keys`, as the flags do, so a run in a
+sweep is what a user would run by hand. Each step of a run (the prior data, the first
+artifact, the training) is one library call in a worker process of its own
+(:mod:`.worker`); up to ``jobs`` runs go at once (one per core by default). The sweep
+folder holds everything and makes the sweep resumable: a finished run (``summary.json``)
+is skipped, a killed one resumes from its last checkpoint::
 
     SWEEP/
       grid.toml                       the grid, as run
       data/ENV/seedK/                 the prior data of (env, seed), shared read-only
       runs/ENV/CONFIG/seedK/
         data/   sim0/   run/          the run's own copy of the data, first artifact, run folder
-        summary.json  train.log       `rehearsal train --json` output and its log
+        summary.json  train.log       the run's summary (`rehearsal train --json`) and its log
       results.csv                     tidy: one row per evaluation of every run
       runs.csv                        one row per run (status, wall time, final and kept figures)
 
@@ -62,7 +67,6 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 import time
 import tomllib
 from collections.abc import Callable, Iterable
@@ -74,6 +78,7 @@ from typing import Any
 from rehearsal_data.errors import InputError, RehearsalError
 from rehearsal_data.options import option_text, options_from_keys
 from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
+from rehearsal_data.train import worker
 from rehearsal_data.train.rollout_options import RolloutConfig
 from rehearsal_data.train.run import RunFolder
 
@@ -362,35 +367,26 @@ def _pick(chosen: Iterable[Any] | None, known: list[Any], what: str) -> set[Any]
     return set(picked)
 
 
-def flags_to_args(flags: dict[str, Any]) -> list[str]:
-    """``{"sim_horizon": 50, "bc_init": True}`` → ``["--sim-horizon", "50", "--bc-init"]``."""
-    args: list[str] = []
-    for key, value in flags.items():
-        flag = "--" + key.replace("_", "-")
-        if value is True:
-            args.append(flag)
-        elif value is False:
-            args.append("--no-" + key.replace("_", "-"))
-        elif isinstance(value, list):
-            for item in value:
-                args += [flag, str(item)]
-        else:
-            args += [flag, str(value)]
-    return args
+def _run(task: str, request: dict[str, Any], log: Path) -> dict[str, Any] | None:
+    """Run one step in a worker process (:mod:`.worker`), its stderr appended to ``log``.
 
-
-def _cli() -> list[str]:
-    # The same interpreter, so a sweep runs the installed rehearsal it was started from.
-    return [sys.executable, "-m", "cli.main"]
-
-
-def _run(cmd: list[str], log: Path, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    Returns:
+        The step's JSON result; None if it failed (the reason is in the log).
+    """
+    cmd = worker.command(task, request)
     with open(log, "a") as fh:
-        fh.write(f"$ {' '.join(cmd)}\n")
+        fh.write(f"$ {worker.describe(cmd)}\n")
         fh.flush()
-        return subprocess.run(
-            cmd, stdout=subprocess.PIPE, stderr=fh, text=True, env=env, check=False
+        proc = subprocess.run(
+            cmd, stdout=subprocess.PIPE, stderr=fh, text=True, env=_child_env(), check=False
         )
+    if proc.returncode != 0:
+        return None
+    try:
+        result = json.loads(proc.stdout.strip().splitlines()[-1])
+    except (json.JSONDecodeError, IndexError):
+        return None
+    return result if isinstance(result, dict) else None
 
 
 def _child_env() -> dict[str, str]:
@@ -410,21 +406,12 @@ def prepare_prior_data(sweep: Path, env: EnvSpec, seed: int) -> Path:
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.parent.mkdir(parents=True, exist_ok=True)
     log = target.with_name(target.name + ".log")
-    cmd = _cli() + [
-        "ingest",
-        f"gym:{env.env_id}",
-        "--dataset",
-        str(tmp),
-        "--steps",
-        str(env.initial_steps),
-        "--policy",
-        env.initial_policy,
-        "--seed",
-        str(seed),
-        "--json",
-    ]
-    proc = _run(cmd, log, _child_env())
-    if proc.returncode != 0:
+    request = {
+        "source": f"gym:{env.env_id}",
+        "dataset": str(tmp),
+        "options": {"steps": env.initial_steps, "policy": env.initial_policy, "seed": seed},
+    }
+    if _run("ingest", request, log) is None:
         raise RehearsalError(
             f"collecting prior data for {env.env_id} seed {seed} failed; see {log}"
         )
@@ -440,7 +427,6 @@ def run_job(job: Job, sweep: Path, grid: BenchGrid) -> dict[str, Any]:
         return _run_row(job, folder, "done", json.loads(summary_path.read_text()))
     folder.mkdir(parents=True, exist_ok=True)
     log = folder / "train.log"
-    env = _child_env()
     prior = sweep / "data" / _safe(job.env.env_id) / f"seed{job.seed}"
     data = folder / "data"
     if not (data / "_delta_log").is_dir():
@@ -448,42 +434,35 @@ def run_job(job: Job, sweep: Path, grid: BenchGrid) -> dict[str, Any]:
         shutil.rmtree(tmp, ignore_errors=True)
         shutil.copytree(prior, tmp, ignore=shutil.ignore_patterns("_rehearsal"))
         tmp.rename(data)
-    cmd = _cli() + [
-        "train",
-        "--env",
-        job.env.env_id,
-        "--dataset",
-        str(data),
-        "--real-budget",
-        str(job.env.real_budget),
-        "--seed",
-        str(job.seed),
-        "--out",
-        str(folder / "run"),
-        "--json",
-    ]
+    run = folder / "run"
+    sim: str | None = None
     if not job.real_only:
         sim0 = folder / "sim0"
         if not (sim0 / "manifest.json").is_file():
             shutil.rmtree(sim0, ignore_errors=True)
-            ccmd = (
-                _cli()
-                + ["compile-sim", str(data), "--out", str(sim0), "--seed", str(job.seed), "--json"]
-                + flags_to_args(job.compile)
-            )
-            if _run(ccmd, log, env).returncode != 0:
+            request = {
+                "dataset": str(data),
+                "out": str(sim0),
+                "config": {"seed": job.seed, **job.compile},
+            }
+            if _run("compile", request, log) is None:
                 return _run_row(job, folder, "failed", {})
-        cmd += ["--sim", str(sim0)]
-    if (folder / "run" / "config.json").is_file():
-        cmd.append("--resume")
-    cmd += flags_to_args(job.flags)
+        sim = str(sim0)
+    train_request: dict[str, Any] = {"out": str(run)}
+    if (run / "config.json").is_file():  # killed: resume from its last checkpoint
+        train_request["resume"] = True
+    else:
+        train_request.update(
+            env_id=job.env.env_id,
+            dataset=str(data),
+            real_budget=job.env.real_budget,
+            seed=job.seed,
+            sim=sim,
+            keys=job.flags,
+        )
     start = time.monotonic()
-    proc = _run(cmd, log, env)
-    if proc.returncode != 0:
-        return _run_row(job, folder, "failed", {})
-    try:
-        summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    except (json.JSONDecodeError, IndexError):
+    summary = _run("train", train_request, log)
+    if summary is None:
         return _run_row(job, folder, "failed", {})
     summary.setdefault("wall_seconds", round(time.monotonic() - start, 1))
     tmp = summary_path.with_suffix(".tmp")

@@ -20,7 +20,19 @@ from typing import Any
 
 from rehearsal_data.errors import InputError
 
-__all__ = ["PRESETS", "Preset", "get_preset", "resolve_config"]
+__all__ = [
+    "OPTION_PREFIXES",
+    "PRESETS",
+    "Preset",
+    "config_from_keys",
+    "get_preset",
+    "parse_hyperparams",
+    "resolve_config",
+]
+
+#: The options dataclasses inside a TrainConfig, by the prefix of their flat keys:
+#: ``sim_horizon`` is ``sim_options.horizon``, ``rollout_ratio`` is ``rollouts.ratio``.
+OPTION_PREFIXES = {"sim": "sim_options", "rollout": "rollouts"}
 
 
 @dataclass(frozen=True)
@@ -96,6 +108,33 @@ def get_preset(name: str) -> Preset:
         ) from None
 
 
+def parse_hyperparams(items: list[str] | None, name: str = "hp") -> dict[str, Any]:
+    """``["n_steps=512", "learning_rate=lin_3e-4"]`` → ``{"n_steps": 512, "learning_rate": "lin_3e-4"}``.
+
+    Each value is read as JSON, else kept as the string it is.
+
+    Args:
+        items: ``KEY=VALUE`` texts (a grid's ``hp`` list, ``rehearsal train --hp``).
+        name: what the items were given as, for the message.
+
+    Raises:
+        InputError: an item without ``=`` or a key.
+    """
+    import json
+
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"{name} {item!r}: expected KEY=VALUE, e.g. {name} n_steps=512")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw  # a plain string such as lin_3e-4
+        out[key.strip()] = value
+    return out
+
+
 def resolve_config(preset: str | None, hp: dict[str, Any] | None = None, **explicit: Any) -> Any:
     """Build a :class:`~.config.TrainConfig` from a preset and explicit values (which win).
 
@@ -125,3 +164,45 @@ def resolve_config(preset: str | None, hp: dict[str, Any] | None = None, **expli
     values.update(given)
     values["hyperparams"] = {**values.get("hyperparams", {}), **(hp or {})}
     return TrainConfig(**values)
+
+
+def config_from_keys(keys: dict[str, Any], **fields: Any) -> Any:
+    """A :class:`~.config.TrainConfig` from flat keys, as a bench grid's config gives them.
+
+    The keys are the options of ``rehearsal train`` by name: TrainConfig's fields,
+    ``preset``, ``hp`` (a list of ``KEY=VALUE`` texts, :func:`parse_hyperparams`), and
+    the options of the simulator and of off-policy rehearsal under their prefixes
+    (:data:`OPTION_PREFIXES`: ``sim_horizon = 50``). A TrainConfig field that starts
+    with a prefix (``sim_eval_episodes``) stays the trainer's own.
+
+    Args:
+        keys: the flat keys and their values (TOML or JSON types; an option's text form,
+            e.g. ``"none"``, is parsed as on the command line).
+        **fields: TrainConfig fields set besides (the bench's env, dataset, budget, seed,
+            run folder and artifact); they win over ``keys``.
+
+    Raises:
+        InputError: an unknown key or a bad value.
+    """
+    import typing
+
+    from rehearsal_data.train.config import TrainConfig
+
+    hints = typing.get_type_hints(TrainConfig)
+    rest = dict(keys)
+    preset = rest.pop("preset", None)
+    hp = rest.pop("hp", None)
+    hp = parse_hyperparams([hp] if isinstance(hp, str) else hp)
+    for name, value in rest.items():
+        # A whole number where a float is meant (refit_growth = 2) is that float, as the
+        # command line reads it.
+        if hints.get(name) is float and isinstance(value, int) and not isinstance(value, bool):
+            rest[name] = float(value)
+    for prefix, field_name in OPTION_PREFIXES.items():
+        head = f"{prefix}_"
+        given = {
+            k[len(head) :]: rest.pop(k) for k in list(rest) if k.startswith(head) and k not in hints
+        }
+        if given:
+            rest[field_name] = given
+    return resolve_config(preset, hp=hp, **{**rest, **fields})

@@ -114,35 +114,6 @@ def test_bench_refuses_a_misspelt_sim_key_at_load(tmp_path: Path) -> None:
     assert not (tmp_path / "s").exists()  # refused before anything ran
 
 
-def test_a_grid_key_of_every_sim_option_reaches_the_trainer(
-    tmp_path: Path, trained_configs
-) -> None:
-    from rehearsal_data.options import options_of
-    from rehearsal_data.sim.options import SimEnvConfig
-    from rehearsal_data.train.bench import flags_to_args, load_grid
-
-    # A value for every option (many unlike the trainer's preset), each a key of the grid.
-    values = {o.name: o.choices[0] if o.choices else o.default for o in options_of(SimEnvConfig)}
-    values.update(horizon=7, k=2, recent_n=300, time_limit=150, halt_reward=-2.5)
-    keys = "".join(f"{o.key('sim')} = {_toml(values[o.name])}\n" for o in options_of(SimEnvConfig))
-    grid = tmp_path / "g.toml"
-    grid.write_text(TINY + '[configs.every]\nschedule = "real:100,sim:200"\n' + keys)
-    flags = load_grid(grid).configs["every"]
-    args = ["train", "--env", "Pendulum-v1", "--sim", "sim0", "--out", str(tmp_path / "r")]
-    result = CliRunner().invoke(app, [*args, *flags_to_args(flags)])
-    assert result.exit_code == 0, result.output
-    assert trained_configs[0].sim_options == SimEnvConfig(**values)
-
-
-def _toml(value: object) -> str:
-    """A TOML value as a grid writes it (None as the flag's ``none``)."""
-    return (
-        '"none"'
-        if value is None
-        else json.dumps(list(value) if isinstance(value, tuple) else value)
-    )
-
-
 def test_bench_refuses_another_grids_sweep(tmp_path: Path) -> None:
     grid = tmp_path / "g.toml"
     grid.write_text(TINY)
