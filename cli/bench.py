@@ -64,6 +64,7 @@ def bench(
         load_grid,
         plan_jobs,
         run_grid,
+        sweep_summary,
     )
     from rehearsal_data.train.report import write_report
 
@@ -94,18 +95,10 @@ def bench(
         if export.resolve() == out.resolve():
             raise fail(f"--export {export}: must differ from --out")
         report.update(export_sweep(spec, out, export))
-    failed = [r for r in rows if r["status"] == "failed"]
+    summary = sweep_summary(spec, out, rows, report)
     if json_out:
-        emit_json(
-            {
-                "sweep": str(out),
-                "grid": spec.name,
-                "runs": len(rows),
-                "failed": len(failed),
-                **report,
-            }
-        )
+        emit_json(summary)
     else:
         print(Path(report["report"]).read_text())
-    if failed:
+    if summary["failed"]:
         raise typer.Exit(1)

@@ -3,7 +3,6 @@ held-out data, and whether a policy exploits the simulator)."""
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -13,15 +12,12 @@ from rich.table import Table
 from cli._common import emit_json, handle_errors, stdout
 from cli._options import Given, with_options
 from rehearsal_data.errors import InputError
-from rehearsal_data.options import parse_options
-from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
+from rehearsal_data.sim.eval_sim import UNTRAINED
+from rehearsal_data.sim.options import SimEnvConfig
 
 __all__ = ["eval_sim_command", "inspect_command", "register"]
 
 
-#: A policy that is not a run's is measured in the trainer's simulator over full episodes
-#: from real episode starts, so that its simulated return compares with the real env's.
-_UNTRAINED = dataclasses.replace(SIM_PRESETS["default"], start="episode_starts", horizon=None)
 #: The options the fidelity figures (--holdout) do not use.
 _POLICY_ONLY = ("start", "recent_n", "horizon", "time_limit")
 #: eval-sim's names of these options before they were the --sim-* ones (still accepted).
@@ -35,38 +31,9 @@ _OLD_FLAGS = {
 }
 
 
-def _run_sim_options(policy: str | None) -> SimEnvConfig | None:
-    """The simulator options a ``rehearsal train`` run trained with, when ``policy`` is
-    its run folder or one of its checkpoints (or a model zip in one); else None."""
-    if policy is None:
-        return None
-    from rehearsal_data.train.config import TrainConfig
-    from rehearsal_data.train.run import RunFolder
-
-    path = Path(policy)
-    for candidate in (path, path.parent.parent, path.parent.parent.parent):
-        run = RunFolder(candidate)
-        if run.is_run() and run.checkpoints.is_dir():
-            return TrainConfig.load(run.config_path).sim_options
-    return None
-
-
-def _measured_options(policy: str | None, given: Given) -> SimEnvConfig:
-    """The simulator as it is trained in: a run's own options, else the trainer's (over
-    full episodes), under the options given. A run that started at its last real phase's
-    states (``"states"``) is measured from the most recent ones, the nearest thing
-    without that phase."""
-    config = parse_options(SimEnvConfig, given.values, base=_run_sim_options(policy) or _UNTRAINED)
-    return dataclasses.replace(config, start="recent") if config.start == "states" else config
-
-
-def _loaded(artifact: Path) -> tuple[Any, Any]:
-    """(tables, loaded artifact) of an artifact directory."""
-    from rehearsal_data.sim.tables import load_tables
-
+def _check_exists(artifact: Path) -> None:
     if not artifact.exists():
         raise InputError(f"ARTIFACT {artifact}: no such artifact directory")
-    return load_tables(artifact)
 
 
 @handle_errors
@@ -85,19 +52,14 @@ def inspect_command(
     ] = None,
 ) -> None:
     """Coverage of a simulator: transitions, distinct actions, dead ends and radius per cell."""
-    from rehearsal_data.sim.coverage import coverage_report, plot_coverage, write_per_cell_csv
+    from rehearsal_data.sim.coverage import inspect_report
+    from rehearsal_data.sim.tables import load_tables
 
     if plot is not None and plot.suffix.lower() != ".png":
         raise InputError(f"--plot {plot}: expected a .png file name")
-    tables, _ = _loaded(artifact)
-    report = coverage_report(tables)
-    report["path"] = str(artifact)
-    if per_cell is not None:
-        write_per_cell_csv(tables, per_cell)
-        report["per_cell"] = str(per_cell)
-    if plot is not None:
-        plot_coverage(tables, plot)
-        report["plot"] = str(plot)
+    _check_exists(artifact)
+    tables, _ = load_tables(artifact)
+    report = inspect_report(tables, artifact, per_cell=per_cell, plot=plot)
     if json_out:
         emit_json(report)
         return
@@ -125,7 +87,7 @@ def inspect_command(
     SimEnvConfig,
     "sim",
     into="sim_options",
-    defaults=_UNTRAINED,
+    defaults=UNTRAINED,
     default_note="a --policy run's own, else",
     panel="Simulator options",
     exclude=(
@@ -226,36 +188,24 @@ def eval_sim_command(
         steps = str(sim_options.values["horizon"])  # the old name took H >= 1 only
         if not (steps.isdigit() and int(steps) >= 1):
             raise InputError(f"--horizon-steps: expected an integer >= 1, got {steps}")
-    config = _measured_options(policy, sim_options)
-    tables, loaded = _loaded(artifact)
-    report: dict[str, Any] = {"artifact_id": tables.artifact_id, "path": str(artifact)}
-    if holdout is not None:
-        from rehearsal_data.sim.fidelity import fidelity_from_store
+    from rehearsal_data.sim.eval_sim import eval_sim_report, measured_options
+    from rehearsal_data.train.run import trained_sim_options
 
-        report.update(
-            fidelity_from_store(
-                tables,
-                holdout,
-                horizon=horizon,
-                config=config,
-                seed=seed,
-                compiled_from=loaded.manifest.get("dataset") if loaded is not None else None,
-            )
-        )
-    if policy is not None:
-        from rehearsal_data.sim.policy_check import DEFAULT_EPISODES, policy_check
-
-        check = policy_check(
-            tables,
-            policy,
-            env_id=env,
-            episodes=DEFAULT_EPISODES if episodes is None else episodes,
-            config=config,
-            seed=seed,
-            algo=algo,
-            vecnormalize=None if vecnormalize is None else str(vecnormalize),
-        )
-        report["policy"] = check.to_dict()
+    trained = trained_sim_options(policy) if policy is not None else None
+    config = measured_options(trained, sim_options.values)
+    _check_exists(artifact)
+    report = eval_sim_report(
+        artifact,
+        holdout=holdout,
+        horizon=horizon,
+        policy=policy,
+        env_id=env,
+        episodes=episodes,
+        config=config,
+        seed=seed,
+        algo=algo,
+        vecnormalize=None if vecnormalize is None else str(vecnormalize),
+    )
     if json_out:
         emit_json(report)
         return

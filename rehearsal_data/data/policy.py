@@ -45,6 +45,9 @@ __all__ = [
     "RUN_POINTER_FILE",
     "Policy",
     "detect_algo",
+    "find_run_folder",
+    "is_run_folder",
+    "last_checkpoint",
     "load_policy",
 ]
 
@@ -189,6 +192,26 @@ def load_policy(
     }
 
 
+def is_run_folder(path: Path) -> bool:
+    """Whether ``path`` is a ``rehearsal train`` run folder (it holds ``checkpoints/``)."""
+    return (path / CHECKPOINTS_DIR).is_dir()
+
+
+def find_run_folder(path: str | Path) -> Path | None:
+    """The run folder ``path`` names: the folder itself, a checkpoint folder in it
+    (``RUN/checkpoints/phase-0007``) or a model file in one
+    (``RUN/checkpoints/phase-0007/model.zip``); None if it names none.
+
+    The one place a path is resolved to a run (``eval-sim --policy`` finds the options a
+    run trained with by it).
+    """
+    path = Path(path)
+    for candidate in (path, path.parent.parent, path.parent.parent.parent):
+        if is_run_folder(candidate):
+            return candidate
+    return None
+
+
 def _model_file(policy: str) -> tuple[Path, dict[str, Any]]:
     """The model zip ``policy`` names, and what the source records about a run folder.
 
@@ -204,33 +227,50 @@ def _model_file(policy: str) -> tuple[Path, dict[str, Any]]:
             f"--policy {policy!r}: no such model file (expected 'random', an SB3 .zip or a "
             "rehearsal train run folder)"
         )
-    pointer = path / RUN_POINTER_FILE
-    if not (path / CHECKPOINTS_DIR).is_dir():
+    if not is_run_folder(path):
         if (path / MODEL_FILE).is_file():
             return path / MODEL_FILE, {}
         raise InputError(
             f"--policy {policy!r}: a folder that is neither a rehearsal train run folder "
             "(state.json, checkpoints/) nor a checkpoint (model.zip)"
         )
-    if not pointer.is_file():
+    try:
+        last = last_checkpoint(path)
+    except InputError as exc:
+        raise InputError(f"--policy {policy!r}: {exc}") from None
+    if last is None:
         raise InputError(
             f"--policy {policy!r}: the run has no complete checkpoint yet (no state.json)"
         )
+    directory, _ = last
+    return directory / MODEL_FILE, {"run": str(path), "checkpoint": directory.name}
+
+
+def last_checkpoint(run: Path) -> tuple[Path, dict[str, Any]] | None:
+    """The last complete checkpoint of the run folder ``run``, as its pointer
+    (``state.json``) names it: ``(its directory, the pointer's other fields)``; None
+    before the first checkpoint.
+
+    Raises:
+        InputError: an unreadable pointer, one that names no checkpoint, or one that
+            points at a checkpoint without a model.
+    """
+    pointer = run / RUN_POINTER_FILE
+    if not pointer.is_file():
+        return None
     try:
-        checkpoint = json.loads(pointer.read_text()).get("checkpoint")
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError) as exc:
-        raise InputError(f"--policy {policy!r}: cannot read {str(pointer)!r} ({exc})") from None
+        fields = json.loads(pointer.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"cannot read {str(pointer)!r} ({exc})") from None
+    if not isinstance(fields, dict):
+        raise InputError(f"cannot read {str(pointer)!r} (expected a JSON object)")
+    checkpoint = fields.pop("checkpoint", None)
     if not isinstance(checkpoint, str):
-        raise InputError(
-            f"--policy {policy!r}: {str(pointer)!r} names no checkpoint (no 'checkpoint' key)"
-        )
-    model = path / CHECKPOINTS_DIR / checkpoint / MODEL_FILE
-    if not model.is_file():
-        raise InputError(
-            f"--policy {policy!r}: {str(pointer)!r} points at {checkpoint!r}, which has no "
-            "model.zip"
-        )
-    return model, {"run": str(path), "checkpoint": checkpoint}
+        raise InputError(f"{str(pointer)!r} names no checkpoint (no 'checkpoint' key)")
+    directory = run / CHECKPOINTS_DIR / checkpoint
+    if not (directory / MODEL_FILE).is_file():
+        raise InputError(f"{str(pointer)!r} points at {checkpoint!r}, which has no {MODEL_FILE}")
+    return directory, fields
 
 
 def _stand_in(env: gym.Env[Any, Any], **kwargs: Any) -> VecNormalize:

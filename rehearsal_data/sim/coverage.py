@@ -28,6 +28,7 @@ __all__ = [
     "CellCoverage",
     "cell_coverage",
     "coverage_report",
+    "inspect_report",
     "plot_coverage",
     "write_per_cell_csv",
 ]
@@ -156,6 +157,28 @@ def _describe(values: np.ndarray) -> dict[str, float]:
         "median": float(np.median(values)),
         "max": float(values.max()),
     }
+
+
+def inspect_report(
+    tables: SimTables, path: str | Path, per_cell: Path | None = None, plot: Path | None = None
+) -> dict[str, Any]:
+    """The public JSON object of ``rehearsal inspect``: :func:`coverage_report` with the
+    artifact's ``path``, after writing the per-cell CSV and the plot if asked.
+
+    Args:
+        tables: the artifact's tables; ``path`` the directory they came from.
+        per_cell: write :func:`write_per_cell_csv` here (then ``per_cell`` in the report).
+        plot: save :func:`plot_coverage` here (then ``plot`` in the report).
+    """
+    report = coverage_report(tables)
+    report["path"] = str(path)
+    if per_cell is not None:
+        write_per_cell_csv(tables, per_cell)
+        report["per_cell"] = str(per_cell)
+    if plot is not None:
+        plot_coverage(tables, plot)
+        report["plot"] = str(plot)
+    return report
 
 
 def write_per_cell_csv(tables: SimTables, path: Path) -> int:

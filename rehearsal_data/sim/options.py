@@ -335,6 +335,20 @@ class SimEnvConfig:
             states.setflags(write=False)
             object.__setattr__(self, "start_states", states)
 
+    def with_start_states(self, states: np.ndarray | None) -> SimEnvConfig:
+        """These options with ``start="states"`` resolved: from ``states``, or, with none
+        (before a run's first real phase, or measuring a run's policy outside it), from
+        the ``recent_n`` most recent stored states. Other starts are returned as they are.
+
+        Args:
+            states: ``(n, obs_dim)`` observations (the last real phase's), or None.
+        """
+        if self.start != "states":
+            return self
+        if states is None:
+            return dataclasses.replace(self, start="recent")
+        return dataclasses.replace(self, start_states=states)
+
     def __eq__(self, other: object) -> bool:
         # By value (start_states by content), so that a run's config read back from
         # config.json equals the one written.

@@ -91,6 +91,7 @@ __all__ = [
     "load_grid",
     "plan_jobs",
     "run_grid",
+    "sweep_summary",
 ]
 
 #: The options dataclasses whose fields are keys of a grid's config, by prefix, with the
@@ -577,6 +578,23 @@ def finished_runs(grid: BenchGrid, sweep: Path) -> list[tuple[Job, dict[str, Any
         if summary_path.is_file():
             out.append((job, _run_row(job, folder, "done", json.loads(summary_path.read_text()))))
     return out
+
+
+def sweep_summary(
+    grid: BenchGrid, sweep: Path, rows: list[dict[str, Any]], report: dict[str, Any]
+) -> dict[str, Any]:
+    """The public JSON object of ``rehearsal bench --json``.
+
+    Args:
+        rows: the runs this call ran (:func:`run_grid`'s rows; none for a report only).
+        report: what :func:`.report.write_report` (and :func:`export_sweep`) returned.
+
+    Returns:
+        ``sweep``, ``grid`` (its name), ``runs`` and ``failed`` (of this call's runs), and
+        the report's keys.
+    """
+    failed = sum(1 for r in rows if r["status"] == "failed")
+    return {"sweep": str(sweep), "grid": grid.name, "runs": len(rows), "failed": failed, **report}
 
 
 def export_sweep(grid: BenchGrid, sweep: Path, dest: Path) -> dict[str, Any]:

@@ -33,10 +33,21 @@ from rehearsal_data.data.policy import (
     MODEL_FILE,
     NORMALIZER_FILE,
     RUN_POINTER_FILE,
+    find_run_folder,
+    last_checkpoint,
 )
 from rehearsal_data.errors import InputError
+from rehearsal_data.sim.options import SimEnvConfig
+from rehearsal_data.train.config import TrainConfig
 
-__all__ = ["BEST_FILE", "METRIC_COLUMNS", "RunFolder", "RunState", "run_summary"]
+__all__ = [
+    "BEST_FILE",
+    "METRIC_COLUMNS",
+    "RunFolder",
+    "RunState",
+    "run_summary",
+    "trained_sim_options",
+]
 
 #: The kept policy's record in ``best/``.
 BEST_FILE = "best.json"
@@ -221,13 +232,15 @@ class RunFolder:
         return json.loads((best / BEST_FILE).read_text())
 
     def last_checkpoint(self) -> tuple[RunState, Path] | None:
-        """The last complete checkpoint's state and directory, or None before the first."""
-        if not self.state_path.exists():
+        """The last complete checkpoint's state and directory, or None before the first.
+
+        Raises:
+            InputError: a pointer that is unreadable or points at no complete checkpoint.
+        """
+        last = last_checkpoint(self.path)
+        if last is None:
             return None
-        pointer = json.loads(self.state_path.read_text())
-        directory = self.checkpoints / pointer.pop("checkpoint")
-        if not (directory / MODEL_FILE).exists():
-            raise InputError(f"{self.state_path}: points at {directory}, which has no {MODEL_FILE}")
+        directory, pointer = last
         return RunState.from_dict(pointer), directory
 
     # -- metrics ----------------------------------------------------------------------------
@@ -362,3 +375,20 @@ def run_summary(
         "learning_curve": str(folder.curve_path) if folder.curve_path.exists() else None,
         "metrics": str(folder.metrics_path),
     }
+
+
+def trained_sim_options(path: str | Path) -> SimEnvConfig | None:
+    """The simulator a ``rehearsal train`` run trained in: the options its ``config.json``
+    records, for the run folder ``path`` names (:func:`~rehearsal_data.data.policy.find_run_folder`:
+    the folder, a checkpoint in it, or a model file in one); None if it names no run.
+
+    ``start="states"`` is returned as recorded; :meth:`SimEnvConfig.with_start_states`
+    resolves it, as the trainer does (:meth:`.simulator.Simulator.sim_config`).
+    """
+    found = find_run_folder(path)
+    if found is None:
+        return None
+    run = RunFolder(found)
+    if not run.is_run():
+        return None
+    return TrainConfig.load(run.config_path).sim_options

@@ -122,12 +122,7 @@ class Simulator:
 
     def sim_config(self) -> SimEnvConfig:
         """The training simulator's options (``start="states"`` resolved)."""
-        options = self.config.sim_options
-        if options.start != "states":
-            return options
-        if self.start_states is None:
-            return dataclasses.replace(options, start="recent")
-        return dataclasses.replace(options, start_states=self.start_states)
+        return self.config.sim_options.with_start_states(self.start_states)
 
     def eval_config(self) -> SimEnvConfig:
         """Options for the sim-vs-real gap: the training lookup, but full episodes from real
