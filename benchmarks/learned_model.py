@@ -1,0 +1,256 @@
+"""A learned reference for the lookups: an MBPO-style ensemble of MLPs (torch).
+
+What MBPO (Janner et al., 2019) uses as its model, at a small size: ``members`` MLPs, each
+predicting a Gaussian over the reward and the change of the observation, ``(r, o' − o)``,
+from ``(o, a)``, plus a termination logit. Inputs and targets are standardized on the
+training split; each member trains on its own bootstrap of it with the Gaussian negative
+log-likelihood (log-variance softly bounded, as MBPO does) plus the termination's binary
+cross-entropy, and stops early on a held-out split (10 % of the transitions, shared by
+the members): each member keeps its best epoch by held-out mean squared error, and
+training stops when no member improved by 1 % for ``patience`` epochs.
+
+The prediction is deterministic: the mean over members of their means (reward, change),
+and the mean of their termination probabilities above 0.5. MBPO samples a member and
+its Gaussian instead; for measuring errors against held-out data the mean is the
+model's best guess.
+
+Used by ``benchmarks/lookup_fidelity.py``; not a simulator option (the measurement there
+says whether it should become one).
+
+Example::
+
+    model = EnsembleModel.fit(obs, action, reward, next_obs, terminated, seed=0)
+    reward, change, terminated = model.predict(obs, action)
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+__all__ = ["EnsembleModel", "FitReport"]
+
+
+class _EnsembleLinear(nn.Module):
+    """``members`` independent linear layers applied as one batched matmul."""
+
+    def __init__(self, members: int, n_in: int, n_out: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(members, n_in, n_out))
+        self.bias = nn.Parameter(torch.zeros(members, 1, n_out))
+        for w in self.weight:
+            nn.init.trunc_normal_(w, std=1 / (2 * np.sqrt(n_in)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (members, batch, n_in)
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class _Ensemble(nn.Module):
+    def __init__(self, members: int, n_in: int, n_out: int, hidden: int, layers: int) -> None:
+        super().__init__()
+        sizes = [n_in] + [hidden] * layers
+        self.hidden = nn.ModuleList(
+            _EnsembleLinear(members, a, b) for a, b in itertools.pairwise(sizes)
+        )
+        # mean and log-variance of each target, and one termination logit
+        self.head = _EnsembleLinear(members, hidden, 2 * n_out + 1)
+        self.n_out = n_out
+        self.max_logvar = nn.Parameter(torch.full((1, 1, n_out), 0.5))
+        self.min_logvar = nn.Parameter(torch.full((1, 1, n_out), -10.0))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        for layer in self.hidden:
+            x = nn.functional.silu(layer(x))
+        out = self.head(x)
+        mean, logvar = out[..., : self.n_out], out[..., self.n_out : 2 * self.n_out]
+        # MBPO's soft bounds: the variance stays within learned limits, smoothly.
+        logvar = self.max_logvar - nn.functional.softplus(self.max_logvar - logvar)
+        logvar = self.min_logvar + nn.functional.softplus(logvar - self.min_logvar)
+        return mean, logvar, out[..., -1]
+
+
+@dataclass(frozen=True)
+class FitReport:
+    """How the fit went.
+
+    Attributes:
+        seconds: wall time of the fit.
+        epochs: epochs run (the last improvement plus the patience).
+        best_epochs: each member's kept epoch.
+        holdout_mse: each member's held-out mean squared error (standardized targets).
+        train_transitions, holdout_transitions: the split.
+    """
+
+    seconds: float
+    epochs: int
+    best_epochs: list[int]
+    holdout_mse: list[float]
+    train_transitions: int
+    holdout_transitions: int
+
+
+class EnsembleModel:
+    """The fitted ensemble; build it with :meth:`fit`."""
+
+    def __init__(self, net: _Ensemble, stats: dict[str, np.ndarray], report: FitReport) -> None:
+        self.net = net.eval()
+        self.stats = stats
+        self.report = report
+
+    @classmethod
+    def fit(
+        cls,
+        obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        next_obs: np.ndarray,
+        terminated: np.ndarray,
+        *,
+        members: int = 5,
+        hidden: int = 200,
+        layers: int = 4,
+        batch_size: int = 256,
+        lr: float = 1e-3,
+        weight_decay: float = 5e-5,
+        holdout_share: float = 0.1,
+        patience: int = 5,
+        max_epochs: int = 200,
+        seed: int = 0,
+    ) -> EnsembleModel:
+        """Fit on transitions.
+
+        Args:
+            obs: (n, obs_dim) float. action: (n, act_dim) float. reward: (n,).
+            next_obs: (n, obs_dim). terminated: (n,) bool.
+            members, hidden, layers: the ensemble's size (MBPO: 7 members of 4 × 200).
+            batch_size, lr, weight_decay: Adam's.
+            holdout_share: share of the transitions held out for early stopping.
+            patience: epochs without a 1 % improvement of any member before stopping.
+            max_epochs: an upper bound on epochs.
+            seed: seeds the split, the bootstraps, the initialization and the batches.
+        """
+        start = time.perf_counter()
+        torch.manual_seed(seed)
+        rng = np.random.default_rng(seed)
+        x = np.hstack([obs, action]).astype(np.float64)
+        y = np.column_stack([reward, next_obs - obs]).astype(np.float64)
+        done = np.asarray(terminated, dtype=np.float64)
+        order = rng.permutation(len(x))
+        n_hold = max(1, int(holdout_share * len(x)))
+        hold, train = order[:n_hold], order[n_hold:]
+        stats = {
+            "x_mean": x[train].mean(0),
+            "x_std": _std(x[train]),
+            "y_mean": y[train].mean(0),
+            "y_std": _std(y[train]),
+        }
+        xs = torch.as_tensor((x - stats["x_mean"]) / stats["x_std"], dtype=torch.float32)
+        ys = torch.as_tensor((y - stats["y_mean"]) / stats["y_std"], dtype=torch.float32)
+        ds = torch.as_tensor(done, dtype=torch.float32)
+        net = _Ensemble(members, x.shape[1], y.shape[1], hidden, layers)
+        opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
+        boot = torch.as_tensor(rng.choice(train, size=(members, len(train))))  # bootstraps
+        hold_t = torch.as_tensor(hold)
+        best = [float("inf")] * members
+        best_epochs = [0] * members
+        best_state = [None] * members
+        since, epoch = 0, 0
+        for epoch in range(1, max_epochs + 1):
+            net.train()
+            perm = boot[:, torch.randperm(len(train))]
+            for lo in range(0, len(train), batch_size):
+                idx = perm[:, lo : lo + batch_size]  # (members, batch)
+                mean, logvar, logit = net(xs[idx])
+                inv = torch.exp(-logvar)
+                nll = (((mean - ys[idx]) ** 2) * inv + logvar).mean()
+                bce = nn.functional.binary_cross_entropy_with_logits(logit, ds[idx])
+                bounds = 0.01 * (net.max_logvar.sum() - net.min_logvar.sum())
+                loss = nll + bce + bounds
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+            net.eval()
+            with torch.no_grad():
+                mean, _, _ = net(xs[hold_t].expand(members, -1, -1))
+                mse = ((mean - ys[hold_t]) ** 2).mean(dim=(1, 2)).tolist()
+            improved = False
+            for m, value in enumerate(mse):
+                if value < best[m] * 0.99:
+                    improved = True
+                if value < best[m]:
+                    best[m], best_epochs[m] = value, epoch
+                    best_state[m] = _member_state(net, m)
+            since = 0 if improved else since + 1
+            if since >= patience:
+                break
+        for m, state in enumerate(best_state):
+            _load_member(net, m, state)
+        report = FitReport(
+            seconds=time.perf_counter() - start,
+            epochs=epoch,
+            best_epochs=best_epochs,
+            holdout_mse=best,
+            train_transitions=len(train),
+            holdout_transitions=len(hold),
+        )
+        return cls(net, stats, report)
+
+    def predict(
+        self, obs: np.ndarray, action: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ensemble's mean prediction for a batch.
+
+        Args:
+            obs: (n, obs_dim) float. action: (n, act_dim) float.
+
+        Returns:
+            reward (n,) float64, change (n, obs_dim) float64, terminated (n,) bool.
+        """
+        s = self.stats
+        x = (np.hstack([obs, action]) - s["x_mean"]) / s["x_std"]
+        members = self.net.head.weight.shape[0]
+        with torch.no_grad():
+            xt = torch.as_tensor(x, dtype=torch.float32).expand(members, -1, -1)
+            mean, _, logit = self.net(xt)
+            y = mean.mean(0).numpy().astype(np.float64) * s["y_std"] + s["y_mean"]
+            done = torch.sigmoid(logit).mean(0).numpy() > 0.5
+        return y[:, 0], y[:, 1:], done
+
+    def describe(self) -> dict[str, Any]:
+        """Size and fit figures, as plain JSON types."""
+        net = self.net
+        return {
+            "members": int(net.head.weight.shape[0]),
+            "layers": len(net.hidden),
+            "hidden": int(net.hidden[0].weight.shape[2]),
+            "parameters": int(sum(p.numel() for p in net.parameters())),
+            **{k: v for k, v in self.report.__dict__.items()},
+        }
+
+
+def _std(x: np.ndarray) -> np.ndarray:
+    std = x.std(0)
+    return np.where(std > 1e-8, std, 1.0)
+
+
+def _member_state(net: _Ensemble, m: int) -> list[torch.Tensor]:
+    return [p[m].detach().clone() for p in _member_params(net)]
+
+
+def _load_member(net: _Ensemble, m: int, state: list[torch.Tensor] | None) -> None:
+    if state is None:
+        return
+    with torch.no_grad():
+        for p, value in zip(_member_params(net), state, strict=True):
+            p[m].copy_(value)
+
+
+def _member_params(net: _Ensemble) -> list[torch.Tensor]:
+    layers = [*net.hidden, net.head]
+    return [t for layer in layers for t in (layer.weight, layer.bias)]
