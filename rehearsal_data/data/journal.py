@@ -14,7 +14,8 @@ when infos are kept). That is one numpy matrix per episode, checked against the 
 in a handful of numpy calls and written as one Arrow message; the store's columns
 (list arrays, episode ids, the source tag) are built once per commit instead of per
 episode, where they cost several times the recording of the steps themselves. Journals
-in the earlier layout (the store's own columns per batch) are still read and recovered. The journal is also
+in the earlier layout (the store's own columns per batch) are still read and recovered
+(the file format, and writing a batch without pyarrow: :mod:`.journal_format`). The journal is also
 ``fsync``-ed at most every ``sync_seconds`` (and at every commit), which bounds what a
 power cut can take. :meth:`EpisodeWriter.commit` turns the journal into one dataset
 version and starts a new journal.
@@ -31,7 +32,6 @@ import contextlib
 import fcntl
 import json
 import os
-import struct
 import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
@@ -42,104 +42,25 @@ import numpy as np
 import pyarrow as pa
 from gymnasium import spaces
 
+from rehearsal_data.data.journal_format import (
+    END_OF_STREAM,
+    LAYOUT_KEY,
+    PACKED_HEAD,
+    PackedLayout,
+    batch_message,
+    header_template,
+    journal_schema,
+    read_journal,
+)
 from rehearsal_data.data.schema import (
     SIDE_DIR,
     arrow_schema,
-    box_limits,
     columns_from_arrow,
     validate_columns,
 )
-from rehearsal_data.data.spaces import action_dim, obs_dim
 from rehearsal_data.errors import InputError
 
 __all__ = ["PACKED_HEAD", "EpisodeWriter", "JournalTarget", "PackedLayout", "recover"]
-
-_SOURCE_KEY = b"rehearsal.source"
-#: The IPC stream's end marker (continuation token, then a zero length).
-_END_OF_STREAM = b"\xff\xff\xff\xff\x00\x00\x00\x00"
-_ID_KEY = b"rehearsal.journal"
-#: Set on packed journals: the widths of obs and action, as JSON.
-_LAYOUT_KEY = b"rehearsal.layout"
-#: The scalar columns at the head of each packed row, in order (booleans as 0/1).
-PACKED_HEAD = ("step", "terminated", "truncated", "reward")
-_BIG = float(np.finfo(np.float64).max)
-
-
-class PackedLayout:
-    """Where each column sits in a packed journal row, and the limits each value must meet.
-
-    A row is ``step, terminated, truncated, reward, obs[d], action[a], next_obs[d]``, all
-    float64 (a Discrete action as its index). ``low``/``high`` bound every value of a
-    row at once (with the store's slack on Box bounds; ``±max float`` where a space is
-    unbounded, so the same comparisons also refuse NaN and inf).
-    """
-
-    def __init__(self, observation_space: spaces.Space[Any], action_space: spaces.Space[Any]):
-        d, a = obs_dim(observation_space), action_dim(action_space)
-        self.obs_width, self.action_width = d, a
-        self.width = len(PACKED_HEAD) + 2 * d + a
-        h = len(PACKED_HEAD)
-        self.obs = slice(h, h + d)
-        self.action = slice(h + d, h + d + a)
-        self.next_obs = slice(h + d + a, h + 2 * d + a)
-        low = np.full(self.width, -_BIG)
-        high = np.full(self.width, _BIG)
-        low[:3] = 0.0  # step >= 0; the two flags are 0 or 1
-        high[1:3] = 1.0
-        limits = box_limits(observation_space)  # type: ignore[arg-type]
-        if limits is not None:
-            for part in (self.obs, self.next_obs):
-                low[part] = np.maximum(limits[2], -_BIG)
-                high[part] = np.minimum(limits[3], _BIG)
-        self.discrete = not isinstance(action_space, spaces.Box)
-        if self.discrete:
-            start = int(action_space.start)  # type: ignore[attr-defined]
-            low[self.action] = start
-            high[self.action] = start + int(action_space.n) - 1  # type: ignore[attr-defined]
-        else:
-            limits = box_limits(action_space)  # type: ignore[arg-type]
-            if limits is not None:
-                low[self.action] = np.maximum(limits[2], -_BIG)
-                high[self.action] = np.minimum(limits[3], _BIG)
-        self.low, self.high = low, high
-
-    def ok(self, rows: np.ndarray) -> bool:
-        """Whether every value of ``rows`` fits (finite, in bounds, integers where due, steps rising)."""
-        if not ((rows >= self.low).all() and (rows <= self.high).all()):
-            return False
-        ints = rows[:, self.action.start : self.action.stop] if self.discrete else None
-        head = rows[:, :3]
-        if not (head == np.rint(head)).all() or (
-            ints is not None and not (ints == np.rint(ints)).all()
-        ):
-            return False
-        step = rows[:, 0]
-        return bool((step[1:] > step[:-1]).all())
-
-    def columns(self, rows: np.ndarray) -> dict[str, Any]:
-        """The store's columns of packed ``rows`` (vector columns are views of ``rows``)."""
-        return {
-            "step": rows[:, 0].astype(np.int64),
-            "obs": rows[:, self.obs],
-            "action": rows[:, self.action],
-            "reward": rows[:, 3],
-            "next_obs": rows[:, self.next_obs],
-            "terminated": rows[:, 1] != 0,
-            "truncated": rows[:, 2] != 0,
-        }
-
-    def pack(self, valid: dict[str, Any]) -> np.ndarray:
-        """Validated columns (:func:`~rehearsal_data.data.schema.validate_columns`) as packed rows."""
-        n = valid["obs"].shape[0]
-        rows = np.empty((n, self.width))
-        rows[:, 0] = valid["step"]
-        rows[:, 1] = valid["terminated"]
-        rows[:, 2] = valid["truncated"]
-        rows[:, 3] = valid["reward"]
-        rows[:, self.obs] = valid["obs"]
-        rows[:, self.action] = valid["action"]
-        rows[:, self.next_obs] = valid["next_obs"]
-        return rows
 
 
 class JournalTarget(Protocol):
@@ -182,66 +103,6 @@ class JournalTarget(Protocol):
 
 def _journal_dir(store: JournalTarget) -> Path:
     return store.path / SIDE_DIR / "journal"
-
-
-class _HeaderTemplate:
-    """The metadata of an n-row packed record batch message, for any n, without pyarrow.
-
-    A packed batch (one ``fixed_size_list<float64>`` column, no nulls) is an IPC message
-    whose body is exactly the rows' bytes; its metadata differs from one n to another
-    only in a few 64-bit lengths (the batch's and the column's rows, the values' count,
-    the body's and the buffer's bytes). :meth:`make` finds them by comparing pyarrow's
-    own messages for 1 and 2 rows, and checks the result against pyarrow for other
-    sizes; if anything differs it returns None and every batch goes through pyarrow.
-    """
-
-    def __init__(self, template: bytes, fields: list[tuple[int, int]], width: int) -> None:
-        self.template, self.fields, self.width = template, fields, width
-        self.cache: dict[int, bytes] = {}
-
-    @classmethod
-    def make(cls, message: Callable[[np.ndarray], bytes], width: int) -> _HeaderTemplate | None:
-        def header(rows: np.ndarray) -> bytes | None:
-            data = message(rows)
-            body = rows.nbytes
-            return data[:-body] if len(data) > body and data[-body:] == rows.tobytes() else None
-
-        rng = np.random.default_rng(0)
-        one, two = header(rng.random((1, width))), header(rng.random((2, width)))
-        if one is None or two is None or len(one) != len(two):
-            return None
-        fields: list[tuple[int, int]] = []
-        covered: set[int] = set()
-        for off in range(0, len(one) - 7, 8):
-            a, b = struct.unpack_from("<q", one, off)[0], struct.unpack_from("<q", two, off)[0]
-            if a != b:
-                if b != 2 * a or a not in (1, width, 8 * width):
-                    return None
-                fields.append((off, a))
-                covered.update(range(off, off + 8))
-        if any(one[i] != two[i] for i in range(len(one)) if i not in covered):
-            return None
-        made = cls(one, fields, width)
-        for n in (3, 37, 1000):
-            if made(n) != header(rng.random((n, width))):
-                return None
-        made.cache.clear()
-        return made
-
-    def __call__(self, n: int) -> bytes:
-        cached = self.cache.get(n)
-        if cached is None:
-            buf = bytearray(self.template)
-            for off, per_row in self.fields:
-                struct.pack_into("<q", buf, off, per_row * n)
-            cached = bytes(buf)
-            if len(self.cache) < 4096:
-                self.cache[n] = cached
-        return cached
-
-
-#: The header template of each row width (None where pyarrow's messages did not fit one).
-_TEMPLATES: dict[int, _HeaderTemplate | None] = {}
 
 
 class EpisodeWriter:
@@ -296,27 +157,13 @@ class EpisodeWriter:
         self._file = open(self.journal_path, "wb")  # noqa: SIM115 - lives as long as the writer
         # Held while the writer lives, so recovery never takes a live journal.
         fcntl.flock(self._file, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        fields = [pa.field("rows", pa.list_(pa.float64(), self.layout.width), nullable=False)]
-        if self.keep_info:
-            fields.append(pa.field("info", pa.string(), nullable=True))
-        layout = {"obs": self.layout.obs_width, "action": self.layout.action_width}
-        schema = pa.schema(fields).with_metadata(
-            {
-                _SOURCE_KEY: json.dumps(self.source).encode(),
-                _ID_KEY: self.journal_id.encode(),
-                _LAYOUT_KEY: json.dumps(layout).encode(),
-            }
-        )
+        schema = journal_schema(self.layout, self.source, self.journal_id, self.keep_info)
         # An Arrow IPC stream, byte for byte what ``pa.ipc.new_stream`` writes, but each
         # message goes out in one ``write``: the stream writer on a Python file calls back
         # into Python once per buffer (a dozen per episode), which shows in the recording cost.
         self._file.write(schema.serialize())
         self._stream = schema
-        width = self.layout.width
-        if not self.keep_info and width not in _TEMPLATES:
-            # The message depends on the width alone (schema metadata is not part of it).
-            _TEMPLATES[width] = _HeaderTemplate.make(self._message, width)
-        self._header = None if self.keep_info else _TEMPLATES[width]
+        self._header = None if self.keep_info else header_template(self.layout.width, self._message)
         # Handed to the OS, not fsync-ed: the file holds no episode yet, so a power cut
         # now loses nothing; the next fsync is due ``sync_seconds`` from here, as before.
         self._file.flush()
@@ -331,7 +178,7 @@ class EpisodeWriter:
 
     def _close_journal(self, remove: bool) -> None:
         if self._stream is not None:
-            self._file.write(_END_OF_STREAM)
+            self._file.write(END_OF_STREAM)
             self._stream = None
         if self._file is not None:
             self._file.close()
@@ -414,19 +261,13 @@ class EpisodeWriter:
     def _message(self, rows: np.ndarray, info: Sequence[str | None] | None = None) -> bytes:
         """The packed rows as one Arrow IPC record batch message, built by pyarrow."""
         assert self._stream is not None
-        arrays = [pa.FixedSizeListArray.from_arrays(pa.array(rows.reshape(-1)), self.layout.width)]
-        if self.keep_info:
-            n = rows.shape[0]
-            arrays.append(
-                pa.array(info, pa.string()) if info is not None else pa.nulls(n, pa.string())
-            )
-        return pa.RecordBatch.from_arrays(arrays, schema=self._stream).serialize().to_pybytes()
+        return batch_message(self._stream, rows, info)
 
     def _write(self, rows: np.ndarray, info: Sequence[str | None] | None) -> int:
         assert self._stream is not None  # open while not closed
         n = rows.shape[0]
         if self._header is not None:
-            # The message is its metadata (only lengths and offsets, see _HeaderTemplate)
+            # The message is its metadata (only lengths and offsets, see HeaderTemplate)
             # and then the rows' bytes as they are: no pyarrow call per episode.
             self._file.write(self._header(n))
             self._file.write(rows.data)
@@ -444,7 +285,7 @@ class EpisodeWriter:
         if self._pending_transitions == 0:
             return None
         self._sync(force=True)
-        batches, schema, _, _ = _read_journal(self.journal_path)
+        batches, schema, _, _ = read_journal(self.journal_path)
         assert schema is not None  # written and synced by this writer
         version = _commit_journal(self.store, batches, schema, self.source, self.journal_id)
         self._close_journal(remove=True)
@@ -485,33 +326,11 @@ class EpisodeWriter:
         self.close()
 
 
-def _read_journal(path: Path) -> tuple[list[pa.RecordBatch], pa.Schema | None, dict[str, Any], str]:
-    """Every whole batch of a journal (a torn last batch is dropped), its schema, source and id."""
-    batches: list[pa.RecordBatch] = []
-    source: dict[str, Any] = {}
-    journal_id = path.stem
-    try:
-        reader = pa.ipc.open_stream(pa.memory_map(str(path)))
-    except (pa.ArrowInvalid, OSError):
-        return batches, None, source, journal_id
-    meta = reader.schema.metadata or {}
-    source = json.loads(meta.get(_SOURCE_KEY, b"{}"))
-    journal_id = meta.get(_ID_KEY, journal_id.encode()).decode()
-    while True:
-        try:
-            batches.append(reader.read_next_batch())
-        except StopIteration:
-            break
-        except (pa.ArrowInvalid, OSError):  # torn write at a crash
-            break
-    return batches, reader.schema, source, journal_id
-
-
 def _journal_columns(
     store: JournalTarget, batches: list[pa.RecordBatch], schema: pa.Schema
 ) -> dict[str, Any]:
     """The store's columns of a journal's batches (one episode per batch when packed)."""
-    if _LAYOUT_KEY not in (schema.metadata or {}):  # the earlier layout: the store's columns
+    if LAYOUT_KEY not in (schema.metadata or {}):  # the earlier layout: the store's columns
         table = pa.Table.from_batches(batches, schema=schema).cast(arrow_schema(with_info=True))
         cols: dict[str, Any] = columns_from_arrow(
             table.drop_columns(["source"]), store.vector_widths()
@@ -520,7 +339,7 @@ def _journal_columns(
             cols["info"] = list(cols["info"])
         return cols
     layout = PackedLayout(store.observation_space, store.action_space)
-    widths = json.loads(schema.metadata[_LAYOUT_KEY])
+    widths = json.loads(schema.metadata[LAYOUT_KEY])
     if (widths["obs"], widths["action"]) != (layout.obs_width, layout.action_width):
         raise InputError(
             f"{store.path}: a journal of obs width {widths['obs']} and action width "
@@ -565,7 +384,7 @@ def recover(store: JournalTarget) -> list[int]:
                 fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 continue  # a live writer's
-            batches, schema, source, journal_id = _read_journal(path)
+            batches, schema, source, journal_id = read_journal(path)
             rows = sum(b.num_rows for b in batches)
             if schema is not None and rows and journal_id not in done:
                 versions.append(

@@ -1,36 +1,10 @@
-"""Taking a dataset elsewhere: one version as a Parquet file, or as a local Minari dataset.
-
-Both exports read one version of a :class:`~rehearsal_data.data.store.TransitionStore`
-and write something new; neither ever overwrites or rewrites anything.
-
-- :func:`export_parquet` writes the version's rows with the store's own columns
-  (``episode_id, step, obs, action, reward, next_obs, terminated, truncated, source``,
-  and ``info`` when the version kept infos) to one Parquet file, written under a
-  temporary name and linked into place, so the file appears whole or not at all. The
-  dataset's spaces and env id ride along in the file's key-value metadata. ``rehearsal
-  ingest FILE.parquet`` reads it back as the same transitions.
-- :func:`export_minari` writes a Minari dataset under ``MINARI_DATASETS_PATH`` with
-  Minari's own :func:`minari.create_dataset_from_buffers`. A stored episode becomes a
-  Minari episode of T steps and T+1 observations (``obs[0..T-1]`` then
-  ``next_obs[T-1]``). Where an episode's observations do not follow on
-  (``next_obs[t] != obs[t+1]``, or its steps skip), the T+1 layout cannot hold it, so
-  it is split there into several Minari episodes: every transition is kept exactly, and
-  no flag is invented (a piece ends with the flags its last transition had). ``rehearsal
-  ingest minari:ID`` reads the transitions back.
-
-Example:
-    >>> from rehearsal_data.data.export import export_parquet
-    >>> export_parquet("data/pendulum@1", "pendulum-v1.parquet").transitions
-    1000
-"""
+"""A dataset version as a local Minari dataset, written by Minari itself (see :mod:`.export`)."""
 
 from __future__ import annotations
 
 import contextlib
 import functools
-import json
 import os
-import secrets
 import shutil
 import tempfile
 import warnings
@@ -40,198 +14,20 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pyarrow.parquet as pq
 from gymnasium import spaces
 
-from rehearsal_data.data.schema import PARQUET_META_KEY, REQUIRED_COLUMNS, columns_from_arrow
+from rehearsal_data.data.export.common import ExportResult, has_info, open_version
+from rehearsal_data.data.schema import REQUIRED_COLUMNS, columns_from_arrow
 from rehearsal_data.data.sources.base import Advance, no_progress
 from rehearsal_data.data.sources.minari import datasets_root
-from rehearsal_data.data.spaces import space_to_dict
-from rehearsal_data.data.store import FORMAT, TransitionStore, parse_ref
 from rehearsal_data.errors import InputError, RehearsalError
 
 if TYPE_CHECKING:
     import gymnasium as gym
 
-__all__ = ["PARQUET_META_KEY", "ExportResult", "export_minari", "export_parquet"]
+__all__ = ["export_minari"]
 
 _MINARI_ID_FORM = "(namespace/)name-vN, e.g. rehearsal/pendulum-v0"
-
-
-@dataclass(frozen=True)
-class ExportResult:
-    """What an export wrote; ``to_json`` gives the public ``datasets export --json`` object.
-
-    Attributes:
-        dataset: the dataset's path.
-        version: the version exported.
-        transitions: transitions written.
-        episodes: the dataset's episodes written.
-        out: the Parquet file written, or None.
-        minari_id: the Minari dataset id written, or None.
-        minari_episodes: Minari episodes written (more than ``episodes`` when some were
-            split where their observations do not follow on), or None.
-        notes: remarks for the user.
-    """
-
-    dataset: str
-    version: int
-    transitions: int
-    episodes: int
-    out: str | None = None
-    minari_id: str | None = None
-    minari_episodes: int | None = None
-    notes: tuple[str, ...] = field(default=())
-
-    def to_json(self) -> dict[str, Any]:
-        """The ``rehearsal datasets export --json`` fields (public: add, never rename)."""
-        obj: dict[str, Any] = {
-            "dataset": self.dataset,
-            "version": self.version,
-            "transitions": self.transitions,
-            "episodes": self.episodes,
-        }
-        if self.out is not None:
-            obj["out"] = self.out
-        if self.minari_id is not None:
-            obj["minari_id"] = self.minari_id
-            obj["minari_episodes"] = self.minari_episodes
-        return obj
-
-
-def _open(ref: str | os.PathLike[str]) -> tuple[TransitionStore, int, int, int]:
-    """The store, the resolved version and its (transitions, episodes); refuses an empty one."""
-    path, requested = parse_ref(ref)
-    store = TransitionStore.open(path)
-    version = store.resolve(requested)
-    transitions, episodes = store.count(version)
-    if transitions == 0:
-        raise InputError(
-            f"{path}@{version}: the version holds no transitions; nothing to export "
-            f"(versions are 0..{store.version}, version 0 is the empty table)"
-        )
-    return store, version, transitions, episodes
-
-
-def _record(store: TransitionStore, version: int) -> dict[str, Any]:
-    """What the dataset says about itself, for the export's metadata."""
-    return {
-        "format": FORMAT,
-        "dataset": str(store.path),
-        "version": version,
-        "fingerprint": store.fingerprint(version),
-        "env_id": store.env_id,
-        "observation_space": space_to_dict(store.observation_space),
-        "action_space": space_to_dict(store.action_space),
-        "spaces_inferred": store.spaces_inferred,
-    }
-
-
-# -- Parquet ----------------------------------------------------------------------------
-
-
-def _check_out(out: Path) -> None:
-    if out.suffix.lower() != ".parquet":
-        raise InputError(
-            f"--out {str(out)!r}: expected a .parquet file name, got suffix {out.suffix!r}"
-        )
-    if out.exists() or out.is_symlink():
-        raise InputError(
-            f"--out {str(out)!r} already exists; rehearsal never overwrites (give a new file name)"
-        )
-    parent = out.parent
-    if not parent.is_dir():
-        raise InputError(f"--out {str(out)!r}: the folder {str(parent)!r} does not exist")
-
-
-def _has_info(store: TransitionStore, version: int) -> bool:
-    """Whether any row of ``version`` kept its info (the column is all null otherwise)."""
-    return any(
-        batch.column(0).null_count < batch.num_rows
-        for batch in store.scan(version, columns=["info"])
-    )
-
-
-def export_parquet(
-    ref: str | os.PathLike[str], out: str | os.PathLike[str], advance: Advance = no_progress
-) -> ExportResult:
-    """Write the rows of ``PATH[@VERSION]`` to a new Parquet file, with the store's columns.
-
-    Vectors are ``fixed_size_list<float64>[width]`` columns (a ``Discrete`` action is one
-    element holding the integer); ``info`` is written only when some row kept one. The
-    file's key-value metadata ``rehearsal`` holds the dataset's path, version,
-    fingerprint, env id and spaces as JSON. The file is written under a temporary name in
-    the same folder and linked into place, so it appears whole or not at all, and an
-    existing file is never replaced.
-
-    Args:
-        ref: the dataset, optionally ``@VERSION`` (default latest).
-        out: the new file (``.parquet``); its folder must exist.
-        advance: progress callback, called with the number of rows written.
-
-    Raises:
-        InputError: no dataset, an unknown or empty version, ``out`` exists, has another
-            suffix, or its folder is missing (nothing is written).
-    """
-    out = Path(out)
-    _check_out(out)
-    store, version, transitions, episodes = _open(ref)
-    names = [*REQUIRED_COLUMNS, "source"]
-    if _has_info(store, version):
-        names.append("info")
-    # Not mkstemp: its 0600 mode would stay on the file; this one gets the umask's mode.
-    tmp = out.parent / f".{out.name}.{secrets.token_hex(6)}.tmp"
-    os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
-    try:
-        writer: pq.ParquetWriter | None = None
-        meta = {PARQUET_META_KEY: json.dumps(_record(store, version)).encode()}
-        written = 0
-        try:
-            for batch in store.scan(version, columns=names):
-                if writer is None:
-                    writer = pq.ParquetWriter(tmp, batch.schema.with_metadata(meta))
-                writer.write_batch(batch)
-                written += batch.num_rows
-                advance(batch.num_rows)
-        finally:
-            if writer is not None:
-                writer.close()
-        if written != transitions:  # the store's own count disagrees with its rows
-            raise RehearsalError(
-                f"{store.path}@{version}: read {written} rows, the version records {transitions}"
-            )
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        _link_new(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return ExportResult(str(store.path), version, transitions, episodes, out=str(out))
-
-
-def _link_new(tmp: Path, out: Path) -> None:
-    """Put ``tmp`` at ``out`` atomically, failing rather than replacing an existing ``out``."""
-    try:
-        os.link(tmp, out)  # unlike rename, link refuses an existing target
-    except FileExistsError:
-        raise InputError(
-            f"--out {str(out)!r} already exists; rehearsal never overwrites (give a new file name)"
-        ) from None
-    except OSError:  # a filesystem without hard links: rename, after checking once more
-        if out.exists():
-            raise InputError(
-                f"--out {str(out)!r} already exists; rehearsal never overwrites "
-                "(give a new file name)"
-            ) from None
-        os.rename(tmp, out)
-    with contextlib.suppress(OSError):  # make the new name durable where the OS allows it
-        dir_fd = os.open(out.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
-
-
-# -- Minari -----------------------------------------------------------------------------
 
 
 def _check_minari_id(dataset_id: str) -> str | None:
@@ -389,7 +185,7 @@ def export_minari(
             f"--minari {dataset_id!r}: a Minari dataset with this id already exists under "
             f"{str(root)!r}; rehearsal never overwrites (give a new id or version)"
         )
-    store, version, transitions, episodes = _open(ref)
+    store, version, transitions, episodes = open_version(ref)
     obs_space, act_space = store.observation_space, store.action_space
     if not isinstance(obs_space, spaces.Box) or not isinstance(
         act_space, spaces.Box | spaces.Discrete
@@ -454,7 +250,7 @@ def export_minari(
             f"{builder.rounded} value(s) changed when cast to the spaces' dtypes "
             f"({_dtypes(obs_space, act_space)})"
         )
-    if _has_info(store, version):
+    if has_info(store, version):
         notes.append(
             "the version's infos are not exported to Minari (the Parquet export keeps them)"
         )
