@@ -6,6 +6,7 @@ import functools
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any, ParamSpec, TypeVar
 
 import typer
@@ -92,3 +93,9 @@ def progress(
             bar.advance(task, n)
 
         yield advance
+
+
+def check_artifact(artifact: Path) -> None:
+    """Refuse an ARTIFACT argument that names nothing (before the loader's own checks)."""
+    if not artifact.exists():
+        raise InputError(f"ARTIFACT {artifact}: no such artifact directory")

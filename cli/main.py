@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-from cli import bench, compile_sim, datasets, ingest, inspect_sim, train
+from cli import bench, compile_sim, datasets, eval_sim, ingest, inspect, train
 
 app = typer.Typer(
     name="rehearsal",
@@ -19,7 +19,7 @@ app = typer.Typer(
     add_completion=False,
 )
 
-for module in (ingest, datasets, compile_sim, inspect_sim, train, bench):
+for module in (ingest, datasets, compile_sim, inspect, eval_sim, train, bench):
     module.register(app)
 
 
