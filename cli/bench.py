@@ -58,15 +58,10 @@ def bench(
     Each run is one `rehearsal train` process; finished runs are skipped and killed
     ones resumed, so the same command picks a sweep up where it stopped.
     """
-    from rehearsal_data.train.bench import (
-        collect_results,
-        export_sweep,
-        load_grid,
-        plan_jobs,
-        run_grid,
-        sweep_summary,
-    )
+    from rehearsal_data.train.bench import load_grid, plan_jobs
     from rehearsal_data.train.report import write_report
+    from rehearsal_data.train.results import collect_results, export_sweep, sweep_summary
+    from rehearsal_data.train.sweep import run_grid
 
     spec = load_grid(grid)
     rows: list[dict] = []

@@ -57,42 +57,55 @@ is skipped, a killed one resumes from its last checkpoint::
 
 Each run gets its own copy of the prior data because the trainer appends the real
 transitions it spends to its dataset; runs never see each other's data.
+
+This module is the grid: its schema (:class:`BenchGrid`, :func:`load_grid`) and its plan
+(:func:`plan_jobs`). Running it is :mod:`.sweep` (each step a :mod:`.worker` call), its
+results :mod:`.results` (``results.csv``, ``runs.csv``, the export) and its report
+:mod:`.report`; ``run_grid``, ``collect_results``, ``export_sweep`` and
+``sweep_summary`` still import from here.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import json
 import os
-import shutil
-import subprocess
-import time
 import tomllib
-from collections.abc import Callable, Iterable
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rehearsal_data.errors import InputError, RehearsalError
+from rehearsal_data.errors import InputError
 from rehearsal_data.options import option_text, options_from_keys
 from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
-from rehearsal_data.train import worker
 from rehearsal_data.train.rollout_options import RolloutConfig
-from rehearsal_data.train.run import RunFolder
 
-__all__ = [
-    "BenchGrid",
-    "EnvSpec",
-    "Job",
-    "collect_results",
-    "export_sweep",
-    "load_grid",
-    "plan_jobs",
-    "run_grid",
-    "sweep_summary",
-]
+__all__ = ["GRID_OPTIONS", "BenchGrid", "EnvSpec", "Job", "load_grid", "plan_jobs"]
+
+#: Names that moved to :mod:`.sweep` (running a grid) and :mod:`.results` (its results),
+#: still importable from here.
+_MOVED = {
+    "run_grid": "sweep",
+    "run_job": "sweep",
+    "prepare_prior_data": "sweep",
+    "collect_results": "results",
+    "finished_runs": "results",
+    "sweep_summary": "results",
+    "export_sweep": "results",
+    "EXPORTED_RUN_FILES": "results",
+    "RESULT_COLUMNS": "results",
+    "RUN_COLUMNS": "results",
+}
+
+
+def __getattr__(name: str) -> Any:
+    # Lazily, as .sweep and .results import this module for the grid and its jobs.
+    if name in _MOVED:
+        import importlib
+
+        return getattr(importlib.import_module(f"rehearsal_data.train.{_MOVED[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 #: The options dataclasses whose fields are keys of a grid's config, by prefix, with the
 #: options their keys are laid over (the trainer's): ``sim_horizon`` ↔ ``--sim-horizon``.
@@ -100,44 +113,6 @@ GRID_OPTIONS: dict[str, tuple[type, Any]] = {
     "sim": (SimEnvConfig, SIM_PRESETS["default"]),
     "rollout": (RolloutConfig, RolloutConfig()),
 }
-
-#: What :func:`export_sweep` keeps of a finished run (paths inside its folder).
-EXPORTED_RUN_FILES = (
-    "summary.json",
-    "train.log",
-    "run/config.json",
-    "run/metrics.csv",
-    "run/learning_curve.png",
-)
-
-RESULT_COLUMNS = (
-    "env",
-    "config",
-    "seed",
-    "phase",
-    "real_steps",
-    "sim_steps",
-    "eval_return",
-    "eval_std",
-    "eval_velocity",
-    "wall_seconds",
-)
-RUN_COLUMNS = (
-    "env",
-    "config",
-    "seed",
-    "status",
-    "real_steps",
-    "sim_steps",
-    "eval_steps",
-    "final_return",
-    "final_std",
-    "best_return",
-    "best_real_steps",
-    "best_by",
-    "wall_seconds",
-    "run_dir",
-)
 
 
 @dataclass(frozen=True)
@@ -366,272 +341,3 @@ def _pick(chosen: Iterable[Any] | None, known: list[Any], what: str) -> set[Any]
         have = ", ".join(str(k) for k in known)
         raise InputError(f"--{what} {unknown[0]}: the grid has no such {what} (it has {have})")
     return set(picked)
-
-
-def _run(task: str, request: dict[str, Any], log: Path) -> dict[str, Any] | None:
-    """Run one step in a worker process (:mod:`.worker`), its stderr appended to ``log``.
-
-    Returns:
-        The step's JSON result; None if it failed (the reason is in the log).
-    """
-    cmd = worker.command(task, request)
-    with open(log, "a") as fh:
-        fh.write(f"$ {worker.describe(cmd)}\n")
-        fh.flush()
-        proc = subprocess.run(
-            cmd, stdout=subprocess.PIPE, stderr=fh, text=True, env=_child_env(), check=False
-        )
-    if proc.returncode != 0:
-        return None
-    try:
-        result = json.loads(proc.stdout.strip().splitlines()[-1])
-    except (json.JSONDecodeError, IndexError):
-        return None
-    return result if isinstance(result, dict) else None
-
-
-def _child_env() -> dict[str, str]:
-    env = dict(os.environ)
-    # One core per run: runs are the unit of parallelism.
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        env[var] = "1"
-    return env
-
-
-def prepare_prior_data(sweep: Path, env: EnvSpec, seed: int) -> Path:
-    """The shared prior dataset of (env, seed), collected once with the grid's policy."""
-    target = sweep / "data" / _safe(env.env_id) / f"seed{seed}"
-    if (target / "_delta_log").is_dir():
-        return target
-    tmp = target.with_name(target.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.parent.mkdir(parents=True, exist_ok=True)
-    log = target.with_name(target.name + ".log")
-    request = {
-        "source": f"gym:{env.env_id}",
-        "dataset": str(tmp),
-        "options": {"steps": env.initial_steps, "policy": env.initial_policy, "seed": seed},
-    }
-    if _run("ingest", request, log) is None:
-        raise RehearsalError(
-            f"collecting prior data for {env.env_id} seed {seed} failed; see {log}"
-        )
-    tmp.rename(target)
-    return target
-
-
-def run_job(job: Job, sweep: Path, grid: BenchGrid) -> dict[str, Any]:
-    """Run (or resume, or skip) one job; returns its row for ``runs.csv``."""
-    folder = job.folder(sweep)
-    summary_path = folder / "summary.json"
-    if summary_path.is_file():
-        return _run_row(job, folder, "done", json.loads(summary_path.read_text()))
-    folder.mkdir(parents=True, exist_ok=True)
-    log = folder / "train.log"
-    prior = sweep / "data" / _safe(job.env.env_id) / f"seed{job.seed}"
-    data = folder / "data"
-    if not (data / "_delta_log").is_dir():
-        tmp = folder / "data.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        shutil.copytree(prior, tmp, ignore=shutil.ignore_patterns("_rehearsal"))
-        tmp.rename(data)
-    run = folder / "run"
-    sim: str | None = None
-    if not job.real_only:
-        sim0 = folder / "sim0"
-        if not (sim0 / "manifest.json").is_file():
-            shutil.rmtree(sim0, ignore_errors=True)
-            request = {
-                "dataset": str(data),
-                "out": str(sim0),
-                "config": {"seed": job.seed, **job.compile},
-            }
-            if _run("compile", request, log) is None:
-                return _run_row(job, folder, "failed", {})
-        sim = str(sim0)
-    train_request: dict[str, Any] = {"out": str(run)}
-    if (run / "config.json").is_file():  # killed: resume from its last checkpoint
-        train_request["resume"] = True
-    else:
-        train_request.update(
-            env_id=job.env.env_id,
-            dataset=str(data),
-            real_budget=job.env.real_budget,
-            seed=job.seed,
-            sim=sim,
-            keys=job.flags,
-        )
-    start = time.monotonic()
-    summary = _run("train", train_request, log)
-    if summary is None:
-        return _run_row(job, folder, "failed", {})
-    summary.setdefault("wall_seconds", round(time.monotonic() - start, 1))
-    tmp = summary_path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(summary, indent=2))
-    tmp.replace(summary_path)
-    return _run_row(job, folder, "done", summary)
-
-
-def _run_row(job: Job, folder: Path, status: str, summary: dict[str, Any]) -> dict[str, Any]:
-    ev = summary.get("eval", {}) or {}
-    best = summary.get("best") or {}  # the kept policy (RUN_DIR/best): its real return then
-    return {
-        "env": job.env.env_id,
-        "config": job.config,
-        "seed": job.seed,
-        "status": status,
-        "real_steps": summary.get("real_steps", ""),
-        "sim_steps": summary.get("sim_steps", ""),
-        "eval_steps": summary.get("eval_steps", ""),
-        "final_return": ev.get("mean_return", ""),
-        "final_std": ev.get("std_return", ""),
-        "best_return": best.get("eval_return", ""),
-        "best_real_steps": best.get("real_steps", ""),
-        "best_by": best.get("by", ""),
-        "wall_seconds": summary.get("wall_seconds", ""),
-        "run_dir": str(folder / "run"),
-    }
-
-
-def run_grid(
-    grid: BenchGrid,
-    sweep: str | os.PathLike[str],
-    *,
-    jobs: int | None = None,
-    on_done: Callable[[dict[str, Any]], None] | None = None,
-    configs: Iterable[str] | None = None,
-    seeds: Iterable[int] | None = None,
-) -> list[dict[str, Any]]:
-    """Run every job of the grid that is not finished yet; write ``runs.csv`` and ``results.csv``.
-
-    Args:
-        grid: the parsed grid.
-        sweep: the sweep folder (created; an existing one is resumed).
-        jobs: runs at once (default: the number of cores).
-        on_done: called with each run's row as it finishes (for progress).
-        configs, seeds: run only these of the grid's configs and seeds (default: all);
-            ``runs.csv`` and ``results.csv`` still cover every finished run of the grid.
-
-    Returns:
-        One row per run (see ``runs.csv``).
-    """
-    sweep = Path(sweep)
-    sweep.mkdir(parents=True, exist_ok=True)
-    grid_file = sweep / "grid.toml"
-    if grid_file.is_file() and grid_file.read_text() != grid.source:
-        raise InputError(
-            f"{sweep}: holds a sweep of another grid ({grid_file} differs); use a new --out"
-        )
-    planned = plan_jobs(grid, configs, seeds)
-    grid_file.write_text(grid.source)
-    for env, seed in dict.fromkeys((job.env, job.seed) for job in planned):
-        prepare_prior_data(sweep, env, seed)
-    rows: list[dict[str, Any]] = []
-    with ThreadPoolExecutor(max_workers=jobs or os.cpu_count() or 1) as pool:
-        futures = [pool.submit(run_job, job, sweep, grid) for job in planned]
-        for future in as_completed(futures):
-            row = future.result()
-            rows.append(row)
-            if on_done is not None:
-                on_done(row)
-
-    # runs.csv covers the whole grid: this call's runs, and the others' finished ones.
-    def key(r: dict[str, Any]) -> tuple[str, str, int]:
-        return r["env"], r["config"], r["seed"]
-
-    table = {key(r): r for _, r in finished_runs(grid, sweep)} | {key(r): r for r in rows}
-    order = {(j.env.env_id, j.config, j.seed): i for i, j in enumerate(plan_jobs(grid))}
-    rows.sort(key=lambda r: order[key(r)])
-    _write_csv(sweep / "runs.csv", RUN_COLUMNS, sorted(table.values(), key=lambda r: order[key(r)]))
-    collect_results(grid, sweep)
-    return rows
-
-
-def collect_results(grid: BenchGrid, sweep: Path) -> list[dict[str, Any]]:
-    """Gather every evaluation of every run into ``results.csv`` (tidy, one row each)."""
-    rows = []
-    for job in plan_jobs(grid):
-        for m in RunFolder(job.folder(sweep) / "run").read_metrics():
-            if m.get("eval_return", "") == "":
-                continue
-            rows.append(
-                {
-                    "env": job.env.env_id,
-                    "config": job.config,
-                    "seed": job.seed,
-                    **{k: m.get(k, "") for k in RESULT_COLUMNS[3:]},
-                }
-            )
-    _write_csv(sweep / "results.csv", RESULT_COLUMNS, rows)
-    return rows
-
-
-def finished_runs(grid: BenchGrid, sweep: Path) -> list[tuple[Job, dict[str, Any]]]:
-    """Each finished run of the grid (it has a ``summary.json``) with its ``runs.csv`` row.
-
-    Read from the run folders, so it is current while the sweep is still running.
-    """
-    out = []
-    for job in plan_jobs(grid):
-        folder = job.folder(sweep)
-        summary_path = folder / "summary.json"
-        if summary_path.is_file():
-            out.append((job, _run_row(job, folder, "done", json.loads(summary_path.read_text()))))
-    return out
-
-
-def sweep_summary(
-    grid: BenchGrid, sweep: Path, rows: list[dict[str, Any]], report: dict[str, Any]
-) -> dict[str, Any]:
-    """The public JSON object of ``rehearsal bench --json``.
-
-    Args:
-        rows: the runs this call ran (:func:`run_grid`'s rows; none for a report only).
-        report: what :func:`.report.write_report` (and :func:`export_sweep`) returned.
-
-    Returns:
-        ``sweep``, ``grid`` (its name), ``runs`` and ``failed`` (of this call's runs), and
-        the report's keys.
-    """
-    failed = sum(1 for r in rows if r["status"] == "failed")
-    return {"sweep": str(sweep), "grid": grid.name, "runs": len(rows), "failed": failed, **report}
-
-
-def export_sweep(grid: BenchGrid, sweep: Path, dest: Path) -> dict[str, Any]:
-    """Copy a sweep's results, without its data, to ``dest`` (small enough to commit).
-
-    ``dest`` gets the grid, ``results.csv``, ``runs.csv`` (finished runs), the report and
-    its plots, and of each finished run :data:`EXPORTED_RUN_FILES` under the same
-    ``runs/ENV/CONFIG/seedK/`` paths, so ``rehearsal bench GRID --out COPY_OF_DEST``
-    resumes the sweep: finished runs are skipped, the prior data is collected again
-    (seeded, so the same), and the runs not finished in the sweep start over.
-
-    Returns:
-        ``{"export": dest, "runs": finished runs exported}``.
-    """
-    dest.mkdir(parents=True, exist_ok=True)
-    for name in ("grid.toml", "results.csv", "report.md"):
-        if (sweep / name).is_file():
-            shutil.copy2(sweep / name, dest / name)
-    if (sweep / "plots").is_dir():
-        shutil.copytree(sweep / "plots", dest / "plots", dirs_exist_ok=True)
-    rows = []
-    for job, row in finished_runs(grid, sweep):
-        folder, target = job.folder(sweep), job.folder(dest)
-        for rel in EXPORTED_RUN_FILES:
-            if (folder / rel).is_file():
-                (target / rel).parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy2(folder / rel, target / rel)
-        row["run_dir"] = str(Path(row["run_dir"]).relative_to(sweep))
-        rows.append(row)
-    _write_csv(dest / "runs.csv", RUN_COLUMNS, rows)
-    return {"export": str(dest), "runs": len(rows)}
-
-
-def _write_csv(path: Path, columns: Iterable[str], rows: list[dict[str, Any]]) -> None:
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows)
-    tmp.replace(path)

@@ -1,0 +1,185 @@
+"""Running a grid (see :mod:`.bench`): each run's steps in worker processes, up to
+``jobs`` runs at once, a finished run skipped and a killed one resumed."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+from rehearsal_data.errors import InputError, RehearsalError
+from rehearsal_data.train import worker
+from rehearsal_data.train.bench import BenchGrid, EnvSpec, Job, _safe, plan_jobs
+from rehearsal_data.train.results import (
+    RUN_COLUMNS,
+    collect_results,
+    finished_runs,
+    run_row,
+    write_csv,
+)
+
+__all__ = ["prepare_prior_data", "run_grid", "run_job"]
+
+
+def _run(task: str, request: dict[str, Any], log: Path) -> dict[str, Any] | None:
+    """Run one step in a worker process (:mod:`.worker`), its stderr appended to ``log``.
+
+    Returns:
+        The step's JSON result; None if it failed (the reason is in the log).
+    """
+    cmd = worker.command(task, request)
+    with open(log, "a") as fh:
+        fh.write(f"$ {worker.describe(cmd)}\n")
+        fh.flush()
+        proc = subprocess.run(
+            cmd, stdout=subprocess.PIPE, stderr=fh, text=True, env=_child_env(), check=False
+        )
+    if proc.returncode != 0:
+        return None
+    try:
+        result = json.loads(proc.stdout.strip().splitlines()[-1])
+    except (json.JSONDecodeError, IndexError):
+        return None
+    return result if isinstance(result, dict) else None
+
+
+def _child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    # One core per run: runs are the unit of parallelism.
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        env[var] = "1"
+    return env
+
+
+def prepare_prior_data(sweep: Path, env: EnvSpec, seed: int) -> Path:
+    """The shared prior dataset of (env, seed), collected once with the grid's policy."""
+    target = sweep / "data" / _safe(env.env_id) / f"seed{seed}"
+    if (target / "_delta_log").is_dir():
+        return target
+    tmp = target.with_name(target.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    log = target.with_name(target.name + ".log")
+    request = {
+        "source": f"gym:{env.env_id}",
+        "dataset": str(tmp),
+        "options": {"steps": env.initial_steps, "policy": env.initial_policy, "seed": seed},
+    }
+    if _run("ingest", request, log) is None:
+        raise RehearsalError(
+            f"collecting prior data for {env.env_id} seed {seed} failed; see {log}"
+        )
+    tmp.rename(target)
+    return target
+
+
+def run_job(job: Job, sweep: Path, grid: BenchGrid) -> dict[str, Any]:
+    """Run (or resume, or skip) one job; returns its row for ``runs.csv``."""
+    folder = job.folder(sweep)
+    summary_path = folder / "summary.json"
+    if summary_path.is_file():
+        return run_row(job, folder, "done", json.loads(summary_path.read_text()))
+    folder.mkdir(parents=True, exist_ok=True)
+    log = folder / "train.log"
+    prior = sweep / "data" / _safe(job.env.env_id) / f"seed{job.seed}"
+    data = folder / "data"
+    if not (data / "_delta_log").is_dir():
+        tmp = folder / "data.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(prior, tmp, ignore=shutil.ignore_patterns("_rehearsal"))
+        tmp.rename(data)
+    run = folder / "run"
+    sim: str | None = None
+    if not job.real_only:
+        sim0 = folder / "sim0"
+        if not (sim0 / "manifest.json").is_file():
+            shutil.rmtree(sim0, ignore_errors=True)
+            request = {
+                "dataset": str(data),
+                "out": str(sim0),
+                "config": {"seed": job.seed, **job.compile},
+            }
+            if _run("compile", request, log) is None:
+                return run_row(job, folder, "failed", {})
+        sim = str(sim0)
+    train_request: dict[str, Any] = {"out": str(run)}
+    if (run / "config.json").is_file():  # killed: resume from its last checkpoint
+        train_request["resume"] = True
+    else:
+        train_request.update(
+            env_id=job.env.env_id,
+            dataset=str(data),
+            real_budget=job.env.real_budget,
+            seed=job.seed,
+            sim=sim,
+            keys=job.flags,
+        )
+    start = time.monotonic()
+    summary = _run("train", train_request, log)
+    if summary is None:
+        return run_row(job, folder, "failed", {})
+    summary.setdefault("wall_seconds", round(time.monotonic() - start, 1))
+    tmp = summary_path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(summary, indent=2))
+    tmp.replace(summary_path)
+    return run_row(job, folder, "done", summary)
+
+
+def run_grid(
+    grid: BenchGrid,
+    sweep: str | os.PathLike[str],
+    *,
+    jobs: int | None = None,
+    on_done: Callable[[dict[str, Any]], None] | None = None,
+    configs: Iterable[str] | None = None,
+    seeds: Iterable[int] | None = None,
+) -> list[dict[str, Any]]:
+    """Run every job of the grid that is not finished yet; write ``runs.csv`` and ``results.csv``.
+
+    Args:
+        grid: the parsed grid.
+        sweep: the sweep folder (created; an existing one is resumed).
+        jobs: runs at once (default: the number of cores).
+        on_done: called with each run's row as it finishes (for progress).
+        configs, seeds: run only these of the grid's configs and seeds (default: all);
+            ``runs.csv`` and ``results.csv`` still cover every finished run of the grid.
+
+    Returns:
+        One row per run (see ``runs.csv``).
+    """
+    sweep = Path(sweep)
+    sweep.mkdir(parents=True, exist_ok=True)
+    grid_file = sweep / "grid.toml"
+    if grid_file.is_file() and grid_file.read_text() != grid.source:
+        raise InputError(
+            f"{sweep}: holds a sweep of another grid ({grid_file} differs); use a new --out"
+        )
+    planned = plan_jobs(grid, configs, seeds)
+    grid_file.write_text(grid.source)
+    for env, seed in dict.fromkeys((job.env, job.seed) for job in planned):
+        prepare_prior_data(sweep, env, seed)
+    rows: list[dict[str, Any]] = []
+    with ThreadPoolExecutor(max_workers=jobs or os.cpu_count() or 1) as pool:
+        futures = [pool.submit(run_job, job, sweep, grid) for job in planned]
+        for future in as_completed(futures):
+            row = future.result()
+            rows.append(row)
+            if on_done is not None:
+                on_done(row)
+
+    # runs.csv covers the whole grid: this call's runs, and the others' finished ones.
+    def key(r: dict[str, Any]) -> tuple[str, str, int]:
+        return r["env"], r["config"], r["seed"]
+
+    table = {key(r): r for _, r in finished_runs(grid, sweep)} | {key(r): r for r in rows}
+    order = {(j.env.env_id, j.config, j.seed): i for i, j in enumerate(plan_jobs(grid))}
+    rows.sort(key=lambda r: order[key(r)])
+    write_csv(sweep / "runs.csv", RUN_COLUMNS, sorted(table.values(), key=lambda r: order[key(r)]))
+    collect_results(grid, sweep)
+    return rows
