@@ -34,22 +34,15 @@ def _phases_done(out: Path) -> int:
         return -1
 
 
-@pytest.mark.slow
-def test_sigkill_mid_phase_then_resume_spends_the_budget_exactly(tmp_path: Path) -> None:
-    data, out = tmp_path / "data", tmp_path / "run"
-    cmd = [
-        sys.executable, "-m", "cli.main", "train", "--env", "CartPole-v1", "--schedule", "real-only:1000",
-        "--real-budget", "2400", "--hp", "n_steps=64", "--hp", "batch_size=64", "--hp", "n_epochs=1", "--eval-episodes", "0",
-        "--dataset", str(data), "--out", str(out), "--seed", "3", "--json",
-    ]  # fmt: skip
+def _kill_inside_phase_1(cmd: list[str], data: Path, out: Path) -> None:
+    """Run ``cmd``; SIGKILL it once phase 0 is checkpointed and phase 1's journal has grown."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(
         cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
     )
     try:
-        # Wait until phase 0 is checkpointed and phase 1's journal has grown by a few episodes.
         first_seen: dict[str, int] = {}
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 300
         while time.monotonic() < deadline and proc.poll() is None:
             if _phases_done(out) >= 1:
                 sizes = _journal_sizes(data)
@@ -64,6 +57,17 @@ def test_sigkill_mid_phase_then_resume_spends_the_budget_exactly(tmp_path: Path)
         proc.wait()
         if proc.stderr:
             proc.stderr.close()
+
+
+@pytest.mark.slow
+def test_sigkill_mid_phase_then_resume_spends_the_budget_exactly(tmp_path: Path) -> None:
+    data, out = tmp_path / "data", tmp_path / "run"
+    cmd = [
+        sys.executable, "-m", "cli.main", "train", "--env", "CartPole-v1", "--schedule", "real-only:1000",
+        "--real-budget", "2400", "--hp", "n_steps=64", "--hp", "batch_size=64", "--hp", "n_epochs=1", "--eval-episodes", "0",
+        "--dataset", str(data), "--out", str(out), "--seed", "3", "--json",
+    ]  # fmt: skip
+    _kill_inside_phase_1(cmd, data, out)
     assert _phases_done(out) == 1  # killed inside phase 1
     run_id = json.loads((out / "state.json").read_text())["run_id"]
     assert run_transitions(data, run_id) == [
@@ -102,3 +106,33 @@ def test_a_run_killed_in_its_first_real_phase_resumes(tmp_path, monkeypatch, sch
     summary = train(TrainConfig(env_id="Pendulum-v1", out=str(tmp_path / "run")), resume=True)
     assert summary["real_steps"] == 600
     assert sum(run_transitions(data, summary["run_id"])) == 600
+
+
+@pytest.mark.slow
+def test_sigkill_mid_phase_of_off_policy_rehearsal_then_resume(tmp_path: Path) -> None:
+    """SAC rehearsing through rollouts: the real buffer is rebuilt from the dataset, the
+    simulated one regenerated, and the budget is spent exactly."""
+    from tests.train.trainer_helpers import make_sim
+
+    data, sim = make_sim(tmp_path)
+    out = tmp_path / "run"
+    before = TransitionStore.open(data).count()[0]
+    cmd = [
+        sys.executable, "-m", "cli.main", "train", "--env", "Pendulum-v1", "--sim", str(sim),
+        "--algo", "sac", "--schedule", "real:600", "--real-budget", "1400", "--hp", "learning_starts=100",
+        "--hp", "batch_size=32", "--rollout-every", "100", "--rollout-count", "64", "--rollout-horizon", "3",
+        "--eval-episodes", "0", "--sim-eval-episodes", "1", "--dataset", str(data), "--out", str(out),
+        "--seed", "2", "--json",
+    ]  # fmt: skip
+    _kill_inside_phase_1(cmd, data, out)
+    assert _phases_done(out) == 1
+    from rehearsal_data.train.trainer import Trainer
+
+    resumed = Trainer(TrainConfig(env_id="Pendulum-v1", out=str(out)), resume=True)
+    summary = resumed.run()
+    assert summary["real_steps"] == 1400
+    assert sum(run_transitions(data, summary["run_id"])) == 1400
+    assert TransitionStore.open(data).count()[0] == before + 1400
+    buffer = resumed.model.replay_buffer
+    assert buffer.pos == 1400 and buffer.simulated.size() > 0
+    assert summary["sim_sampled"] > 0
