@@ -26,7 +26,9 @@ def _fill_sim(buf: MixedReplayBuffer, n: int, reward: float = 1000.0) -> None:
     buf.simulated.extend(obs, obs, np.zeros((n, 2)), np.full(n, reward), np.zeros(n, dtype=bool))
 
 
-@pytest.mark.parametrize(("ratio", "batch", "n_sim"), [(0.5, 64, 32), (0.8, 256, 205), (0.05, 10, 0)])
+@pytest.mark.parametrize(
+    ("ratio", "batch", "n_sim"), [(0.5, 64, 32), (0.8, 256, 205), (0.05, 10, 0)]
+)
 def test_each_batch_holds_exactly_the_ratio_of_simulated_rows(ratio, batch, n_sim) -> None:
     buf = _buffer(ratio)
     _fill_sim(buf, 40)

@@ -64,9 +64,7 @@ def test_rollouts_start_at_recent_replay_states_and_step_the_current_policy(tmp_
     assert len(np.unique(starts, axis=0)) > 5
     # TD3 with no rollout noise: the stored action is the current actor's, in [-1, 1] units.
     actor, _ = model.policy.predict(starts, deterministic=True)
-    np.testing.assert_allclose(
-        sim_buf.actions[:n, 0], model.policy.scale_action(actor), atol=1e-5
-    )
+    np.testing.assert_allclose(sim_buf.actions[:n, 0], model.policy.scale_action(actor), atol=1e-5)
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3"])
