@@ -6,6 +6,14 @@ import os
 from pathlib import Path
 
 import pytest
+import torch
+
+# One thread per test process: the suite runs in two xdist workers on two cores, and two
+# workers with two torch threads each make an SAC gradient step ~8x slower (they wait on
+# each other's cores). Set before any test builds a model (the env var alone is read only
+# when torch starts).
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+torch.set_num_threads(1)
 
 
 @pytest.fixture(autouse=True)
