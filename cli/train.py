@@ -23,7 +23,44 @@ _ALGO = "Algorithm"
 _EVAL = "Evaluation"
 
 
+def _flag_of(field: str) -> str:
+    """A TrainConfig field's flag: ``real_budget`` → ``--real-budget``."""
+    return {"hyperparams": "--hp", "rollouts": "--rollout-*"}.get(
+        field, "--" + field.replace("_", "-")
+    )
+
+
+def _named_by_flags(fn: Any) -> Any:
+    """Re-raise the library's messages, which name TrainConfig fields in backticks
+    (```real_budget``: ...``), with the flags a user typed (``--real-budget: ...``)."""
+    import functools
+    import re
+
+    from rehearsal_data.train.config import TrainConfig
+
+    fields = {f for f in TrainConfig.__dataclass_fields__}
+
+    def as_flags(text: str) -> str:
+        return re.sub(
+            r"`([a-z_]+)`",
+            lambda m: _flag_of(m.group(1)) if m.group(1) in fields else m.group(0),
+            text,
+        )
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except InputError as exc:
+            if "`" not in str(exc):
+                raise
+            raise InputError(as_flags(str(exc))) from None
+
+    return wrapper
+
+
 @handle_errors
+@_named_by_flags
 @with_options(SimEnvConfig, "sim", into="sim_options", defaults=SIM_PRESETS["default"], panel=_SIM)
 @with_options(RolloutConfig, "rollout", into="rollout_options", panel=_ROLLOUT)
 def train_command(

@@ -163,12 +163,12 @@ class TrainConfig:
                 f"rollouts: expected a RolloutConfig or a dict of its fields, got {self.rollouts!r}"
             )
         if self.utd is not None and self.algo in OFF_POLICY:
-            _int_at_least("--utd", self.utd, 1)
+            _int_at_least("`utd`", self.utd, 1)
             steps = self.utd * self.n_envs
             given = self.hyperparams.get("gradient_steps")
             if given is not None and given != steps:
                 raise InputError(
-                    f"--utd {self.utd}: sets gradient_steps={steps}, but --hp gives gradient_steps={given}"
+                    f"`utd` {self.utd}: sets gradient_steps={steps}, but `hyperparams` give gradient_steps={given}"
                 )
             object.__setattr__(
                 self, "hyperparams", {**self.hyperparams, "gradient_steps": steps, "train_freq": 1}
@@ -186,68 +186,71 @@ class TrainConfig:
         """Check every field; return self.
 
         Raises:
-            InputError: naming the flag, what was expected and what came.
+            InputError: naming the field (in backticks, ```real_budget``: ...``; the CLI
+                names its flag instead), what was expected and what came.
         """
         from rehearsal_data.train.schedules import parse_schedule
 
         if self.algo not in ALGORITHMS:
-            raise InputError(f"--algo: expected one of {list(ALGORITHMS)}, got {self.algo!r}")
-        _int_at_least("--real-budget", self.real_budget, 1)
-        _int_at_least("--n-envs", self.n_envs, 1)
-        _int_at_least("--eval-episodes", self.eval_episodes, 0)
-        _int_at_least("--eval-every", self.eval_every, 0)
-        _int_at_least("--sim-eval-episodes", self.sim_eval_episodes, 0)
-        _int_at_least("--well-covered", self.well_covered, 1)
-        _int_at_least("--bc-epochs", self.bc_epochs, 1)
+            raise InputError(f"`algo`: expected one of {list(ALGORITHMS)}, got {self.algo!r}")
+        _int_at_least("`real_budget`", self.real_budget, 1)
+        _int_at_least("`n_envs`", self.n_envs, 1)
+        _int_at_least("`eval_episodes`", self.eval_episodes, 0)
+        _int_at_least("`eval_every`", self.eval_every, 0)
+        _int_at_least("`sim_eval_episodes`", self.sim_eval_episodes, 0)
+        _int_at_least("`well_covered`", self.well_covered, 1)
+        _int_at_least("`bc_epochs`", self.bc_epochs, 1)
         growth = self.refit_growth
         if not (isinstance(growth, int | float) and not isinstance(growth, bool)) or not (
             growth == 0 or 1.0 < growth < float("inf")
         ):
             raise InputError(
-                f"--refit-growth: expected 0 (never) or a finite factor > 1, got {growth!r}"
+                f"`refit_growth`: expected 0 (never) or a finite factor > 1, got {growth!r}"
             )
         if not (isinstance(self.bc_top, int | float) and 0.0 < self.bc_top <= 1.0):
-            raise InputError(f"--bc-top: expected a fraction in (0, 1], got {self.bc_top!r}")
+            raise InputError(f"`bc_top`: expected a fraction in (0, 1], got {self.bc_top!r}")
         if self.normalizer_update not in NORMALIZER_UPDATES:
             raise InputError(
-                f"--normalizer-update: expected one of {list(NORMALIZER_UPDATES)}, got {self.normalizer_update!r}"
+                f"`normalizer_update`: expected one of {list(NORMALIZER_UPDATES)}, got {self.normalizer_update!r}"
             )
         schedule = parse_schedule(self.schedule_spec)
         if schedule.uses_sim and self.sim is None:
             raise InputError(
-                f"--sim: schedule {self.schedule!r} rehearses in a simulator, so --sim ARTIFACT is required"
+                f"`sim`: schedule {self.schedule!r} rehearses in a simulator, so `sim` (an artifact) is required"
             )
         if schedule.uses_sim and self.algo in OFF_POLICY:
             raise InputError(
-                f"--schedule {self.schedule!r}: {self.algo.upper()} rehearses through branched "
-                "rollouts into its replay buffer (--rollout-*), not in simulated phases; give "
-                "real phases only, e.g. --schedule real:2048 (real steps between recompiles)"
+                f"`schedule` {self.schedule!r}: {self.algo.upper()} rehearses through branched "
+                "rollouts into its replay buffer (`rollouts`), not in simulated phases; give "
+                "real phases only, e.g. `schedule` 'real:2048' (real steps between recompiles)"
             )
         if self.utd is not None and self.algo not in OFF_POLICY:
             raise InputError(
-                f"--utd: only for off-policy algorithms {list(OFF_POLICY)}, got --algo {self.algo}"
+                f"`utd`: only for off-policy algorithms {list(OFF_POLICY)}, got `algo` {self.algo}"
             )
         for steps in schedule.real_phase_lengths():
             if steps % self.n_envs:
                 raise InputError(
-                    f"--schedule: real phases of {steps} steps must be a multiple of --n-envs {self.n_envs}, "
+                    f"`schedule`: real phases of {steps} steps must be a multiple of `n_envs` {self.n_envs}, "
                     "so that the budget is spent exactly"
                 )
         if self.real_budget % self.n_envs:
             raise InputError(
-                f"--real-budget: expected a multiple of --n-envs {self.n_envs} (each vector step makes "
+                f"`real_budget`: expected a multiple of `n_envs` {self.n_envs} (each vector step makes "
                 f"{self.n_envs} real transitions), got {self.real_budget}"
             )
         if self.keep_best not in KEEP_BEST:
             raise InputError(
-                f"--keep-best: expected one of {list(KEEP_BEST)}, got {self.keep_best!r}"
+                f"`keep_best`: expected one of {list(KEEP_BEST)}, got {self.keep_best!r}"
             )
         if self.keep_best == "sim" and (self.sim is None or not self.sim_eval_episodes):
-            raise InputError("--keep-best sim: needs --sim ARTIFACT and --sim-eval-episodes > 0")
+            raise InputError(
+                "`keep_best` 'sim': needs `sim` (an artifact) and `sim_eval_episodes` > 0"
+            )
         if self.keep_best == "real" and not self.eval_episodes:
-            raise InputError("--keep-best real: needs --eval-episodes > 0")
+            raise InputError("`keep_best` 'real': needs `eval_episodes` > 0")
         if self.bc_init and self.sim is None and self.dataset is None:
-            raise InputError("--bc-init: needs past data, give --sim ARTIFACT or --dataset PATH")
+            raise InputError("`bc_init`: needs past data, give `sim` (an artifact) or `dataset`")
         return self
 
     @property
@@ -341,6 +344,6 @@ def _sim_options(given: Any, base: SimEnvConfig = SIM_PRESETS["default"]) -> Sim
     return options
 
 
-def _int_at_least(flag: str, value: Any, minimum: int) -> None:
+def _int_at_least(field: str, value: Any, minimum: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise InputError(f"{flag}: expected an integer >= {minimum}, got {value!r}")
+        raise InputError(f"{field}: expected an integer >= {minimum}, got {value!r}")

@@ -225,7 +225,7 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
         ),
         (
             ["--env", "CartPole-v1", "--schedule", "real-only", "--keep-best", "sim"],
-            "--keep-best sim: needs --sim ARTIFACT and --sim-eval-episodes > 0",
+            "--keep-best 'sim': needs --sim (an artifact) and --sim-eval-episodes > 0",
         ),
         (
             ["--env", "CartPole-v1", "--schedule", "real-only", "--keep-best", "last"],

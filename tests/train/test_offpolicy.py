@@ -100,13 +100,13 @@ def test_a_crashed_off_policy_run_resumes_with_its_buffers_rebuilt(tmp_path, mon
 def test_off_policy_options_are_checked(tmp_path) -> None:
     _, sim = make_sim(tmp_path)
     with pytest.raises(
-        InputError, match=r"SAC rehearses through branched rollouts .* --schedule real:2048"
+        InputError, match=r"SAC rehearses through branched rollouts .* `schedule` 'real:2048'"
     ):
         _config(tmp_path, sim, schedule="real:100,sim:100").validate()
-    with pytest.raises(InputError, match=r"--utd: only for off-policy algorithms"):
+    with pytest.raises(InputError, match=r"`utd`: only for off-policy algorithms"):
         tiny_config(tmp_path / "p", sim=sim, utd=4).validate()
     with pytest.raises(
-        InputError, match="--utd 2: sets gradient_steps=2, but --hp gives gradient_steps=3"
+        InputError, match="`utd` 2: sets gradient_steps=2, but `hyperparams` give gradient_steps=3"
     ):
         _config(tmp_path, sim, utd=2, hyperparams={"gradient_steps": 3})
     assert TrainConfig(env_id="Pendulum-v1", out="r", algo="td3").schedule == "real:2048"

@@ -161,10 +161,10 @@ def test_bad_input(tmp_path) -> None:
     with pytest.raises(InputError, match=r"--resume: .*holds no run"):
         train(tiny_config(tmp_path / "c"), resume=True)
     with pytest.raises(
-        InputError, match="--sim: schedule 'real:200,sim:400' rehearses in a simulator"
+        InputError, match="`sim`: schedule 'real:200,sim:400' rehearses in a simulator"
     ):
         train(tiny_config(tmp_path / "d", schedule="real:200,sim:400"))
-    with pytest.raises(InputError, match="--real-budget: expected a multiple of --n-envs 2"):
+    with pytest.raises(InputError, match="`real_budget`: expected a multiple of `n_envs` 2"):
         train(tiny_config(tmp_path / "e", n_envs=2, real_budget=601, schedule="real-only:200"))
 
 
@@ -207,7 +207,7 @@ def test_refit_growth_refits_the_cells_once_the_data_outgrows_them(tmp_path) -> 
 
 def test_refit_growth_is_checked() -> None:
     with pytest.raises(
-        InputError, match="--refit-growth: expected 0 \\(never\\) or a finite factor > 1"
+        InputError, match="`refit_growth`: expected 0 \\(never\\) or a finite factor > 1"
     ):
         TrainConfig(env_id="Pendulum-v1", out="r", sim="s", refit_growth=0.5).validate()
 
@@ -323,11 +323,11 @@ def test_a_real_only_run_keeps_its_best_by_the_real_evaluation_and_off_keeps_non
 
 
 def test_keep_best_is_checked(tmp_path) -> None:
-    with pytest.raises(InputError, match=r"--keep-best: expected one of \['auto', 'sim'"):
+    with pytest.raises(InputError, match=r"`keep_best`: expected one of \['auto', 'sim'"):
         tiny_config(tmp_path / "a", keep_best="last").validate()
-    with pytest.raises(InputError, match="--keep-best sim: needs --sim ARTIFACT"):
+    with pytest.raises(InputError, match="`keep_best` 'sim': needs `sim` \\(an artifact\\)"):
         tiny_config(tmp_path / "b", keep_best="sim").validate()
-    with pytest.raises(InputError, match="--keep-best real: needs --eval-episodes > 0"):
+    with pytest.raises(InputError, match="`keep_best` 'real': needs `eval_episodes` > 0"):
         tiny_config(tmp_path / "c", keep_best="real", eval_episodes=0).validate()
 
 
