@@ -32,7 +32,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from rehearsal_data.data.spaces import box_shape
 from rehearsal_data.errors import InputError
-from rehearsal_data.train.normalize import SharedNormalizer
+from rehearsal_data.train.normalize import SharedNormalizer, policy_inputs
 
 __all__ = ["BCReport", "behaviour_clone", "returns_to_go", "top_episodes"]
 
@@ -132,7 +132,7 @@ def behaviour_clone(
         targets = targets * normalizer.reward_scale()
     # The store keeps observations flat; the policy (and the normalizer) take the env's shape.
     obs = data["obs"][mask].reshape(-1, *box_shape(model.observation_space))
-    obs = normalizer.normalize_obs(obs) if normalizer is not None else obs.astype(np.float32)
+    obs = policy_inputs(normalizer, obs)
     actions = data["action"][mask]
     device = model.device
     obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device)

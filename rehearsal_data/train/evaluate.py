@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from rehearsal_data.train.normalize import SharedNormalizer
+from rehearsal_data.train.normalize import SharedNormalizer, policy_inputs
 
 __all__ = ["EvalResult", "evaluate_policy"]
 
@@ -83,9 +83,7 @@ def evaluate_policy(
             obs, _ = env.reset(seed=seed + k)
             total, done, t = 0.0, False, 0
             while not done and t < max_steps:
-                batch = np.asarray(obs, dtype=np.float64)[None]
-                if normalizer is not None:
-                    batch = normalizer.normalize_obs(batch)
+                batch = policy_inputs(normalizer, np.asarray(obs, dtype=np.float64)[None])
                 action, _ = model.predict(batch, deterministic=True)
                 obs, reward, terminated, truncated, info = env.step(action[0])
                 total += float(reward)

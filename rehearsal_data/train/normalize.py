@@ -28,7 +28,7 @@ import numpy as np
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-__all__ = ["SharedNormalizer", "discounted_running_returns"]
+__all__ = ["SharedNormalizer", "discounted_running_returns", "policy_inputs"]
 
 
 class SharedNormalizer:
@@ -153,6 +153,14 @@ class SharedNormalizer:
     def load(self, path: Path) -> None:
         """Read what :meth:`save` wrote."""
         self.load_state_dict(json.loads(path.read_text()))
+
+
+def policy_inputs(normalizer: SharedNormalizer | None, obs: np.ndarray) -> np.ndarray:
+    """Raw observations (batch, *obs_shape) → what the policy sees: normalized by the run's
+    shared statistics, or as they are without a normalizer; float32."""
+    if normalizer is None:
+        return np.asarray(obs, dtype=np.float32)
+    return normalizer.normalize_obs(obs)
 
 
 def discounted_running_returns(

@@ -50,7 +50,8 @@ from rehearsal_data.train.config import OFF_POLICY, TrainConfig
 from rehearsal_data.train.envs import RealEnvs, SimEnvs, check_env_spaces, make_gym_env
 from rehearsal_data.train.evaluate import EvalResult, evaluate_policy
 from rehearsal_data.train.metrics import RunMetrics
-from rehearsal_data.train.normalize import SharedNormalizer
+from rehearsal_data.train.normalize import SharedNormalizer, policy_inputs
+from rehearsal_data.train.replay import MixedReplayBuffer
 from rehearsal_data.train.rollouts import RolloutCallback, Rollouts, RolloutStats
 from rehearsal_data.train.run import RunFolder, RunState, run_summary
 from rehearsal_data.train.schedules import Phase, PhaseFeedback, parse_schedule
@@ -466,16 +467,14 @@ class Trainer:
 
     def _policy_obs(self, obs: np.ndarray) -> np.ndarray:
         """Raw observations → what the policy sees (the shared normalizer's scaling)."""
-        if self.normalizer is None:
-            return np.asarray(obs, dtype=np.float32)
-        return self.normalizer.normalize_obs(obs)
+        return policy_inputs(self.normalizer, obs)
 
     def _count_updates(self, rollout_stats: RolloutStats | None) -> None:
         """Fold the phase's gradient steps, sampled transitions and rollouts into the state."""
         state = self.state
         state.gradient_steps = int(getattr(self.model, "_n_updates", state.gradient_steps))
-        buffer = getattr(self.model, "replay_buffer", None)
-        if buffer is not None and hasattr(buffer, "sim_sampled"):
+        buffer = getattr(self.model, "replay_buffer", None)  # on-policy models have none
+        if isinstance(buffer, MixedReplayBuffer):
             state.real_sampled += buffer.real_sampled
             state.sim_sampled += buffer.sim_sampled
             buffer.real_sampled = buffer.sim_sampled = 0
