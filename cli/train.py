@@ -12,6 +12,7 @@ from cli._common import emit_json, handle_errors, progress
 from cli._options import Given, with_options
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
+from rehearsal_data.train.guard import GuardConfig
 from rehearsal_data.train.rollout_options import RolloutConfig
 from rehearsal_data.train.run import RunFolder
 
@@ -19,13 +20,14 @@ __all__ = ["register"]
 
 _SIM = "Simulator options (recorded in config.json)"
 _ROLLOUT = "Off-policy rehearsal: SAC/TD3 with --sim (recorded in config.json)"
+_GUARD = "Do no harm: judge each rehearsal by the real episodes after it (recorded in config.json)"
 _ALGO = "Algorithm"
 _EVAL = "Evaluation"
 
 
 def _flag_of(field: str) -> str:
     """A TrainConfig field's flag: ``real_budget`` → ``--real-budget``."""
-    return {"hyperparams": "--hp", "rollouts": "--rollout-*"}.get(
+    return {"hyperparams": "--hp", "rollouts": "--rollout-*", "guard": "--guard-mode"}.get(
         field, "--" + field.replace("_", "-")
     )
 
@@ -63,6 +65,7 @@ def _named_by_flags(fn: Any) -> Any:
 @_named_by_flags
 @with_options(SimEnvConfig, "sim", into="sim_options", defaults=SIM_PRESETS["default"], panel=_SIM)
 @with_options(RolloutConfig, "rollout", into="rollout_options", panel=_ROLLOUT)
+@with_options(GuardConfig, "guard", into="guard_options", panel=_GUARD)
 def train_command(
     sim: Annotated[
         str | None, typer.Option("--sim", help="The artifact to rehearse in (from compile-sim).")
@@ -146,6 +149,7 @@ def train_command(
         ),
     ] = None,
     rollout_options: Given = Given(),  # the --rollout-* options, one per RolloutConfig field
+    guard_options: Given = Given(),  # the --guard-* options, one per GuardConfig field
     sim_options: Given = Given(),  # the --sim-* options, one per SimEnvConfig field
     recompile: Annotated[
         bool | None,
@@ -232,7 +236,7 @@ def train_command(
             out=str(out or Path("runs") / f"train-{env.replace('/', '_')}-seed{seed}"), seed=seed,
             n_envs=n_envs, device=device, normalize=normalize, normalize_reward=normalize_reward,
             normalizer_update=normalizer_update, normalizer_init=normalizer_init,
-            sim_options=sim_options.values, rollouts=rollout_options.values or None, utd=utd,
+            sim_options=sim_options.values, rollouts=rollout_options.values or None, guard=guard_options.values or None, utd=utd,
             recompile=recompile, refit_growth=refit_growth, eval_episodes=eval_episodes, eval_every=eval_every,
             sim_eval_episodes=sim_eval_episodes, keep_best=keep_best, well_covered=well_covered,
             bc_init=bc_init, bc_top=bc_top,

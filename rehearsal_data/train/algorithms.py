@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from stable_baselines3 import A2C, PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.save_util import load_from_zip_file, recursive_getattr
 from stable_baselines3.common.utils import FloatSchedule
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -30,6 +31,7 @@ __all__ = [
     "load_model",
     "refill_replay_buffer",
     "resolve_policy_kwargs",
+    "restore_saved_variables",
 ]
 
 ALGO_CLASSES: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3}
@@ -189,6 +191,18 @@ def load_model(
         else:
             setattr(model, name, FloatSchedule(sched))
     return model
+
+
+def restore_saved_variables(model: BaseAlgorithm, path: Path) -> None:
+    """Load the tensors a model zip keeps beside its modules' state (SAC's entropy
+    coefficient ``log_ent_coef``) into ``model``, as ``cls.load`` does.
+
+    :meth:`~stable_baselines3.common.base_class.BaseAlgorithm.set_parameters` restores the
+    modules and optimizers only; with this, a model set from a zip is the saved one.
+    """
+    _, _, variables = load_from_zip_file(path, device=model.device, load_data=False)
+    for name, tensor in (variables or {}).items():
+        recursive_getattr(model, name).data.copy_(tensor.data)
 
 
 def refill_replay_buffer(model: BaseAlgorithm, data: dict[str, Any]) -> int:

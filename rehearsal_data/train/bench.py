@@ -32,8 +32,9 @@ A grid is a TOML file (see ``benchmarks/grids/``)::
 
 A ``sim_NAME`` key is the option ``NAME`` of the simulator
 (:class:`~rehearsal_data.sim.options.SimEnvConfig`), a ``rollout_NAME`` key one of
-off-policy rehearsal (:class:`~rehearsal_data.train.rollout_options.RolloutConfig`), both
-checked when the grid is loaded: an unknown name is refused with the nearest known one, a
+off-policy rehearsal (:class:`~rehearsal_data.train.rollout_options.RolloutConfig`), a
+``guard_NAME`` key one of the rehearsal guard (:class:`~rehearsal_data.train.guard.GuardConfig`),
+all checked when the grid is loaded: an unknown name is refused with the nearest known one, a
 bad value as the option refuses it.
 
 A config's keys are named as the flags of ``rehearsal train`` (``sim_horizon`` for
@@ -78,6 +79,7 @@ from typing import Any
 from rehearsal_data.errors import InputError
 from rehearsal_data.options import option_text, options_from_keys
 from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
+from rehearsal_data.train.guard import GuardConfig
 from rehearsal_data.train.rollout_options import RolloutConfig
 
 __all__ = ["GRID_OPTIONS", "BenchGrid", "EnvSpec", "Job", "load_grid", "plan_jobs"]
@@ -112,6 +114,7 @@ def __getattr__(name: str) -> Any:
 GRID_OPTIONS: dict[str, tuple[type, Any]] = {
     "sim": (SimEnvConfig, SIM_PRESETS["default"]),
     "rollout": (RolloutConfig, RolloutConfig()),
+    "guard": (GuardConfig, GuardConfig()),
 }
 
 

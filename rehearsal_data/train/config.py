@@ -25,6 +25,7 @@ from typing import Any
 from rehearsal_data.errors import InputError
 from rehearsal_data.options import OptionError, option_values, parse_options
 from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
+from rehearsal_data.train.guard import GuardConfig
 from rehearsal_data.train.rollout_options import RolloutConfig
 
 __all__ = [
@@ -108,6 +109,8 @@ class TrainConfig:
         rollouts: how an off-policy algorithm rehearses (:class:`.rollouts.RolloutConfig`):
             with a simulator and ``rollouts.ratio > 0``, branched rollouts fill a
             simulated replay mixed into every gradient batch.
+        guard: whether each rehearsal is judged by the real episodes after it, and rolled
+            back when it made the policy worse (:class:`.guard.GuardConfig`).
         utd: gradient steps per real step (update-to-data ratio) of an off-policy
             algorithm: sets SB3's ``train_freq=1`` and ``gradient_steps=utd × n_envs``.
             None: the hyperparameters' own (SB3's default is 1).
@@ -142,6 +145,7 @@ class TrainConfig:
     keep_best: str = "auto"
     well_covered: int = 4
     rollouts: RolloutConfig = field(default_factory=RolloutConfig)
+    guard: GuardConfig = field(default_factory=GuardConfig)
     utd: int | None = None
     bc_init: bool = False
     bc_top: float = 1.0
@@ -152,16 +156,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.schedule is None:
             object.__setattr__(self, "schedule", self.schedule_spec)
-        if self.rollouts is None or isinstance(self.rollouts, Mapping):
-            try:
-                rollouts = parse_options(RolloutConfig, self.rollouts or {})
-            except OptionError as exc:
-                raise exc.within("rollouts") from None
-            object.__setattr__(self, "rollouts", rollouts)
-        elif not isinstance(self.rollouts, RolloutConfig):
-            raise InputError(
-                f"rollouts: expected a RolloutConfig or a dict of its fields, got {self.rollouts!r}"
-            )
+        for name, cls in (("rollouts", RolloutConfig), ("guard", GuardConfig)):
+            object.__setattr__(self, name, _nested_options(name, cls, getattr(self, name)))
         if self.utd is not None and self.algo in OFF_POLICY:
             _int_at_least("`utd`", self.utd, 1)
             steps = self.utd * self.n_envs
@@ -249,6 +245,10 @@ class TrainConfig:
             )
         if self.keep_best == "real" and not self.eval_episodes:
             raise InputError("`keep_best` 'real': needs `eval_episodes` > 0")
+        if self.guard.on and self.sim is None:
+            raise InputError(
+                f"`guard` {self.guard.mode!r}: judges rehearsals, so it needs `sim` (an artifact)"
+            )
         if self.bc_init and self.sim is None and self.dataset is None:
             raise InputError("`bc_init`: needs past data, give `sim` (an artifact) or `dataset`")
         return self
@@ -315,6 +315,23 @@ class TrainConfig:
         except json.JSONDecodeError as exc:
             raise InputError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
         return cls.from_dict(data)
+
+
+def _nested_options(name: str, cls: type, given: Any) -> Any:
+    """A nested options field from what was given: an instance, a dict of its fields, None.
+
+    Raises:
+        OptionError: a bad or unknown option, named ``NAME.FIELD``.
+        InputError: anything else.
+    """
+    if isinstance(given, cls):
+        return given
+    if given is None or isinstance(given, Mapping):
+        try:
+            return parse_options(cls, given or {})
+        except OptionError as exc:
+            raise exc.within(name) from None
+    raise InputError(f"{name}: expected a {cls.__name__} or a dict of its fields, got {given!r}")
 
 
 def _sim_options(given: Any, base: SimEnvConfig = SIM_PRESETS["default"]) -> SimEnvConfig:

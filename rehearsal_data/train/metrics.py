@@ -53,10 +53,13 @@ class RunMetrics:
         stats: PhaseStats,
         reason: str | None,
         rollouts: RolloutStats | None = None,
+        guard: tuple[str | None, float] | None = None,
     ) -> None:
         """Record a finished phase (``state`` already counts it).
 
         ``rollouts``: what off-policy rehearsal's branched rollouts made in the phase.
+        ``guard``: the rehearsal guard's verdict on the phase (``kept``, ``rolled back``
+        or None when it judged nothing) and the next rehearsal's scale.
         ``sim_sampled_share`` is the share of simulated transitions in the gradient
         batches so far.
         """
@@ -85,6 +88,8 @@ class RunMetrics:
                 "rollout_reward": rollouts.mean_reward if rollouts else None,
                 "rollout_uncertainty": rollouts.mean_uncertainty if rollouts else None,
                 "rollout_seconds": round(rollouts.seconds, 2) if rollouts else None,
+                "guard": guard[0] if guard else None,
+                "guard_scale": guard[1] if guard else None,
             },
             # Real and simulated training returns are different quantities: two curves.
             rename={"train_return": f"{phase.kind}_train_return"},

@@ -31,8 +31,9 @@ __all__ = [
 ]
 
 #: The options dataclasses inside a TrainConfig, by the prefix of their flat keys:
-#: ``sim_horizon`` is ``sim_options.horizon``, ``rollout_ratio`` is ``rollouts.ratio``.
-OPTION_PREFIXES = {"sim": "sim_options", "rollout": "rollouts"}
+#: ``sim_horizon`` is ``sim_options.horizon``, ``rollout_ratio`` is ``rollouts.ratio``,
+#: ``guard_mode`` is ``guard.mode``.
+OPTION_PREFIXES = {"sim": "sim_options", "rollout": "rollouts", "guard": "guard"}
 
 
 @dataclass(frozen=True)

@@ -80,6 +80,8 @@ METRIC_COLUMNS = (
     "rollout_reward",
     "rollout_uncertainty",
     "rollout_seconds",
+    "guard",
+    "guard_scale",
 )
 
 
@@ -114,6 +116,8 @@ class RunState:
             rehearsal; ``sim_steps`` counts the simulated transitions made).
         seconds: wall time by part: ``rollouts``, ``compile``, ``eval`` (the rest is
             acting on the real env and training).
+        guard_state: the rehearsal guard's :meth:`~.guard.RehearsalGuard.state_dict`
+            (empty without ``--guard-mode``).
     """
 
     run_id: str
@@ -139,6 +143,7 @@ class RunState:
     real_sampled: int = 0
     sim_sampled: int = 0
     seconds: dict[str, float] = field(default_factory=dict)
+    guard_state: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunState:
@@ -164,6 +169,7 @@ class RunFolder:
     curve_path = property(lambda self: self.path / "learning_curve.png")
     best_path = property(lambda self: self.path / "best")
     default_dataset = property(lambda self: self.path / "real-data")
+    guard_path = property(lambda self: self.path / "guard")
 
     def is_run(self) -> bool:
         """Whether the folder already holds a run."""
@@ -372,6 +378,11 @@ def run_summary(
         "real_sampled": state.real_sampled,
         "sim_sampled": state.sim_sampled,
         "seconds": {k: round(v, 1) for k, v in state.seconds.items()},
+        "guard": (
+            {k: state.guard_state[k] for k in ("kept", "rolled_back", "scale")}
+            if state.guard_state
+            else None
+        ),
         "learning_curve": str(folder.curve_path) if folder.curve_path.exists() else None,
         "metrics": str(folder.metrics_path),
     }

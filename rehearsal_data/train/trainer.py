@@ -20,6 +20,9 @@ steps (:class:`~.callbacks.PhaseBudget`).
 - The best evaluated policy so far is kept in ``RUN_DIR/best`` (``--keep-best``): by
   its simulated return when the run has a simulator (no real trial is spent on
   choosing), else by the real evaluation's.
+- With ``--guard-mode rollback`` (:mod:`.guard`) each rehearsal is judged by the real
+  episodes after it: when the real return fell, the policy is rolled back to its
+  snapshot from before the rehearsal and the next rehearsal is shorter.
 - After every phase a **checkpoint** is written. ``resume`` restarts from it; real
   episodes recorded after it (the killed phase's finished episodes, committed by the
   store's journal recovery) count toward that phase, so the budget is never exceeded and
@@ -43,12 +46,18 @@ from rehearsal_data.data.policy import MODEL_FILE, NORMALIZER_FILE
 from rehearsal_data.data.spaces import box_shape
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.errors import InputError, RehearsalError
-from rehearsal_data.train.algorithms import build_model, load_model, refill_replay_buffer
+from rehearsal_data.train.algorithms import (
+    build_model,
+    load_model,
+    refill_replay_buffer,
+    restore_saved_variables,
+)
 from rehearsal_data.train.bc import behaviour_clone
 from rehearsal_data.train.callbacks import PhaseBudget, PhaseStats, RealProgress
 from rehearsal_data.train.config import OFF_POLICY, TrainConfig
 from rehearsal_data.train.envs import RealEnvs, SimEnvs, check_env_spaces, make_gym_env
 from rehearsal_data.train.evaluate import EvalResult, evaluate_policy
+from rehearsal_data.train.guard import RehearsalGuard, Verdict
 from rehearsal_data.train.metrics import RunMetrics
 from rehearsal_data.train.normalize import SharedNormalizer, policy_inputs
 from rehearsal_data.train.replay import MixedReplayBuffer
@@ -106,6 +115,7 @@ class Trainer:
         probe = make_gym_env(cfg.env_id)
         self.real_spaces = (probe.observation_space, probe.action_space)
         self.schedule = parse_schedule(cfg.schedule_spec)
+        self.guard = RehearsalGuard(cfg.guard) if cfg.guard.on else None
         self.progress = RealProgress(cfg.real_budget)
         checkpoint = self._open_checkpoint() if self.resume else None
         state = checkpoint[0] if checkpoint else None
@@ -231,6 +241,8 @@ class Trainer:
         )
         if self.state.schedule_state:  # the checkpoint before phase 0 has none yet
             self.schedule.load_state_dict(self.state.schedule_state)
+        if self.guard is not None and self.state.guard_state:
+            self.guard.load_state_dict(self.state.guard_state)
         self.feedback = (
             PhaseFeedback(
                 Phase(**self.state.last_feedback.pop("phase")), **self.state.last_feedback
@@ -287,22 +299,37 @@ class Trainer:
         while True:
             phase = self.schedule.next_phase(self.feedback)
             rollout_stats = None
+            verdict: Verdict | None = None
             if phase.kind == "real":
                 if state.real_steps >= cfg.real_budget:
                     break
                 if self._eval_due():
                     last_eval = self._evaluate()
                 steps = min(phase.steps, cfg.real_budget - state.real_steps)
-                rollout_stats = RolloutStats() if cfg.rehearses_off_policy else None
+                rehearses = cfg.rehearses_off_policy and (
+                    self.guard is None or self.guard.scale > 0
+                )
+                if rehearses and self.guard is not None and not self.carry:
+                    self._guard_begin()
+                rollout_stats = RolloutStats() if rehearses else None
                 stats = self._real_phase(steps, rollout_stats)
                 self._after_real_phase()
+                verdict = self._guard_judge(stats.returns)
             else:
                 if self.carry:
                     raise RehearsalError(
                         f"resume: {self.carry} real steps were recorded after the checkpoint, "
                         f"but the schedule's next phase is simulated"
                     )
-                steps = phase.steps
+                if self.guard is not None and state.real_steps >= cfg.real_budget:
+                    break  # no real episode would follow to judge this rehearsal
+                steps = phase.steps if self.guard is None else self.guard.sim_steps(phase.steps)
+                if steps == 0:  # the guard pauses rehearsing: on to the schedule's next phase
+                    self.log(f"guard: rehearsal paused, {phase.steps} simulated steps skipped")
+                    self.feedback = PhaseFeedback(phase)
+                    continue
+                if self.guard is not None and not self.guard.pending:
+                    self._guard_begin()
                 stats = self._sim_phase(steps)
             self.policy_changed = True
             ran = Phase(phase.kind, steps)
@@ -315,11 +342,20 @@ class Trainer:
             )
             state.phases_done += 1
             state.schedule_state = self.schedule.state_dict()
+            if self.guard is not None:
+                state.guard_state = self.guard.state_dict()
             state.last_feedback = asdict(self.feedback)
             state.wall_seconds = self._elapsed()
             self._count_updates(rollout_stats)
             self.metrics.phase(
-                state, ran, stats, getattr(self.schedule, "reason", None), rollout_stats
+                state,
+                ran,
+                stats,
+                getattr(self.schedule, "reason", None),
+                rollout_stats,
+                guard=None
+                if self.guard is None
+                else (verdict.label if verdict else None, self.guard.scale),
             )
             self._checkpoint()
         if cfg.eval_episodes and (self.policy_changed or last_eval is None):
@@ -390,6 +426,10 @@ class Trainer:
                             self._rollout_maker(), self._policy_obs, base, rollout_stats
                         )
                     )
+                buffer = getattr(self.model, "replay_buffer", None)
+                if isinstance(buffer, MixedReplayBuffer):  # the guard may rehearse less
+                    scale = 1.0 if self.guard is None else self.guard.scale
+                    buffer.sim_ratio = cfg.rollouts.ratio * scale if rollout_stats else 0.0
                 try:
                     self.model.set_env(envs.venv)
                     self.model.learn(remaining, reset_num_timesteps=False, callback=callbacks)
@@ -484,6 +524,40 @@ class Trainer:
 
     def _add_seconds(self, part: str, seconds: float) -> None:
         self.state.seconds[part] = self.state.seconds.get(part, 0.0) + seconds
+
+    # ------------------------------------------------------------------ the guard
+
+    def _guard_begin(self) -> None:
+        """Snapshot the policy a rehearsal starts from (the guard may roll back to it)."""
+        assert self.guard is not None
+        path = self.folder.guard_path
+        path.mkdir(exist_ok=True)
+        self.model.save(path / MODEL_FILE)
+        self._save_normalizer(path / NORMALIZER_FILE)
+        self.guard.begin()
+
+    def _guard_judge(self, returns: list[float]) -> Verdict | None:
+        """Judge the pending rehearsal by a real phase's returns; roll back when worse."""
+        if self.guard is None:
+            return None
+        verdict = self.guard.judge(returns)
+        if verdict is None:
+            return None
+        if verdict.kept:
+            self.log(f"guard: rehearsal kept ({verdict.reason}); next at {verdict.scale:g}×")
+            return verdict
+        path = self.folder.guard_path
+        self.model.set_parameters(
+            str(path / MODEL_FILE), exact_match=True, device=self.config.device
+        )
+        restore_saved_variables(self.model, path / MODEL_FILE)
+        if self.normalizer is not None:
+            self.normalizer.load(path / NORMALIZER_FILE)
+        self.log(
+            f"guard: rehearsal rolled back ({verdict.reason}); "
+            + (f"next at {verdict.scale:g}×" if verdict.scale else "rehearsing paused")
+        )
+        return verdict
 
     # ------------------------------------------------------------------ measuring
 

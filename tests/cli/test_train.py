@@ -231,6 +231,18 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
             ["--env", "CartPole-v1", "--schedule", "real-only", "--keep-best", "last"],
             "--keep-best: expected one of ['auto', 'sim', 'real', 'off'], got 'last'",
         ),
+        (
+            ["--env", "CartPole-v1", "--schedule", "real-only", "--guard-mode", "rollback"],
+            "--guard-mode 'rollback': judges rehearsals, so it needs --sim (an artifact)",
+        ),
+        (
+            ["--env", "CartPole-v1", "--guard-shrink", "2"],
+            "--guard-shrink: expected a factor in (0, 1), got 2.0",
+        ),
+        (
+            ["--env", "CartPole-v1", "--guard-mode", "always"],
+            "--guard-mode: expected one of ['off', 'rollback'], got 'always'",
+        ),
         (["--resume"], "--resume: give the run folder with --out RUN_DIR"),
         ([], "--env: required"),
         (["--dataset", "nowhere", "--schedule", "real-only"], "--env: required"),

@@ -1,0 +1,257 @@
+"""Do no harm: judge each rehearsal by the real episodes that follow it (``--guard-*``).
+
+The real episodes after a rehearsal are paid for anyway (they are training steps), so
+they can tell whether the rehearsal made the policy worse. :class:`RehearsalGuard` keeps
+the returns of the real episodes of the last policy it accepted (the *reference*) and,
+after each real phase that follows a rehearsal, compares that phase's returns with it:
+
+- **worse** — the mean return fell below the reference's by more than ``margin``
+  standard errors of the difference (Welch's, from the two phases' episode returns):
+  the trainer **rolls the policy back** to its snapshot from before the rehearsal (the
+  real transitions stay recorded, and an off-policy learner keeps them in its replay)
+  and **rehearses less**: the next rehearsal is ``shrink`` times as long (PPO/A2C: the
+  simulated phase's steps; SAC/TD3: the simulated share of each batch). Below
+  ``min_scale`` rehearsing pauses for ``pause`` real phases, then is tried again at
+  ``min_scale``.
+- **not worse** — the rehearsal is kept, its phase's returns become the reference, and
+  the next rehearsal is ``1 / shrink`` times as long, up to the schedule's own length.
+
+What counts as a rehearsal: for PPO and A2C the simulated phases between two real
+phases (judged by the real phase after them); for SAC and TD3, which rehearse inside
+their real phases, the branched rollouts of one real phase (judged by that phase's own
+episodes against the phase before it). Phases with fewer than ``min_episodes`` finished
+episodes on either side are not judged (kept). With the guard on, a run ends with its
+last real phase: a rehearsal after it could not be judged. A rollback undoes the learning of the
+judged stretch, including the gradient steps taken on real data in it: that is the
+price of the guarantee, and why the margin asks for evidence before rolling back.
+
+The guard's state is a JSON dict (:meth:`RehearsalGuard.state_dict`), saved in every
+checkpoint; the snapshot it rolls back to lives in the run folder (``guard/``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from rehearsal_data.options import OptionError, check_choices, option
+
+__all__ = ["GuardConfig", "RehearsalGuard", "Verdict", "worse"]
+
+
+@dataclass(frozen=True)
+class GuardConfig:
+    """Whether and how rehearsals are judged (``rehearsal train --guard-NAME``, grid key
+    ``guard_NAME``; each field declared once, :mod:`rehearsal_data.options`).
+
+    Attributes:
+        mode: ``off``, or ``rollback`` (judge each rehearsal; roll back and rehearse less
+            when it made the real return worse).
+        margin: standard errors of the difference by which the real return after a
+            rehearsal must fall below the reference to count as worse.
+        min_episodes: finished real episodes needed on each side to judge.
+        shrink: factor on the rehearsal's length after a rollback (its inverse after a
+            kept one, up to the schedule's length), in (0, 1).
+        min_scale: the shortest rehearsal, as a share of the schedule's; below it,
+            rehearsing pauses.
+        pause: real phases without rehearsing after the shortest one was rolled back.
+    """
+
+    mode: Literal["off", "rollback"] = option(
+        "off",
+        help="off, or rollback: judge each rehearsal by the real episodes after it; roll "
+        "back and rehearse less when the real return got worse.",
+    )
+    margin: float = option(
+        1.0, help="Standard errors below the reference the real return must fall to count as worse."
+    )
+    min_episodes: int = option(2, help="Finished real episodes needed on each side to judge.")
+    shrink: float = option(
+        0.5, help="Factor on the rehearsal's length after a rollback (1/factor after a kept one)."
+    )
+    min_scale: float = option(
+        0.25, help="Shortest rehearsal, as a share of the schedule's; below it rehearsing pauses."
+    )
+    pause: int = option(
+        2, help="Real phases without rehearsing once the shortest one was rolled back."
+    )
+
+    def __post_init__(self) -> None:
+        check_choices(self)
+        if not (_number(self.margin) and float(self.margin) >= 0):
+            raise OptionError("margin", f"expected a number >= 0, got {self.margin!r}", GuardConfig)
+        if not (_number(self.shrink) and 0.0 < float(self.shrink) < 1.0):
+            raise OptionError(
+                "shrink", f"expected a factor in (0, 1), got {self.shrink!r}", GuardConfig
+            )
+        if not (_number(self.min_scale) and 0.0 < float(self.min_scale) <= 1.0):
+            raise OptionError(
+                "min_scale", f"expected a share in (0, 1], got {self.min_scale!r}", GuardConfig
+            )
+        for name, low in (("min_episodes", 1), ("pause", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise OptionError(name, f"expected an integer >= {low}, got {value!r}", GuardConfig)
+
+    @property
+    def on(self) -> bool:
+        """Whether rehearsals are judged."""
+        return self.mode != "off"
+
+
+def _number(value: Any) -> bool:
+    return (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(float(value))
+    )
+
+
+def worse(after: list[float], before: list[float], margin: float) -> bool:
+    """Whether ``after``'s mean is below ``before``'s by more than ``margin`` standard errors.
+
+    The standard error is Welch's, ``sqrt(var_a / n_a + var_b / n_b)`` with sample
+    variances (a single episode adds none); with no spread at all, any drop counts.
+    """
+    a, b = np.asarray(after, dtype=float), np.asarray(before, dtype=float)
+    se = math.sqrt(sum(x.var(ddof=1) / len(x) for x in (a, b) if len(x) > 1))
+    return bool(a.mean() < b.mean() - margin * se) if se > 0 else bool(a.mean() < b.mean())
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The guard's judgement of one rehearsal.
+
+    Attributes:
+        kept: False when the rehearsal is rolled back.
+        reason: one line saying why.
+        before: the reference's mean real return (None: none yet).
+        after: the judged phase's mean real return (None: no episode finished).
+        scale: the next rehearsal's length, as a share of the schedule's (0: paused).
+    """
+
+    kept: bool
+    reason: str
+    before: float | None
+    after: float | None
+    scale: float
+
+    @property
+    def label(self) -> str:
+        """``kept`` or ``rolled back`` (the metrics' ``guard`` column)."""
+        return "kept" if self.kept else "rolled back"
+
+
+class RehearsalGuard:
+    """The rule of the module docstring, as a small state machine the trainer drives.
+
+    The trainer calls :meth:`begin` before a rehearsal (and snapshots the policy), then
+    :meth:`judge` with the returns of each real phase's finished episodes; a verdict
+    that is not ``kept`` tells it to restore the snapshot.
+    """
+
+    def __init__(self, config: GuardConfig) -> None:
+        self.config = config
+        self.scale = 1.0
+        self.reference: list[float] = []
+        self.pending = False
+        self.paused = 0
+        self.kept = 0
+        self.rolled_back = 0
+
+    def sim_steps(self, planned: int) -> int:
+        """A simulated phase's steps at the current scale (0: skip it)."""
+        return max(1, round(planned * self.scale)) if self.scale > 0 else 0
+
+    def begin(self) -> None:
+        """A rehearsal starts from the policy as it is now (the trainer snapshots it)."""
+        self.pending = True
+
+    def judge(self, returns: list[float]) -> Verdict | None:
+        """Judge the pending rehearsal by a real phase's episode returns.
+
+        Returns None when no rehearsal was pending (the phase only refreshes the
+        reference, and counts down a pause).
+        """
+        cfg = self.config
+        enough = len(returns) >= cfg.min_episodes
+        if not self.pending:
+            if enough:
+                self.reference = list(returns)
+            if self.scale == 0:
+                self.paused -= 1
+                if self.paused <= 0:
+                    self.scale = cfg.min_scale
+            return None
+        self.pending = False
+        before = float(np.mean(self.reference)) if self.reference else None
+        after = float(np.mean(returns)) if returns else None
+        if not enough or len(self.reference) < cfg.min_episodes:
+            if enough:
+                self.reference = list(returns)
+            self.kept += 1
+            return Verdict(
+                True,
+                f"not judged: {len(returns)} episodes after the rehearsal, "
+                f"{len(self.reference)} before (need {cfg.min_episodes})",
+                before,
+                after,
+                self.scale,
+            )
+        if worse(returns, self.reference, cfg.margin):
+            self.rolled_back += 1
+            self.scale *= cfg.shrink
+            if self.scale < cfg.min_scale - 1e-12:
+                self.scale, self.paused = 0.0, cfg.pause
+                if cfg.pause == 0:
+                    self.scale = cfg.min_scale
+            return Verdict(
+                False,
+                f"real return {after:.4g} after the rehearsal against {before:.4g} before "
+                f"(n={len(returns)}, {len(self.reference)})",
+                before,
+                after,
+                self.scale,
+            )
+        self.kept += 1
+        self.reference = list(returns)
+        self.scale = min(1.0, self.scale / cfg.shrink)
+        return Verdict(
+            True,
+            f"real return {after:.4g} after the rehearsal, {before:.4g} before",
+            before,
+            after,
+            self.scale,
+        )
+
+    def summary(self) -> dict[str, Any]:
+        """What the guard did, for the run's summary."""
+        return {
+            "mode": self.config.mode,
+            "kept": self.kept,
+            "rolled_back": self.rolled_back,
+            "scale": self.scale,
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        """JSON state for a checkpoint."""
+        return {
+            "scale": self.scale,
+            "reference": self.reference,
+            "pending": self.pending,
+            "paused": self.paused,
+            "kept": self.kept,
+            "rolled_back": self.rolled_back,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`'s output."""
+        self.scale = float(state["scale"])
+        self.reference = [float(r) for r in state["reference"]]
+        self.pending = bool(state["pending"])
+        self.paused = int(state["paused"])
+        self.kept = int(state["kept"])
+        self.rolled_back = int(state["rolled_back"])
