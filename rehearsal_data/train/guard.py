@@ -13,8 +13,14 @@ after each real phase that follows a rehearsal, compares that phase's returns wi
   simulated phase's steps; SAC/TD3: the simulated share of each batch). Below
   ``min_scale`` rehearsing pauses for ``pause`` real phases, then is tried again at
   ``min_scale``.
-- **not worse** — the rehearsal is kept, its phase's returns become the reference, and
-  the next rehearsal is ``1 / shrink`` times as long, up to the schedule's own length.
+- **no gain** — neither worse nor better by that margin: the rehearsal is kept (its
+  phase's returns become the reference) but the next one is ``shrink`` times as long,
+  down to ``min_scale`` (never paused for this): a rehearsal that does not pay for
+  itself in real return is a cost, since on-policy real-only training might have gained
+  there (on CartPole-v1 it does: rehearsing stalls the real return where real-only PPO
+  climbs).
+- **gain** — the mean return rose by more than ``margin`` standard errors: kept, and the
+  next rehearsal is ``1 / shrink`` times as long, up to the schedule's own length.
 
 What counts as a rehearsal: for PPO and A2C the simulated phases between two real
 phases (judged by the real phase after them); for SAC and TD3, which rehearse inside
@@ -39,7 +45,7 @@ import numpy as np
 
 from rehearsal_data.options import OptionError, check_choices, option
 
-__all__ = ["GuardConfig", "RehearsalGuard", "Verdict", "worse"]
+__all__ = ["GuardConfig", "RehearsalGuard", "Verdict", "compare", "worse"]
 
 
 @dataclass(frozen=True)
@@ -51,10 +57,10 @@ class GuardConfig:
         mode: ``off``, or ``rollback`` (judge each rehearsal; roll back and rehearse less
             when it made the real return worse).
         margin: standard errors of the difference by which the real return after a
-            rehearsal must fall below the reference to count as worse.
+            rehearsal must fall below (rise above) the reference to count as worse (a gain).
         min_episodes: finished real episodes needed on each side to judge.
-        shrink: factor on the rehearsal's length after a rollback (its inverse after a
-            kept one, up to the schedule's length), in (0, 1).
+        shrink: factor on the rehearsal's length after a rollback or no gain (its
+            inverse after a gain, up to the schedule's length), in (0, 1).
         min_scale: the shortest rehearsal, as a share of the schedule's; below it,
             rehearsing pauses.
         pause: real phases without rehearsing after the shortest one was rolled back.
@@ -66,11 +72,14 @@ class GuardConfig:
         "back and rehearse less when the real return got worse.",
     )
     margin: float = option(
-        1.0, help="Standard errors below the reference the real return must fall to count as worse."
+        1.0,
+        help="Standard errors of the difference by which the real return must fall (rise) "
+        "against the reference to count as worse (a gain).",
     )
     min_episodes: int = option(2, help="Finished real episodes needed on each side to judge.")
     shrink: float = option(
-        0.5, help="Factor on the rehearsal's length after a rollback (1/factor after a kept one)."
+        0.5,
+        help="Factor on the rehearsal's length after a rollback or no gain (1/factor after a gain).",
     )
     min_scale: float = option(
         0.25, help="Shortest rehearsal, as a share of the schedule's; below it rehearsing pauses."
@@ -110,15 +119,26 @@ def _number(value: Any) -> bool:
     )
 
 
-def worse(after: list[float], before: list[float], margin: float) -> bool:
-    """Whether ``after``'s mean is below ``before``'s by more than ``margin`` standard errors.
+def compare(after: list[float], before: list[float], margin: float) -> int:
+    """-1 when ``after``'s mean is below ``before``'s by more than ``margin`` standard
+    errors, +1 when above by more, 0 otherwise.
 
     The standard error is Welch's, ``sqrt(var_a / n_a + var_b / n_b)`` with sample
-    variances (a single episode adds none); with no spread at all, any drop counts.
+    variances (a single episode adds none); with no spread at all, any difference counts.
     """
     a, b = np.asarray(after, dtype=float), np.asarray(before, dtype=float)
     se = math.sqrt(sum(x.var(ddof=1) / len(x) for x in (a, b) if len(x) > 1))
-    return bool(a.mean() < b.mean() - margin * se) if se > 0 else bool(a.mean() < b.mean())
+    diff = float(a.mean() - b.mean())
+    if diff < -margin * se or (se == 0 and diff < 0):
+        return -1
+    if diff > margin * se or (se == 0 and diff > 0):
+        return 1
+    return 0
+
+
+def worse(after: list[float], before: list[float], margin: float) -> bool:
+    """Whether ``after``'s mean is below ``before``'s by more than ``margin`` standard errors."""
+    return compare(after, before, margin) < 0
 
 
 @dataclass(frozen=True)
@@ -127,6 +147,7 @@ class Verdict:
 
     Attributes:
         kept: False when the rehearsal is rolled back.
+        outcome: ``gain``, ``no gain``, ``rolled back`` or ``not judged``.
         reason: one line saying why.
         before: the reference's mean real return (None: none yet).
         after: the judged phase's mean real return (None: no episode finished).
@@ -134,6 +155,7 @@ class Verdict:
     """
 
     kept: bool
+    outcome: str
     reason: str
     before: float | None
     after: float | None
@@ -141,8 +163,8 @@ class Verdict:
 
     @property
     def label(self) -> str:
-        """``kept`` or ``rolled back`` (the metrics' ``guard`` column)."""
-        return "kept" if self.kept else "rolled back"
+        """The metrics' ``guard`` column: the outcome."""
+        return self.outcome
 
 
 class RehearsalGuard:
@@ -195,13 +217,15 @@ class RehearsalGuard:
             self.kept += 1
             return Verdict(
                 True,
+                "not judged",
                 f"not judged: {len(returns)} episodes after the rehearsal, "
                 f"{len(self.reference)} before (need {cfg.min_episodes})",
                 before,
                 after,
                 self.scale,
             )
-        if worse(returns, self.reference, cfg.margin):
+        outcome = compare(returns, self.reference, cfg.margin)
+        if outcome < 0:
             self.rolled_back += 1
             self.scale *= cfg.shrink
             if self.scale < cfg.min_scale - 1e-12:
@@ -210,6 +234,7 @@ class RehearsalGuard:
                     self.scale = cfg.min_scale
             return Verdict(
                 False,
+                "rolled back",
                 f"real return {after:.4g} after the rehearsal against {before:.4g} before "
                 f"(n={len(returns)}, {len(self.reference)})",
                 before,
@@ -218,10 +243,15 @@ class RehearsalGuard:
             )
         self.kept += 1
         self.reference = list(returns)
-        self.scale = min(1.0, self.scale / cfg.shrink)
+        if outcome > 0:
+            self.scale = min(1.0, self.scale / cfg.shrink)
+        else:
+            self.scale = max(cfg.min_scale, self.scale * cfg.shrink)
         return Verdict(
             True,
-            f"real return {after:.4g} after the rehearsal, {before:.4g} before",
+            "gain" if outcome > 0 else "no gain",
+            f"real return {after:.4g} after the rehearsal, {before:.4g} before"
+            + ("" if outcome > 0 else ": no gain"),
             before,
             after,
             self.scale,

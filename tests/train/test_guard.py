@@ -9,7 +9,7 @@ from stable_baselines3 import PPO, SAC
 
 from rehearsal_data.options import OptionError
 from rehearsal_data.train import guard as guard_module
-from rehearsal_data.train.guard import GuardConfig, RehearsalGuard, worse
+from rehearsal_data.train.guard import GuardConfig, RehearsalGuard, compare, worse
 from rehearsal_data.train.run import RunFolder
 from rehearsal_data.train.trainer import Trainer
 from tests.train.trainer_helpers import make_sim, run_transitions, tiny_config
@@ -26,6 +26,8 @@ def test_worse_asks_for_a_drop_beyond_the_margin_in_standard_errors() -> None:
     assert worse([499.0, 499.0], [500.0, 500.0], margin=1.0)
     assert not worse([500.0, 500.0], [500.0, 500.0], margin=1.0)
     assert worse([10.0], [20.0], margin=1.0)  # single episodes add no spread
+    assert compare([120.0, 122.0, 118.0, 121.0, 119.0], before, margin=1.0) == 1
+    assert compare([101.0, 99.0, 102.0, 98.0, 100.0], before, margin=1.0) == 0
 
 
 def test_the_guard_rehearses_less_after_each_rollback_pauses_then_tries_again() -> None:
@@ -44,11 +46,19 @@ def test_the_guard_rehearses_less_after_each_rollback_pauses_then_tries_again() 
     assert g.judge([9.0, 9.5]) is None and g.scale == 0.25  # ...two: try the shortest again
     assert g.sim_steps(8192) == 2048
     g.begin()
-    kept = g.judge([9.2, 9.4])  # the reference is now the paused phases' returns
-    assert kept is not None and kept.kept and kept.scale == 0.5
+    kept = g.judge([12.0, 12.2])  # a gain on the reference, the paused phases' returns
+    assert kept is not None and (kept.kept, kept.outcome, kept.scale) == (True, "gain", 0.5)
     g.begin()
-    assert g.judge([9.3, 9.6]).scale == 1.0  # type: ignore[union-attr]
-    assert (g.kept, g.rolled_back) == (2, 3)
+    assert g.judge([14.0, 14.1]).scale == 1.0  # type: ignore[union-attr]
+    g.begin()
+    flat = g.judge([14.1, 14.0])  # no gain: kept, but the next rehearsal is shorter
+    assert flat is not None and (flat.kept, flat.outcome, flat.scale) == (True, "no gain", 0.5)
+    assert g.reference == [14.1, 14.0]
+    for _ in range(3):
+        g.begin()
+        g.judge([14.0, 14.1])
+    assert g.scale == 0.25  # no gain shortens down to min_scale, never pauses
+    assert (g.kept, g.rolled_back) == (6, 3)
 
 
 def test_too_few_episodes_are_not_judged_and_state_round_trips() -> None:
@@ -87,7 +97,7 @@ def test_ppo_rehearsals_judged_worse_are_rolled_back_and_shortened(
     tmp_path, monkeypatch, harmful
 ) -> None:
     _, sim = make_sim(tmp_path)
-    monkeypatch.setattr(guard_module, "worse", lambda *_args, **_kw: harmful)
+    monkeypatch.setattr(guard_module, "compare", lambda *_args, **_kw: -1 if harmful else 1)
     cfg = tiny_config(
         tmp_path / "run", sim=sim, schedule="real:200,sim:400", real_budget=600, guard=ROLLBACK
     )
@@ -109,13 +119,13 @@ def test_ppo_rehearsals_judged_worse_are_rolled_back_and_shortened(
         assert _same_parameters(trainer.model, guard_zip, PPO)
     else:
         assert sim_steps == [400, 400]
-        assert verdicts == ["", "kept", "kept"]
+        assert verdicts == ["", "gain", "gain"]
         assert summary["guard"]["kept"] == 2 and summary["guard"]["rolled_back"] == 0
 
 
 def test_a_paused_guard_skips_simulated_phases(tmp_path, monkeypatch) -> None:
     _, sim = make_sim(tmp_path)
-    monkeypatch.setattr(guard_module, "worse", lambda *_args, **_kw: True)
+    monkeypatch.setattr(guard_module, "compare", lambda *_args, **_kw: -1)
     cfg = tiny_config(
         tmp_path / "run",
         sim=sim,
@@ -136,7 +146,7 @@ def test_a_paused_guard_skips_simulated_phases(tmp_path, monkeypatch) -> None:
 
 def test_sac_keeps_its_real_replay_when_a_rehearsal_is_rolled_back(tmp_path, monkeypatch) -> None:
     _, sim = make_sim(tmp_path)
-    monkeypatch.setattr(guard_module, "worse", lambda *_args, **_kw: True)
+    monkeypatch.setattr(guard_module, "compare", lambda *_args, **_kw: -1)
     cfg = tiny_config(
         tmp_path / "run",
         sim=sim,
@@ -156,6 +166,8 @@ def test_sac_keeps_its_real_replay_when_a_rehearsal_is_rolled_back(tmp_path, mon
     # share goes 0.5, 0.5, then 0.25, and the next would be at 0.125 of the batch.
     assert buffer.sim_ratio == pytest.approx(0.25)
     assert summary["guard"] == {"kept": 1, "rolled_back": 2, "scale": 0.25}
+    rows = [r for r in RunFolder(tmp_path / "run").read_metrics() if r["kind"] == "real"]
+    assert [r["guard"] for r in rows] == ["not judged", "rolled back", "rolled back"]
     guard_zip = RunFolder(tmp_path / "run").guard_path / "model.zip"
     assert _same_parameters(trainer.model, guard_zip, SAC)
     assert np.isclose(trainer.model.log_ent_coef.item(), SAC.load(guard_zip).log_ent_coef.item())
