@@ -11,10 +11,26 @@ import typer
 
 from cli._common import emit_json, handle_errors, progress
 from rehearsal_data.data.sources import IngestOptions, ingest
-from rehearsal_data.data.sources.files import parse_mapping
+from rehearsal_data.data.sources.mapping import parse_mapping
 from rehearsal_data.data.sources.gym import DEFAULT_STEPS
 
 __all__ = ["register"]
+
+
+class DoneMeans(StrEnum):
+    """What a single done column means."""
+
+    terminated = "terminated"
+    truncated = "truncated"
+    auto = "auto"
+
+
+class NextObs(StrEnum):
+    """Where next_obs comes from."""
+
+    column = "column"
+    next_row = "next-row"
+    next_row_final = "next-row-final"
 
 
 class Algo(StrEnum):
@@ -109,7 +125,45 @@ def ingest_command(
             "--map",
             metavar="COL=FIELD",
             help="files: take FIELD from column COL ('a,b,c=obs' stacks columns, "
-            "'s*=obs' takes s0, s1, ...); repeatable.",
+            "'s*=obs' takes s0, s1, ...; 'COL=done' a single done flag, with --done-means; "
+            "'truncated=false' a constant flag); repeatable.",
+        ),
+    ] = None,
+    done_means: Annotated[
+        DoneMeans | None,
+        typer.Option(
+            "--done-means",
+            help="files: what the done column means: every done terminated, every done "
+            "truncated, or auto: truncated on the step reaching --max-episode-steps, "
+            "terminated before.",
+            show_default=False,
+        ),
+    ] = None,
+    max_episode_steps: Annotated[
+        int | None,
+        typer.Option(
+            "--max-episode-steps",
+            metavar="N",
+            help="files, with --done-means auto: the episode limit (as Gymnasium's TimeLimit).",
+            show_default=False,
+        ),
+    ] = None,
+    next_obs: Annotated[
+        NextObs,
+        typer.Option(
+            "--next-obs",
+            help="files: 'column' (a next_obs column), 'next-row' (row t+1's obs; each "
+            "episode's last row is dropped) or 'next-row-final' (each episode's last row is "
+            "its final state, not a step).",
+        ),
+    ] = NextObs.column,
+    spaces_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--spaces",
+            metavar="SPACES.toml|.json",
+            help="files: the observation and action spaces, declared in a TOML/JSON file.",
+            show_default=False,
         ),
     ] = None,
     keep_info: Annotated[
@@ -121,6 +175,7 @@ def ingest_command(
     ] = False,
 ) -> None:
     """Ingest a source into a versioned dataset: one new version, or nothing on bad input."""
+    pairs, constants = parse_mapping(mapping or [])
     options = IngestOptions(
         steps=steps,
         episodes=episodes,
@@ -129,7 +184,12 @@ def ingest_command(
         deterministic=deterministic,
         seed=seed,
         env_id=env,
-        mapping=parse_mapping(mapping or []),
+        mapping=pairs,
+        constants=constants,
+        done_means=done_means.value if done_means is not None else None,
+        max_episode_steps=max_episode_steps,
+        next_obs=next_obs.value,
+        spaces_file=str(spaces_file) if spaces_file is not None else None,
         keep_info=keep_info,
         vecnormalize=str(vecnormalize) if vecnormalize is not None else None,
     )

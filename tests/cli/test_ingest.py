@@ -22,6 +22,7 @@ JSON_FIELDS = {
     "added_episodes",
     "transitions",
     "episodes",
+    "notes",
 }
 
 
@@ -340,7 +341,7 @@ def test_discrete_action_out_of_range(tmp_path: Path) -> None:
             "--env NoSuchEnv-v0: unknown or unavailable env id",
         ),
         (["log.parquet", "--seed", "3"], "--seed applies only to gym:ENV_ID sources"),
-        (["log.parquet", "--map", "obs"], "--map expects COLUMN=FIELD, got 'obs'"),
+        (["log.parquet", "--map", "obs"], "--map expects COLUMN=FIELD or FLAG=true|false, got 'obs'"),
         (["log.parquet", "--map", "x=state"], "unknown field 'state'"),
         (["log.parquet", "--map", "x=obs"], "--map x=obs names missing column(s) ['x']"),
         (["log.parquet", "--keep-info"], "no column for field 'info'"),

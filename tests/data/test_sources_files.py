@@ -127,7 +127,7 @@ def test_mapping_renames_stacks_and_globs(tmp_path: Path) -> None:
     )
     frame["next_obs"] = [list(v) for v in log["next_obs"]]
     pq.write_table(pa.Table.from_pandas(frame), tmp_path / "log.parquet")
-    mapping = parse_mapping(
+    mapping, _ = parse_mapping(
         [
             "run=episode_id",
             "t=step",

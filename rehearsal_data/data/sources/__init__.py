@@ -75,7 +75,10 @@ SOURCES: dict[str, SourceKind] = {
         "file",
         "a .parquet/.csv file or folder",
         f"{_PKG}.files:ingest",
-        frozenset({"env_id", "mapping", "keep_info"}),
+        frozenset(
+            {"env_id", "mapping", "constants", "done_means", "max_episode_steps", "next_obs"}
+            | {"spaces_file", "keep_info"}
+        ),
     ),
 }
 #: The valid forms of a source, for error messages.
@@ -92,6 +95,11 @@ _FLAGS = {
     "seed": "--seed",
     "env_id": "--env",
     "mapping": "--map",
+    "constants": "--map",
+    "done_means": "--done-means",
+    "max_episode_steps": "--max-episode-steps",
+    "next_obs": "--next-obs",
+    "spaces_file": "--spaces",
     "keep_info": "--keep-info",
 }
 # A scheme is two or more letters, so a Windows drive ("C:\\logs") still reads as a path.

@@ -54,7 +54,17 @@ class IngestOptions:
             Loading it unpickles it: give only a file you trust.
         seed: gym only: seeds the first ``reset`` and the action space.
         env_id: files only: the Gymnasium env whose spaces the data must fit.
-        mapping: files only: ``(file column(s), store field)`` pairs, see ``files.py``.
+        mapping: files only: ``(file column(s), store field)`` pairs, see ``files.py``;
+            the field ``done`` is a single done column, resolved by ``done_means``.
+        constants: files only: ``(flag field, value)`` pairs, a flag that is the same on
+            every row (``--map truncated=false``).
+        done_means: files only: what the done column means: ``"terminated"``,
+            ``"truncated"`` or ``"auto"`` (see :mod:`~rehearsal_data.data.sources.ticks`).
+        max_episode_steps: files only: the episode limit ``done_means="auto"`` judges by.
+        next_obs: files only: ``"column"`` (a next_obs column), ``"next-row"`` or
+            ``"next-row-final"`` (derived from the next row, see ``ticks.py``).
+        spaces_file: files only: a .toml/.json file declaring the spaces
+            (:func:`~rehearsal_data.data.spaces_file.read_spaces_file`).
         keep_info: keep each step's info dict as JSON in the ``info`` column.
     """
 
@@ -67,6 +77,11 @@ class IngestOptions:
     seed: int | None = None
     env_id: str | None = None
     mapping: tuple[tuple[str, str], ...] = ()
+    constants: tuple[tuple[str, bool], ...] = ()
+    done_means: str | None = None
+    max_episode_steps: int | None = None
+    next_obs: str = "column"
+    spaces_file: str | None = None
     keep_info: bool = False
 
 
@@ -91,6 +106,7 @@ class IngestResult:
             "added_episodes": self.added_episodes,
             "transitions": self.transitions,
             "episodes": self.episodes,
+            "notes": list(self.notes),
         }
 
 

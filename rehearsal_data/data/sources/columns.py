@@ -17,13 +17,16 @@ import pyarrow.compute as pc
 from rehearsal_data.errors import InputError
 
 __all__ = [
+    "check_finite",
     "check_no_nulls",
+    "check_steps",
     "flags",
     "floats",
     "integers",
     "is_integer_type",
     "numbered",
     "scalar",
+    "show_id",
     "vector",
 ]
 
@@ -181,3 +184,46 @@ def flags(table: pa.Table, cols: list[str], where: str, fld: str) -> np.ndarray:
             )
         return values.astype(bool)
     raise InputError(f"{where}: column {cols[0]!r} for '{fld}' must hold booleans, got {col.type}")
+
+
+def check_finite(
+    vectors: dict[str, np.ndarray],
+    reward: np.ndarray,
+    step: np.ndarray,
+    episode_raw: np.ndarray,
+    where: str,
+) -> None:
+    """Refuse NaN or infinity, naming the field, the file's row, its episode and step."""
+    for name, values in (*vectors.items(), ("reward", reward)):
+        bad = ~np.isfinite(values)
+        if bad.any():
+            row = int(np.argwhere(bad)[0][0])
+            got = values[row].tolist() if values.ndim > 1 else float(values[row])
+            raise InputError(
+                f"{where}: field '{name}' must be finite, got {got} at row {row} "
+                f"(episode {show_id(episode_raw[row])}, step {int(step[row])})"
+            )
+
+
+def show_id(value: object) -> str:
+    """An episode id as the user wrote it (``7``, ``'run-3'``), not numpy's repr."""
+    return repr(value.item() if isinstance(value, np.generic) else value)
+
+
+def check_steps(episode: np.ndarray, step: np.ndarray, raw_ids: np.ndarray, where: str) -> None:
+    """Each episode's steps, sorted, must be exactly k, k+1, …, k+T-1 (k ≥ 0 its first)."""
+    starts = np.r_[True, episode[1:] != episode[:-1]]
+    first_row = np.maximum.accumulate(np.where(starts, np.arange(len(step)), 0))
+    if (step[starts] < 0).any():
+        i = int(np.flatnonzero(starts)[np.argmax(step[starts] < 0)])
+        raise InputError(
+            f"{where}: episode {show_id(raw_ids[i])} starts at step {int(step[i])}; steps count from 0"
+        )
+    expected = step[first_row] + np.arange(len(step)) - first_row
+    bad = step != expected
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError(
+            f"{where}: episode {show_id(raw_ids[i])} must have consecutive steps without gaps "
+            f"or repeats, expected step {int(expected[i])}, got {int(step[i])}"
+        )

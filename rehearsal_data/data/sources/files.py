@@ -5,9 +5,11 @@ action, reward, next_obs, terminated, truncated`` — with each vector either on
 of lists (Parquet ``list``/``fixed_size_list``; in CSV a JSON list such as
 ``"[0.1, 0.2]"``) or flat numbered columns ``obs_0 … obs_k`` (ordered by number, so
 ``obs_10`` follows ``obs_9``). Other names are mapped with ``--map SPEC=FIELD``, where
-SPEC is one column (``done=terminated``), a comma list stacked in order
+SPEC is one column (``r=reward``), a comma list stacked in order
 (``x,y,theta=obs``), or a prefix with ``*`` standing for the number (``s*=obs`` takes
-``s0, s1, …``).
+``s0, s1, …``); a single done column and constant flags are mapped too
+(:mod:`~rehearsal_data.data.sources.mapping`), and per-tick logs without next_obs take it
+from the next row (:mod:`~rehearsal_data.data.sources.ticks`).
 
 Rules, chosen so nothing is guessed silently:
 
@@ -37,8 +39,8 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
-from rehearsal_data.data.schema import PARQUET_META_KEY, REQUIRED_COLUMNS, VECTOR_COLUMNS
-from rehearsal_data.data.sources import columns
+from rehearsal_data.data.schema import PARQUET_META_KEY, VECTOR_COLUMNS
+from rehearsal_data.data.sources import columns, mapping, ticks
 from rehearsal_data.data.sources.base import (
     Advance,
     IngestOptions,
@@ -49,12 +51,13 @@ from rehearsal_data.data.sources.base import (
     no_progress,
 )
 from rehearsal_data.data.spaces import space_from_dict
+from rehearsal_data.data.spaces_file import read_spaces_file
 from rehearsal_data.errors import InputError
 
 __all__ = ["FIELDS", "SUFFIXES", "FileData", "find_files", "ingest", "parse_mapping", "read_files"]
 
-#: The store fields a file column can fill.
-FIELDS = (*REQUIRED_COLUMNS, "info")
+FIELDS = mapping.FIELDS
+parse_mapping = mapping.parse_mapping
 VECTOR_FIELDS = VECTOR_COLUMNS
 SUFFIXES = (".parquet", ".csv")
 
@@ -70,6 +73,10 @@ class FileData:
         notes: remarks for the user (e.g. ignored columns).
         recorded: the dataset record every file carries when they are all exports of one
             dataset's spaces (``rehearsal datasets export``), else None.
+        fields: what each store field was taken from (see :class:`mapping.Resolved`), the
+            same for every file, or ``{"per_file": {file: fields}}`` when files differ.
+        dropped_rows: rows that are not transitions (the last row of each episode when
+            next_obs comes from the next row).
     """
 
     block: Transitions
@@ -77,30 +84,8 @@ class FileData:
     files: list[Path]
     notes: list[str]
     recorded: dict[str, Any] | None = None
-
-
-def parse_mapping(items: list[str] | tuple[str, ...]) -> tuple[tuple[str, str], ...]:
-    """Parse ``--map SPEC=FIELD`` options into ``(spec, field)`` pairs.
-
-    Raises:
-        InputError: on a malformed item, an unknown field, or a field mapped twice.
-    """
-    pairs: list[tuple[str, str]] = []
-    seen: set[str] = set()
-    for item in items:
-        spec, sep, fld = item.rpartition("=")
-        spec, fld = spec.strip(), fld.strip()
-        if not sep or not spec or not fld:
-            raise InputError(f"--map expects COLUMN=FIELD, got {item!r}")
-        if fld not in FIELDS:
-            raise InputError(
-                f"--map {item!r}: unknown field {fld!r}; expected one of {', '.join(FIELDS)}"
-            )
-        if fld in seen:
-            raise InputError(f"--map: field {fld!r} is mapped more than once")
-        seen.add(fld)
-        pairs.append((spec, fld))
-    return tuple(pairs)
+    fields: dict[str, Any] | None = None
+    dropped_rows: int = 0
 
 
 def find_files(path: Path) -> list[Path]:
@@ -135,44 +120,56 @@ def find_files(path: Path) -> list[Path]:
     return found
 
 
-def read_files(
-    path: Path, mapping: tuple[tuple[str, str], ...] = (), keep_info: bool = False
-) -> FileData:
+def read_files(path: Path, options: IngestOptions | None = None) -> FileData:
     """Read a file or folder into one block of transitions.
 
     Args:
         path: a .parquet/.csv file or a folder of them.
-        mapping: ``(spec, field)`` pairs from :func:`parse_mapping`.
-        keep_info: keep the ``info`` column (JSON strings); without it the column is ignored.
+        options: the file options (``mapping``, ``constants``, ``done_means``,
+            ``max_episode_steps``, ``next_obs``, ``keep_info``); default: none.
 
     Raises:
         InputError: naming the file and column for anything that does not fit.
     """
+    options = options or IngestOptions()
+    mapping.check_options(options)
     files = find_files(path)
     blocks: list[Transitions] = []
     notes: list[str] = []
     integer_actions = True
-    offset = 0
+    offset, dropped = 0, 0
     records = []
+    per_file: dict[str, dict[str, Any]] = {}
     for file in files:
         table = _read_table(file)
         records.append(_export_record(table, file))
-        block, is_int, ignored = _to_block(table, file, dict((f, s) for s, f in mapping), keep_info)
+        read = _to_block(table, file, options)
+        block = read.block
         block.episode_id = block.episode_id + offset
         offset += block.n_episodes
-        integer_actions = integer_actions and is_int
+        integer_actions = integer_actions and read.integer_action
         blocks.append(block)
+        per_file[str(file)] = read.fields
+        dropped += read.dropped
+        ignored = read.ignored
         if records[-1] is not None:  # an export's "source" column: the new version tags anew
             ignored = [c for c in ignored if c != "source"]
         if ignored:
             notes.append(f"{file.name}: ignored columns {', '.join(ignored)}")
+        notes.extend(f"{file.name}: {note}" for note in read.notes)
     first = records[0] if records else None
     recorded = (
         first
         if first is not None and all(r is not None and _same_spaces(r, first) for r in records)
         else None
     )
-    return FileData(Transitions.concat(blocks), integer_actions, files, notes, recorded)
+    described = list(per_file.values())
+    fields = (
+        described[0] if all(d == described[0] for d in described) else {"per_file": per_file}
+    )
+    return FileData(
+        Transitions.concat(blocks), integer_actions, files, notes, recorded, fields, dropped
+    )
 
 
 def _export_record(table: pa.Table, file: Path) -> dict[str, Any] | None:
@@ -201,8 +198,8 @@ def ingest(
 ) -> IngestResult:
     """Append a file or folder of transitions to ``dataset`` as one version.
 
-    The spaces come, in this order, from ``--env`` (checked against an existing
-    dataset's), from the existing dataset (the data must fit them), from the record a
+    The spaces come, in this order, from ``--env`` or a ``--spaces`` file (either checked
+    against an existing dataset's; not both), from the existing dataset (the data must fit them), from the record a
     ``rehearsal datasets export`` file carries (its dataset's spaces and env id, inferred
     or not as they were), or are inferred from the data and recorded as inferred (see
     :func:`~rehearsal_data.data.sources.base.infer_spaces`).
@@ -213,7 +210,12 @@ def ingest(
     from rehearsal_data.data.sources.gym import make_env
     from rehearsal_data.data.store import TransitionStore
 
-    data = read_files(Path(path), options.mapping, options.keep_info)
+    if options.env_id is not None and options.spaces_file is not None:
+        raise InputError(
+            "--env and --spaces both give the spaces; give one of them, not both"
+        )
+    declared = read_spaces_file(options.spaces_file) if options.spaces_file else None
+    data = read_files(Path(path), options)
     advance(len(data.block))
     env_id, inferred = options.env_id, False
     if options.env_id is not None:
@@ -221,6 +223,9 @@ def ingest(
         obs_space, act_space = env.observation_space, env.action_space
         env.close()
         spaces_from = "env"
+    elif declared is not None:
+        obs_space, act_space = declared
+        spaces_from = "file"
     elif TransitionStore.exists(dataset):
         store = TransitionStore.open(dataset)
         obs_space, act_space, env_id = store.observation_space, store.action_space, store.env_id
@@ -239,11 +244,13 @@ def ingest(
         "kind": "file",
         "path": str(path),
         "files": [str(f) for f in data.files],
-        "mapping": {spec: fld for spec, fld in options.mapping},
+        **source_record(options, data),
         "spaces": spaces_from,
     }
     if options.env_id is not None:
         source["env_id"] = options.env_id
+    if options.spaces_file is not None:
+        source["spaces_file"] = str(options.spaces_file)
     return commit_block(
         dataset,
         data.block,
@@ -254,6 +261,32 @@ def ingest(
         spaces_inferred=inferred,
         notes=tuple(data.notes),
     )
+
+
+def source_record(options: IngestOptions, data: FileData) -> dict[str, Any]:
+    """What a file version records of how its rows were made (exact: every mapping item,
+    constant, derived field and the done rule).
+
+    Returns:
+        ``mapping``: the ``--map`` items as given, ``[[spec, field], ...]``;
+        ``constants``: ``{flag: bool}``; ``done``: ``{"means", "max_episode_steps"}`` or
+        None; ``next_obs``: the rule (``"column"``, ``"next-row"``, ``"next-row-final"``);
+        ``fields``: per store field, what it was taken from (:class:`mapping.Resolved`);
+        ``dropped_rows``: rows that are not transitions.
+    """
+    uses_done = options.done_means is not None or any(f == "done" for _, f in options.mapping)
+    return {
+        "mapping": [[spec, fld] for spec, fld in options.mapping],
+        "constants": dict(options.constants),
+        "done": (
+            {"means": options.done_means, "max_episode_steps": options.max_episode_steps}
+            if uses_done
+            else None
+        ),
+        "next_obs": options.next_obs,
+        "fields": data.fields,
+        "dropped_rows": data.dropped_rows,
+    }
 
 
 def _read_table(file: Path) -> pa.Table:
@@ -268,133 +301,128 @@ def _read_table(file: Path) -> pa.Table:
     return table
 
 
-def _to_block(
-    table: pa.Table, file: Path, by_field: dict[str, str], keep_info: bool
-) -> tuple[Transitions, bool, list[str]]:
-    """Pull each field out of ``table``; returns (block, integer action, ignored columns)."""
+@dataclass
+class _Read:
+    """One file read: the block and what the file source reports about it."""
+
+    block: Transitions
+    integer_action: bool
+    ignored: list[str]
+    fields: dict[str, Any]
+    notes: list[str]
+    dropped: int
+
+
+def _to_block(table: pa.Table, file: Path, options: IngestOptions) -> _Read:
+    """Pull each field out of ``table`` by the resolved mapping and the per-tick rules."""
     where = f"source file {str(file)!r}"
-    used: set[str] = set()
-
-    def columns_for(fld: str) -> list[str]:
-        spec = by_field.get(fld)
-        names = table.column_names
-        if spec is not None:
-            if "*" in spec:
-                return columns.numbered(names, spec, where, f"--map {spec}={fld}")
-            cols = [c.strip() for c in spec.split(",")] if "," in spec else [spec]
-            missing = [c for c in cols if c not in names]
-            if missing:
-                raise InputError(
-                    f"{where}: --map {spec}={fld} names missing column(s) {missing}; the file has {names}"
-                )
-            return cols
-        if fld in names:
-            return [fld]
-        if fld in VECTOR_FIELDS:
-            flat = columns.numbered(names, f"{fld}_*", where, None)
-            if flat:
-                return flat
-        return []
-
-    def need(fld: str) -> list[str]:
-        cols = columns_for(fld)
-        if not cols:
-            vec = f", flat columns {fld}_0..{fld}_k" if fld in VECTOR_FIELDS else ""
-            raise InputError(
-                f"{where}: no column for field '{fld}' (expected a column '{fld}'{vec}, "
-                f"or --map COLUMN={fld}); the file has {table.column_names}"
-            )
-        used.update(cols)
-        return cols
-
+    got = mapping.resolve(table.column_names, options, where)
+    cols = got.columns
     vectors: dict[str, np.ndarray] = {}
-    integer_action = False
-    for fld in VECTOR_FIELDS:
-        cols = need(fld)
-        vectors[fld] = columns.vector(table, cols, where, fld)
-        if fld == "action":
-            integer_action = len(cols) == 1 and columns.is_integer_type(table.column(cols[0]).type)
-    if vectors["obs"].shape[1] != vectors["next_obs"].shape[1]:
+    for fld in ("obs", "action", "next_obs"):
+        if fld in cols:
+            vectors[fld] = columns.vector(table, cols[fld], where, fld)
+    integer_action = len(cols["action"]) == 1 and columns.is_integer_type(
+        table.column(cols["action"][0]).type
+    )
+    if "next_obs" in vectors and vectors["obs"].shape[1] != vectors["next_obs"].shape[1]:
         raise InputError(
             f"{where}: obs has {vectors['obs'].shape[1]} values per row but next_obs has {vectors['next_obs'].shape[1]}"
         )
-    episode_raw = columns.scalar(table, need("episode_id"), where, "episode_id")
+    episode_raw = columns.scalar(table, cols["episode_id"], where, "episode_id")
     episode = np.asarray(pd.factorize(episode_raw, sort=False)[0], dtype=np.int64)
-    step = columns.integers(table, need("step"), where, "step")
-    reward = columns.floats(table, need("reward"), where, "reward")
-    terminated = columns.flags(table, need("terminated"), where, "terminated")
-    truncated = columns.flags(table, need("truncated"), where, "truncated")
+    step = columns.integers(table, cols["step"], where, "step")
+    reward = columns.floats(table, cols["reward"], where, "reward")
+    n = len(step)
+    flags: dict[str, np.ndarray] = {}
+    for fld in (*mapping.FLAG_FIELDS, "done"):
+        if fld in cols:
+            flags[fld] = columns.flags(table, cols[fld], where, fld)
+        elif "constant" in got.record.get(fld, {}):
+            flags[fld] = np.full(n, bool(got.record[fld]["constant"]))
     info = None
-    if keep_info:
-        info_cols = need("info")
-        col = table.column(info_cols[0])
+    if options.keep_info:
+        col = table.column(cols["info"][0])
         if not pa.types.is_string(col.type) and not pa.types.is_large_string(col.type):
             raise InputError(
-                f"{where}: column {info_cols[0]!r} for 'info' must hold JSON strings, got {col.type}"
+                f"{where}: column {cols['info'][0]!r} for 'info' must hold JSON strings, got {col.type}"
             )
         info = np.asarray(col.to_pylist(), dtype=object)
 
     # Before sorting, so the message names the file's own row and episode id; infer_spaces
     # needs finite values, and this is the better message than the store's.
-    _check_finite(vectors, reward, step, episode_raw, where)
+    columns.check_finite(vectors, reward, step, episode_raw, where)
     sort = np.lexsort((step, episode))  # stable: by episode, then step
     # Already in order (the usual case): a slice, so no copies of the data.
     order: np.ndarray | slice = slice(None) if (np.diff(sort) == 1).all() else sort
     episode, step = episode[order], step[order]
-    _check_steps(episode, step, episode_raw[order], where)
+    columns.check_steps(episode, step, episode_raw[order], where)
+    rows = {
+        "obs": vectors["obs"][order],
+        "action": vectors["action"][order],
+        "reward": reward[order],
+        **{f: v[order] for f, v in flags.items()},
+    }
+    if "next_obs" in vectors:
+        rows["next_obs"] = vectors["next_obs"][order]
+    if info is not None:
+        rows["info"] = info[order]
+    notes: list[str] = []
+    dropped = 0
+    if options.next_obs != "column":
+        flagged = np.zeros(n, dtype=bool)
+        for f in flags:
+            flagged |= rows[f]
+        derived = ticks.next_obs_from_rows(episode, rows["obs"], flagged, options.next_obs)
+        keep, take = derived.keep, derived.flags_from
+        moved = {f: rows[f][take] for f in flags}
+        rows = {k: v[keep] for k, v in rows.items()}
+        rows.update(moved)
+        rows["next_obs"] = derived.next_obs
+        # Renumber: an episode of one row is gone, and ids must stay 0..E-1 for the offset.
+        episode = np.unique(episode[keep], return_inverse=True)[1].astype(np.int64)
+        step = step[keep]
+        dropped = derived.dropped
+        notes.append(_next_obs_note(options.next_obs, derived))
+    if "done" in flags:
+        means = str(options.done_means)
+        rows["terminated"], rows["truncated"] = ticks.resolve_done(
+            rows.pop("done"), step, means, options.max_episode_steps, where
+        )
+        notes.append(
+            f"done column {cols['done'][0]!r} as {means}: {int(rows['terminated'].sum())} "
+            f"terminated, {int(rows['truncated'].sum())} truncated"
+        )
     block = Transitions(
         episode_id=episode,
         step=step,
-        obs=vectors["obs"][order],
-        action=vectors["action"][order],
-        reward=reward[order],
-        next_obs=vectors["next_obs"][order],
-        terminated=terminated[order],
-        truncated=truncated[order],
-        info=info[order] if info is not None else None,
+        obs=rows["obs"],
+        action=rows["action"],
+        reward=rows["reward"],
+        next_obs=rows["next_obs"],
+        terminated=rows["terminated"],
+        truncated=rows["truncated"],
+        info=rows.get("info"),
     )
+    used = {c for cs in cols.values() for c in cs}
     ignored = [c for c in table.column_names if c not in used]
-    return block, integer_action, ignored
+    return _Read(block, integer_action, ignored, got.record, notes, dropped)
 
 
-def _check_finite(
-    vectors: dict[str, np.ndarray],
-    reward: np.ndarray,
-    step: np.ndarray,
-    episode_raw: np.ndarray,
-    where: str,
-) -> None:
-    """Refuse NaN or infinity, naming the field, the file's row, its episode and step."""
-    for name, values in (*vectors.items(), ("reward", reward)):
-        bad = ~np.isfinite(values)
-        if bad.any():
-            row = int(np.argwhere(bad)[0][0])
-            got = values[row].tolist() if values.ndim > 1 else float(values[row])
-            raise InputError(
-                f"{where}: field '{name}' must be finite, got {got} at row {row} "
-                f"(episode {_show(episode_raw[row])}, step {int(step[row])})"
-            )
-
-
-def _show(value: object) -> str:
-    """An episode id as the user wrote it (``7``, ``'run-3'``), not numpy's repr."""
-    return repr(value.item() if isinstance(value, np.generic) else value)
-
-
-def _check_steps(episode: np.ndarray, step: np.ndarray, raw_ids: np.ndarray, where: str) -> None:
-    """Each episode's steps, sorted, must be exactly k, k+1, …, k+T-1 (k ≥ 0 its first)."""
-    starts = np.r_[True, episode[1:] != episode[:-1]]
-    first_row = np.maximum.accumulate(np.where(starts, np.arange(len(step)), 0))
-    if (step[starts] < 0).any():
-        i = int(np.flatnonzero(starts)[np.argmax(step[starts] < 0)])
-        raise InputError(
-            f"{where}: episode {_show(raw_ids[i])} starts at step {int(step[i])}; steps count from 0"
+def _next_obs_note(rule: str, derived: ticks.NextObs) -> str:
+    if rule == "next-row":
+        text = (
+            f"next_obs taken from the next row; the last row of each episode has none and "
+            f"was dropped ({derived.dropped} rows"
         )
-    expected = step[first_row] + np.arange(len(step)) - first_row
-    bad = step != expected
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise InputError(
-            f"{where}: episode {_show(raw_ids[i])} must have consecutive steps without gaps "
-            f"or repeats, expected step {int(expected[i])}, got {int(step[i])}"
+        if derived.dropped_flagged:
+            text += f", {derived.dropped_flagged} of them with an end flag, now lost"
+        text += ")"
+    else:
+        text = (
+            f"next_obs taken from the next row; the last row of each episode is its final "
+            f"state ({derived.dropped} rows: the next_obs and flags of the step before)"
         )
+    if derived.episodes_lost:
+        text += f"; {derived.episodes_lost} episodes of a single row left no transition"
+    return text
