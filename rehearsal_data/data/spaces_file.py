@@ -69,9 +69,7 @@ def read_spaces_file(path: str | Path) -> tuple[spaces.Box, spaces.Box | spaces.
     if unknown or missing:
         said = [f"missing {', '.join(missing)}"] if missing else []
         said += [f"unknown {', '.join(unknown)}"] if unknown else []
-        raise InputError(
-            f"{where}: expected tables {' and '.join(SPACE_KEYS)} ({'; '.join(said)})"
-        )
+        raise InputError(f"{where}: expected tables {' and '.join(SPACE_KEYS)} ({'; '.join(said)})")
     obs = _space(data["observation_space"], f"{where} observation_space")
     act = _space(data["action_space"], f"{where} action_space")
     try:
@@ -87,7 +85,8 @@ def _space(table: Any, where: str) -> spaces.Space[Any]:
     kind = table.get("type", "Box")
     if kind == "Discrete":
         _no_unknown(table, _DISCRETE_KEYS, where)
-        n, start = table.get("n"), table.get("start", 0)
+        n: Any = table.get("n")
+        start: Any = table.get("start", 0)
         if not _is_int(n) or n < 1 or not _is_int(start):
             raise InputError(
                 f"{where}: a Discrete space needs an integer n >= 1 (and an integer start), "

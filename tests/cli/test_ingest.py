@@ -341,7 +341,10 @@ def test_discrete_action_out_of_range(tmp_path: Path) -> None:
             "--env NoSuchEnv-v0: unknown or unavailable env id",
         ),
         (["log.parquet", "--seed", "3"], "--seed applies only to gym:ENV_ID sources"),
-        (["log.parquet", "--map", "obs"], "--map expects COLUMN=FIELD or FLAG=true|false, got 'obs'"),
+        (
+            ["log.parquet", "--map", "obs"],
+            "--map expects COLUMN=FIELD or FLAG=true|false, got 'obs'",
+        ),
         (["log.parquet", "--map", "x=state"], "unknown field 'state'"),
         (["log.parquet", "--map", "x=obs"], "--map x=obs names missing column(s) ['x']"),
         (["log.parquet", "--keep-info"], "no column for field 'info'"),
@@ -432,3 +435,126 @@ def test_observation_outside_a_bounded_box(tmp_path: Path) -> None:
     result = run("ingest", file, "--dataset", tmp_path / "ds", "--env", "MountainCarContinuous-v0")
     assert_refused(result, "column 'obs' row 7 is [-0.5, 0.5], outside the space's bounds")
     assert not (tmp_path / "ds").exists()
+
+
+# -- rig logs: per-tick CSV with its own names, one done column, declared spaces ------------
+
+
+def rig_csv(tmp_path: Path) -> Path:
+    """A per-tick log of a rig: no next_obs, one done column, a 3-step limit."""
+    import pandas as pd
+
+    rng = np.random.default_rng(1)
+    frame = pd.DataFrame(
+        {
+            "run": ["r1"] * 3 + ["r2"] * 3 + ["r3"] * 2,
+            "tick": [0, 1, 2, 0, 1, 2, 0, 1],
+            "angle": rng.uniform(-1, 1, 8),
+            "rate": rng.uniform(-1, 1, 8),
+            "torque": rng.uniform(-1, 1, 8),
+            "cost": rng.normal(size=8),
+            "finished": [0, 0, 1, 0, 0, 1, 0, 1],
+        }
+    )
+    frame.to_csv(tmp_path / "rig.csv", index=False)
+    (tmp_path / "spaces.toml").write_text(
+        "[observation_space]\nlow = [-1.0, -1.0]\nhigh = [1.0, 1.0]\n"
+        "[action_space]\nlow = [-1.0]\nhigh = [1.0]\n"
+    )
+    return tmp_path / "rig.csv"
+
+
+RIG_ARGS = [
+    "--map", "run=episode_id", "--map", "tick=step", "--map", "angle,rate=obs",
+    "--map", "torque=action", "--map", "cost=reward", "--map", "finished=done",
+]  # fmt: skip
+
+
+def test_rig_log_with_done_final_rows_and_declared_spaces(tmp_path: Path) -> None:
+    file = rig_csv(tmp_path)
+    result = run(
+        "ingest", file, "--dataset", tmp_path / "ds", *RIG_ARGS, "--done-means", "auto",
+        "--max-episode-steps", "2", "--next-obs", "next-row-final",
+        "--spaces", tmp_path / "spaces.toml", "--json",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    out = json.loads(result.stdout)
+    assert (out["added_transitions"], out["added_episodes"]) == (5, 3)
+    assert any("its final state (3 rows" in n for n in out["notes"])
+    store = TransitionStore.open(tmp_path / "ds")
+    got = store.read_numpy()
+    # r1, r2 end after their 2nd step (the limit): truncated; r3 after its 1st: terminated.
+    assert got["truncated"].tolist() == [False, True, False, True, False]
+    assert got["terminated"].tolist() == [False, False, False, False, True]
+    assert not store.spaces_inferred and store.observation_space.dtype == np.float32
+    source = store.history()[-1].source
+    assert source["done"] == {"means": "auto", "max_episode_steps": 2}
+    assert source["fields"]["next_obs"] == {"derived": "next-row-final"}
+    shown = run("datasets", "show", tmp_path / "ds", "--json")
+    assert json.loads(shown.stdout)["versions"][-1]["source"]["mapping"][-1] == ["finished", "done"]
+
+
+def test_rig_log_next_row_drops_and_says_so(tmp_path: Path) -> None:
+    file = rig_csv(tmp_path)
+    result = run(
+        "ingest", file, "--dataset", tmp_path / "ds", *RIG_ARGS[:-2], "--map",
+        "finished=terminated", "--map", "truncated=false", "--next-obs", "next-row",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    assert (
+        "note: rig.csv: next_obs taken from the next row; the last row of each episode has "
+        "none and was dropped (3 rows, 3 of them with an end flag, now lost)" in result.stderr
+    )
+    assert "(+5 transitions, +3 episodes)" in result.stdout
+
+
+def test_rig_log_missing_fields_in_one_line(tmp_path: Path) -> None:
+    file = rig_csv(tmp_path)
+    result = run("ingest", file, "--dataset", tmp_path / "ds")
+    assert_refused(
+        result,
+        "no column for fields 'episode_id', 'step', 'obs', 'action', 'reward', 'next_obs', "
+        "'terminated', 'truncated'",
+    )
+    assert not (tmp_path / "ds").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--map", "finished=terminated", "--map", "finished=truncated"],
+         "--map: column 'finished' is mapped to both 'terminated' and 'truncated'"),
+        (["--map", "finished=done", "--next-obs", "next-row"],
+         "column 'finished' for 'done': say what a done is with --done-means"),
+        (["--map", "finished=done", "--done-means", "auto", "--next-obs", "next-row"],
+         "--done-means auto needs --max-episode-steps N"),
+        (["--map", "finished=done", "--done-means", "terminated", "--max-episode-steps", "3",
+          "--next-obs", "next-row"], "--max-episode-steps applies only with --done-means auto"),
+        (["--map", "finished=done", "--done-means", "auto", "--max-episode-steps", "2",
+          "--next-obs", "next-row"], "a step numbered 2 is past the limit"),
+        (["--map", "finished=done", "--done-means", "terminated", "--map", "truncated=false"],
+         "--map 'finished=done' fills both terminated and truncated"),
+        (["--map", "cost=false"], "a constant is for a flag (terminated or truncated), not 'cost'"),
+        (["--map", "finished=done", "--done-means", "terminated", "--next-obs", "next-row",
+          "--spaces", "missing.toml"], "--spaces 'missing.toml': no such file"),
+        (["--map", "finished=done", "--done-means", "terminated", "--next-obs", "next-row",
+          "--spaces", "spaces.toml", "--env", "Pendulum-v1"], "--env and --spaces both give the spaces"),
+        (["--map", "finished=done", "--done-means", "sometimes"], "Invalid value for '--done-means'"),
+    ],
+)  # fmt: skip
+def test_rig_log_bad_options(tmp_path: Path, monkeypatch, args: list[str], message: str) -> None:
+    file = rig_csv(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    base = [a for a in RIG_ARGS if a != "finished=done"]
+    base = [a for i, a in enumerate(base) if not (a == "--map" and i == len(base) - 1)]
+    result = run("ingest", file, "--dataset", tmp_path / "ds", *base, *args)
+    if message.startswith("Invalid value"):  # typer's own check of a choice
+        assert result.exit_code == 2 and message in result.stderr
+    else:
+        assert_refused(result, message)
+    assert not (tmp_path / "ds").exists()
+
+
+def test_spaces_for_another_source(tmp_path: Path) -> None:
+    result = run("ingest", "gym:Pendulum-v1", "--dataset", tmp_path / "ds", "--spaces", "s.toml")
+    assert_refused(result, "--spaces applies only to a .parquet/.csv file or folder sources")

@@ -268,3 +268,353 @@ def test_a_dataset_is_not_a_folder_of_logs(tmp_path: Path) -> None:
     ingest(str(tmp_path / "log.parquet"), tmp_path / "ds")
     with pytest.raises(InputError, match="is a Delta table"):
         ingest(str(tmp_path / "ds"), tmp_path / "other")
+
+
+# -- rig logs: per-tick rows, one done column, constant flags, declared spaces ---------------
+
+
+def tick_log() -> pd.DataFrame:
+    """A per-tick rig log: episode 'a' hits the 4-step limit, 'b' fails at its third step.
+
+    No next_obs column, one done column, the rig's own column names.
+    """
+    obs = np.arange(7 * 2, dtype=float).reshape(7, 2)
+    return pd.DataFrame(
+        {
+            "run": ["a"] * 4 + ["b"] * 3,
+            "tick": [0, 1, 2, 3, 0, 1, 2],
+            "x": obs[:, 0],
+            "v": obs[:, 1],
+            "u": np.linspace(-1, 1, 7),
+            "r": np.arange(7, dtype=float),
+            "done": [False, False, False, True, False, False, True],
+        }
+    )
+
+
+RIG_MAP = ("run=episode_id", "tick=step", "x,v=obs", "u=action", "r=reward")
+
+
+def rig_options(*extra: str, **fields) -> IngestOptions:
+    pairs, constants = parse_mapping([*RIG_MAP, *extra])
+    return IngestOptions(mapping=pairs, constants=constants, **fields)
+
+
+def test_every_missing_field_is_named_in_one_message(tmp_path: Path) -> None:
+    tick_log().to_csv(tmp_path / "rig.csv", index=False)
+    with pytest.raises(InputError) as err:
+        read_files(tmp_path / "rig.csv")
+    message = str(err.value)
+    assert message.count("\n") == 0
+    assert (
+        "no column for fields 'episode_id', 'step', 'obs', 'action', 'reward', 'next_obs', "
+        "'terminated', 'truncated'" in message
+    )
+    # The hints a rig log needs: the next row, the done column, a constant flag.
+    assert "--next-obs next-row" in message and "the file has a 'done' column" in message
+    assert "--map truncated=false" in message
+
+
+def test_missing_fields_and_missing_mapped_columns_come_together(tmp_path: Path) -> None:
+    tick_log().to_csv(tmp_path / "rig.csv", index=False)
+    pairs, _ = parse_mapping(["run=episode_id", "t=step", "x,w=obs"])
+    with pytest.raises(InputError) as err:
+        read_files(tmp_path / "rig.csv", IngestOptions(mapping=pairs))
+    message = str(err.value)
+    assert "--map t=step names missing column(s) ['t']" in message
+    assert "--map x,w=obs names missing column(s) ['w']" in message
+    assert (
+        "no column for fields 'action', 'reward', 'next_obs', 'terminated', 'truncated'" in message
+    )
+
+
+@pytest.mark.parametrize(
+    ("means", "terminated", "truncated"),
+    [
+        ("terminated", [0, 0, 1, 0, 0, 1], [0] * 6),
+        ("truncated", [0] * 6, [0, 0, 1, 0, 0, 1]),
+    ],
+)
+def test_done_column_means_one_flag(tmp_path: Path, means, terminated, truncated) -> None:
+    log = tick_log()
+    log["next_x"], log["next_v"] = log["x"] + 100, log["v"] + 100
+    log = log[log["tick"] < 3].reset_index(drop=True)  # a: ticks 0-2, b: ticks 0-2
+    log.loc[[2, 5], "done"] = True
+    log.to_csv(tmp_path / "rig.csv", index=False)
+    options = rig_options("next_x,next_v=next_obs", "done=done", done_means=means)
+    ingest(str(tmp_path / "rig.csv"), tmp_path / "ds", options)
+    got = TransitionStore.open(tmp_path / "ds").read_numpy()
+    assert got["terminated"].astype(int).tolist() == terminated
+    assert got["truncated"].astype(int).tolist() == truncated
+
+
+def test_done_auto_truncates_at_the_limit_and_terminates_before(tmp_path: Path) -> None:
+    log = tick_log()
+    log["next_x"], log["next_v"] = log["x"] + 100, log["v"] + 100
+    log.to_csv(tmp_path / "rig.csv", index=False)
+    options = rig_options(
+        "next_x,next_v=next_obs", "done=done", done_means="auto", max_episode_steps=4
+    )
+    result = ingest(str(tmp_path / "rig.csv"), tmp_path / "ds", options)
+    got = TransitionStore.open(tmp_path / "ds").read_numpy()
+    # a: done at step 3 = the 4th step, the limit -> truncated; b: done at step 2 -> terminated.
+    assert got["truncated"].tolist() == [False, False, False, True, False, False, False]
+    assert got["terminated"].tolist() == [False, False, False, False, False, False, True]
+    assert "rig.csv: done column 'done' as auto: 1 terminated, 1 truncated" in result.notes
+
+
+def test_done_auto_refuses_a_step_past_the_limit(tmp_path: Path) -> None:
+    log = tick_log()
+    log["next_x"], log["next_v"] = log["x"], log["v"]
+    log.to_csv(tmp_path / "rig.csv", index=False)
+    options = rig_options(
+        "next_x,next_v=next_obs", "done=done", done_means="auto", max_episode_steps=3
+    )
+    with pytest.raises(InputError, match=re.escape("a step numbered 3 is past the limit")):
+        ingest(str(tmp_path / "rig.csv"), tmp_path / "ds", options)
+    assert not (tmp_path / "ds").exists()
+
+
+def test_next_obs_from_the_next_row_drops_each_episodes_last_row(tmp_path: Path) -> None:
+    tick_log().to_csv(tmp_path / "rig.csv", index=False)
+    options = rig_options("done=done", done_means="terminated", next_obs="next-row")
+    result = ingest(str(tmp_path / "rig.csv"), tmp_path / "ds", options)
+    got = TransitionStore.open(tmp_path / "ds").read_numpy()
+    obs = tick_log()[["x", "v"]].to_numpy()
+    keep = [0, 1, 2, 4, 5]  # the rows with a next row in their episode
+    np.testing.assert_array_equal(got["obs"], obs[keep])
+    np.testing.assert_array_equal(got["next_obs"], obs[[1, 2, 3, 5, 6]])
+    np.testing.assert_array_equal(got["reward"], np.asarray(keep, dtype=float))
+    # Both done rows were last rows: dropped with their flag, and the note says so.
+    assert not got["terminated"].any() and not got["truncated"].any()
+    assert (result.added_transitions, result.added_episodes) == (5, 2)
+    assert (
+        "rig.csv: next_obs taken from the next row; the last row of each episode has none and "
+        "was dropped (2 rows, 2 of them with an end flag, now lost)" in result.notes
+    )
+    source = TransitionStore.open(tmp_path / "ds").history()[-1].source
+    assert source["dropped_rows"] == 2 and source["next_obs"] == "next-row"
+
+
+def test_next_obs_final_row_is_the_state_the_episode_ended_in(tmp_path: Path) -> None:
+    tick_log().to_csv(tmp_path / "rig.csv", index=False)
+    options = rig_options(
+        "done=done", done_means="auto", max_episode_steps=3, next_obs="next-row-final"
+    )
+    ingest(str(tmp_path / "rig.csv"), tmp_path / "ds", options)
+    got = TransitionStore.open(tmp_path / "ds").read_numpy()
+    obs = tick_log()[["x", "v"]].to_numpy()
+    np.testing.assert_array_equal(got["next_obs"], obs[[1, 2, 3, 5, 6]])
+    # a's final state came after its 3rd step (the limit): truncated; b's after its 2nd.
+    assert got["truncated"].tolist() == [False, False, True, False, False]
+    assert got["terminated"].tolist() == [False, False, False, False, True]
+
+
+def test_single_row_episodes_leave_no_ids_behind(tmp_path: Path) -> None:
+    log = pd.concat([tick_log().iloc[:1].assign(run="solo"), tick_log()], ignore_index=True)
+    log.to_csv(tmp_path / "rig.csv", index=False)
+    options = rig_options("done=done", done_means="terminated", next_obs="next-row")
+    result = ingest(str(tmp_path / "rig.csv"), tmp_path / "ds", options)
+    assert (result.added_transitions, result.added_episodes) == (5, 2)
+    assert any("1 episodes of a single row left no transition" in n for n in result.notes)
+    got = TransitionStore.open(tmp_path / "ds").read_numpy()
+    assert np.unique(got["episode_id"]).tolist() == [0, 1]
+
+
+def test_constant_flags(tmp_path: Path) -> None:
+    log = tick_log().rename(columns={"done": "fell"})
+    log.to_csv(tmp_path / "rig.csv", index=False)
+    options = rig_options("fell=terminated", "truncated=false", next_obs="next-row-final")
+    ingest(str(tmp_path / "rig.csv"), tmp_path / "ds", options)
+    got = TransitionStore.open(tmp_path / "ds").read_numpy()
+    assert got["terminated"].tolist() == [False, False, True, False, True]
+    assert not got["truncated"].any()
+    source = TransitionStore.open(tmp_path / "ds").history()[-1].source
+    assert source["constants"] == {"truncated": False}
+    assert source["fields"]["truncated"] == {"constant": False}
+
+
+def test_the_recorded_mapping_is_exact(tmp_path: Path) -> None:
+    log = tick_log().rename(columns={"x": "s0", "v": "s1"})
+    log.to_csv(tmp_path / "rig.csv", index=False)
+    pairs, constants = parse_mapping(
+        ["run=episode_id", "tick=step", "s*=obs", "u=action", "r=reward", "done=done"]
+    )
+    options = IngestOptions(
+        mapping=pairs, constants=constants, done_means="auto", max_episode_steps=4,
+        next_obs="next-row",
+    )  # fmt: skip
+    ingest(str(tmp_path / "rig.csv"), tmp_path / "ds", options)
+    source = TransitionStore.open(tmp_path / "ds").history()[-1].source
+    assert source["mapping"] == [
+        ["run", "episode_id"], ["tick", "step"], ["s*", "obs"], ["u", "action"],
+        ["r", "reward"], ["done", "done"],
+    ]  # fmt: skip
+    assert source["done"] == {"means": "auto", "max_episode_steps": 4}
+    done_rule = {
+        "derived": "done", "columns": ["done"], "done_means": "auto", "max_episode_steps": 4,
+    }  # fmt: skip
+    assert source["fields"] == {
+        "episode_id": {"columns": ["run"], "map": "run"},
+        "step": {"columns": ["tick"], "map": "tick"},
+        "obs": {"columns": ["s0", "s1"], "map": "s*"},
+        "action": {"columns": ["u"], "map": "u"},
+        "reward": {"columns": ["r"], "map": "r"},
+        "next_obs": {"derived": "next-row"},
+        "terminated": done_rule,
+        "truncated": done_rule,
+    }
+    assert source["constants"] == {} and source["dropped_rows"] == 2
+
+
+SPACES_TOML = """
+[observation_space]
+low = [-20.0, -inf]
+high = [20.0, inf]
+
+[action_space]
+low = -1.0
+high = 1.0
+shape = [1]
+"""
+
+
+@pytest.mark.parametrize("suffix", [".toml", ".json"])
+def test_spaces_declared_in_a_file(tmp_path: Path, suffix: str) -> None:
+    tick_log().to_csv(tmp_path / "rig.csv", index=False)
+    spaces_file = tmp_path / f"spaces{suffix}"
+    if suffix == ".toml":
+        spaces_file.write_text(SPACES_TOML)
+    else:  # the datasets show --json form, with "inf" strings, a Discrete action
+        spaces_file.write_text(
+            '{"observation_space": {"type": "Box", "shape": [2], "dtype": "float64",'
+            ' "low": [-20, "-inf"], "high": [20, "inf"]},'
+            ' "action_space": {"type": "Box", "low": [-1], "high": [1]}}'
+        )
+    options = rig_options(
+        "done=done", done_means="terminated", next_obs="next-row", spaces_file=str(spaces_file)
+    )
+    ingest(str(tmp_path / "rig.csv"), tmp_path / "ds", options)
+    store = TransitionStore.open(tmp_path / "ds")
+    assert not store.spaces_inferred and store.env_id is None
+    obs_space = store.observation_space
+    assert obs_space.dtype == (np.float32 if suffix == ".toml" else np.float64)
+    assert obs_space.low.tolist() == [-20.0, -np.inf] and obs_space.high.tolist() == [20.0, np.inf]
+    assert store.action_space == spaces.Box(-1.0, 1.0, (1,), np.float32)
+    source = store.history()[-1].source
+    assert source["spaces"] == "file" and source["spaces_file"] == str(spaces_file)
+
+
+def test_a_declared_discrete_action_space(tmp_path: Path) -> None:
+    log = tick_log().assign(u=[0, 1, 2, 0, 1, 2, 0])
+    log.to_csv(tmp_path / "rig.csv", index=False)
+    (tmp_path / "spaces.toml").write_text(
+        "[observation_space]\nlow = -50.0\nhigh = 50.0\nshape = [2]\n"
+        '[action_space]\ntype = "Discrete"\nn = 4\n'
+    )
+    options = rig_options(
+        "done=done", done_means="terminated", next_obs="next-row",
+        spaces_file=str(tmp_path / "spaces.toml"),
+    )  # fmt: skip
+    ingest(str(tmp_path / "rig.csv"), tmp_path / "ds", options)
+    assert TransitionStore.open(tmp_path / "ds").action_space == spaces.Discrete(4)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[observation_space]\nlow = 0\n", "expected tables observation_space and action_space (missing action_space)"),
+        ("[observation_space]\nlow = [0]\nhigh = [1]\n[action_space]\nn = 2\n", "action_space: unknown key(s) n"),
+        ("[observation_space]\nlow = 0\nhigh = 1\n[action_space]\nlow = 0\nhigh = 1\nshape = [1]\n",
+         "observation_space: low and high are single numbers; give the shape too"),
+        ("[observation_space]\nlow = [1, 0]\nhigh = [0, 1]\n[action_space]\ntype = 'Discrete'\nn = 2\n",
+         "low must not exceed high, got 1.0 > 0.0 at dimension 0"),
+        ("[observation_space]\nlow = [0]\nhigh = [1]\n[action_space]\ntype = 'Discrete'\nn = 0\n",
+         "a Discrete space needs an integer n >= 1"),
+        ("[observation_space\n", "cannot be parsed"),
+    ],
+)  # fmt: skip
+def test_bad_spaces_files_are_refused(tmp_path: Path, text: str, message: str) -> None:
+    tick_log().to_csv(tmp_path / "rig.csv", index=False)
+    (tmp_path / "spaces.toml").write_text(text)
+    options = rig_options(
+        "done=done", done_means="terminated", next_obs="next-row",
+        spaces_file=str(tmp_path / "spaces.toml"),
+    )  # fmt: skip
+    with pytest.raises(InputError, match=re.escape(message)):
+        ingest(str(tmp_path / "rig.csv"), tmp_path / "ds", options)
+    assert not (tmp_path / "ds").exists()
+
+
+def test_declared_spaces_are_checked_against_the_data(tmp_path: Path) -> None:
+    tick_log().to_csv(tmp_path / "rig.csv", index=False)
+    (tmp_path / "spaces.toml").write_text(
+        "[observation_space]\nlow = -5.0\nhigh = 5.0\nshape = [2]\n"
+        "[action_space]\nlow = [-1.0]\nhigh = [1.0]\n"
+    )
+    options = rig_options(
+        "done=done", done_means="terminated", next_obs="next-row",
+        spaces_file=str(tmp_path / "spaces.toml"),
+    )  # fmt: skip
+    with pytest.raises(InputError, match="outside the space's bounds"):
+        ingest(str(tmp_path / "rig.csv"), tmp_path / "ds", options)
+    assert not (tmp_path / "ds").exists()
+
+
+@pytest.mark.parametrize(
+    ("items", "message"),
+    [
+        (["done=terminated", "done=truncated"],
+         "column 'done' is mapped to both 'terminated' and 'truncated'; each column fills one "
+         "field; map a single done column as --map COLUMN=done with --done-means"),
+        (["reward=false"], "a constant is for a flag (terminated or truncated), not 'reward'"),
+        (["d=done", "truncated=false"], "--map 'd=done' fills both terminated and truncated; do not also give 'truncated=false'"),
+        (["d=done", "t=terminated"], "do not also give 't=terminated'"),
+        (["truncated=false", "cut=truncated"], "field 'truncated' is mapped more than once"),
+    ],
+)  # fmt: skip
+def test_mapping_refusals_for_flags(items: list[str], message: str) -> None:
+    with pytest.raises(InputError, match=re.escape(message)):
+        parse_mapping(items)
+
+
+@pytest.mark.parametrize(
+    ("extra", "fields", "message"),
+    [
+        (["done=done"], {"next_obs": "next-row"}, "column 'done' for 'done': say what a done is with --done-means terminated|truncated|auto"),
+        ([], {"done_means": "auto", "next_obs": "next-row"}, "--done-means auto needs --max-episode-steps N"),
+        (["done=done"], {"done_means": "terminated", "max_episode_steps": 4, "next_obs": "next-row"},
+         "--max-episode-steps applies only with --done-means auto"),
+        (["done=done"], {"done_means": "auto", "max_episode_steps": 0, "next_obs": "next-row"},
+         "--max-episode-steps must be at least 1, got 0"),
+        (["x=next_obs"], {"next_obs": "next-row"}, "--next-obs next-row derives next_obs from the next row; it cannot also be mapped"),
+        (["done=done"], {"done_means": "sometimes"}, "--done-means 'sometimes': expected one of terminated, truncated, auto"),
+        (["done=done"], {"done_means": "terminated", "next_obs": "previous-row"}, "--next-obs 'previous-row': expected one of"),
+        ([], {"done_means": "terminated", "next_obs": "next-row"}, None),  # uses the 'done' column
+        (["v=done"], {"done_means": "terminated", "next_obs": "next-row"}, "column 'v' is taken for both 'obs' and 'done'"),
+    ],
+)  # fmt: skip
+def test_rig_option_refusals(tmp_path: Path, extra, fields, message) -> None:
+    tick_log().to_csv(tmp_path / "rig.csv", index=False)
+    options = rig_options(*extra, **fields)
+    if message is None:
+        assert read_files(tmp_path / "rig.csv", options).block.terminated.sum() == 0
+        return
+    with pytest.raises(InputError, match=re.escape(message)):
+        read_files(tmp_path / "rig.csv", options)
+
+
+def test_next_row_refuses_a_file_that_has_next_obs(tmp_path: Path) -> None:
+    pq.write_table(as_lists(make_log()), tmp_path / "log.parquet")
+    with pytest.raises(InputError, match=re.escape("the file has next_obs column(s) ['next_obs']")):
+        read_files(tmp_path / "log.parquet", IngestOptions(next_obs="next-row"))
+
+
+def test_a_done_column_beside_flag_columns_is_refused(tmp_path: Path) -> None:
+    log = make_log()
+    log["done"] = log["terminated"]
+    pq.write_table(as_lists(log), tmp_path / "log.parquet")
+    with pytest.raises(
+        InputError, match=re.escape("but the file also has ['terminated', 'truncated']")
+    ):
+        read_files(tmp_path / "log.parquet", IngestOptions(done_means="terminated"))

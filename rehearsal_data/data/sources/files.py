@@ -164,9 +164,7 @@ def read_files(path: Path, options: IngestOptions | None = None) -> FileData:
         else None
     )
     described = list(per_file.values())
-    fields = (
-        described[0] if all(d == described[0] for d in described) else {"per_file": per_file}
-    )
+    fields = described[0] if all(d == described[0] for d in described) else {"per_file": per_file}
     return FileData(
         Transitions.concat(blocks), integer_actions, files, notes, recorded, fields, dropped
     )
@@ -211,9 +209,7 @@ def ingest(
     from rehearsal_data.data.store import TransitionStore
 
     if options.env_id is not None and options.spaces_file is not None:
-        raise InputError(
-            "--env and --spaces both give the spaces; give one of them, not both"
-        )
+        raise InputError("--env and --spaces both give the spaces; give one of them, not both")
     declared = read_spaces_file(options.spaces_file) if options.spaces_file else None
     data = read_files(Path(path), options)
     advance(len(data.block))
@@ -369,6 +365,8 @@ def _to_block(table: pa.Table, file: Path, options: IngestOptions) -> _Read:
         rows["info"] = info[order]
     notes: list[str] = []
     dropped = 0
+    if options.next_obs == "next-row" and "done" in flags and options.max_episode_steps:
+        ticks.check_limit(step, options.max_episode_steps, where)  # the dropped rows are steps
     if options.next_obs != "column":
         flagged = np.zeros(n, dtype=bool)
         for f in flags:

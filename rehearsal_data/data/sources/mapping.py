@@ -233,7 +233,11 @@ def resolve(names: list[str], options: IngestOptions, where: str) -> Resolved:
                     f"a done column is used, but the file also has {present}: use those "
                     "(drop the done mapping) or map done alone from a file without them"
                 )
-            rule = {"derived": "done", "columns": done_cols, "done_means": options.done_means}
+            rule: dict[str, Any] = {
+                "derived": "done",
+                "columns": done_cols,
+                "done_means": options.done_means,
+            }
             if options.max_episode_steps is not None:
                 rule["max_episode_steps"] = options.max_episode_steps
             for f in FLAG_FIELDS:

@@ -42,6 +42,7 @@ __all__ = [
     "DONE_MEANINGS",
     "NEXT_OBS_RULES",
     "NextObs",
+    "check_limit",
     "episode_last_rows",
     "next_obs_from_rows",
     "resolve_done",
@@ -126,6 +127,23 @@ def next_obs_from_rows(
     )
 
 
+def check_limit(step: np.ndarray, max_episode_steps: int, where: str) -> None:
+    """Refuse a step past the stated episode limit (the limit is then not the log's).
+
+    Args:
+        step: (n,) the steps taken (every row that is a step: in ``next-row`` the dropped
+            last rows too, since their action was sent; not a final-state row).
+    """
+    past = step >= max_episode_steps
+    if past.any():
+        row = int(np.argmax(past))
+        raise InputError(
+            f"{where}: --done-means auto with --max-episode-steps {max_episode_steps}: a step "
+            f"numbered {int(step[row])} is past the limit (steps count from 0, the last "
+            f"allowed is {max_episode_steps - 1}); the limit is not this log's"
+        )
+
+
 def resolve_done(
     done: np.ndarray, step: np.ndarray, means: str, max_episode_steps: int | None, where: str
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -146,21 +164,12 @@ def resolve_done(
     if means == "truncated":
         return np.zeros_like(done), done.copy()
     if means != "auto":
-        raise InputError(
-            f"--done-means {means!r}: expected one of {', '.join(DONE_MEANINGS)}"
-        )
+        raise InputError(f"--done-means {means!r}: expected one of {', '.join(DONE_MEANINGS)}")
     if max_episode_steps is None:
         raise InputError(
             "--done-means auto needs --max-episode-steps N (the episode limit a done at "
             "step N-1 is the truncation of)"
         )
-    past = step >= max_episode_steps
-    if past.any():
-        row = int(np.argmax(past))
-        raise InputError(
-            f"{where}: --done-means auto with --max-episode-steps {max_episode_steps}: a step "
-            f"numbered {int(step[row])} is past the limit (steps count from 0, the last "
-            f"allowed is {max_episode_steps - 1}); the limit is not this log's"
-        )
+    check_limit(step, max_episode_steps, where)
     at_limit = step == max_episode_steps - 1
     return done & ~at_limit, done & at_limit
