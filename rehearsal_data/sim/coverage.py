@@ -4,7 +4,10 @@ For every cell: how many stored transitions start there, how many distinct actio
 took (what the lookup can choose between), the share that terminate, how many lead into
 a dead end (a cell with no outgoing transition), the mean reward and the cell's radius.
 The summary gives the share of cells with at least 1, 2, 3, 4 distinct actions (the
-numbers the paper printed and never plotted).
+numbers the paper printed and never plotted), and — from
+:mod:`~rehearsal_data.sim.cell_geometry` — per-dimension coverage of the observation
+space, the cells' mean radius and, for Box actions, the action gap. The plots are
+:mod:`~rehearsal_data.sim.coverage_plots`'s.
 
 Example::
 
@@ -29,7 +32,6 @@ __all__ = [
     "cell_coverage",
     "coverage_report",
     "inspect_report",
-    "plot_coverage",
     "write_per_cell_csv",
 ]
 
@@ -117,12 +119,19 @@ def coverage_report(tables: SimTables) -> dict[str, Any]:
         distinct actions, over all cells), ``empty_cells``, ``dead_end_cells`` (cells
         reached by a transition but with none leaving), ``dead_end_transitions``,
         ``terminal_transitions``, ``terminal_cells`` (cells with a terminating transition),
-        and distribution figures of transitions, distinct actions and radius per cell.
+        distribution figures (``mean``, ``min``, ``median``, ``max`` over occupied cells)
+        of transitions, distinct actions, radius (largest member distance) and
+        ``radius_mean`` (mean member distance) per cell, ``action_gap`` (Box actions,
+        else None), and ``dimensions``: per observation dimension, the data's spread
+        against the space's bounds (:func:`~rehearsal_data.sim.cell_geometry.dimension_coverage`).
     """
+    from rehearsal_data.sim.cell_geometry import action_gap, cell_geometry, dimension_coverage
+
     cov = cell_coverage(tables)
     n_cells = tables.n_cells
     occupied = cov.transitions > 0
     at_least = {str(m): float(np.mean(cov.distinct_actions >= m)) for m in (1, 2, 3, 4)}
+    gap = action_gap(tables)
     return {
         "artifact_id": tables.artifact_id,
         "cells": int(n_cells),
@@ -137,7 +146,10 @@ def coverage_report(tables: SimTables) -> dict[str, Any]:
             "transitions_per_cell": _describe(cov.transitions[occupied]),
             "distinct_actions_per_cell": _describe(cov.distinct_actions[occupied]),
             "radius": _describe(cov.radius[occupied]),
+            "radius_mean": _describe(cell_geometry(tables).radius_mean[occupied]),
+            "action_gap": None if gap is None else _describe(gap[occupied]),
             "mean_reward": float(tables.reward.mean()),
+            "dimensions": dimension_coverage(tables),
         },
     }
 
@@ -160,30 +172,66 @@ def _describe(values: np.ndarray) -> dict[str, float]:
 
 
 def inspect_report(
-    tables: SimTables, path: str | Path, per_cell: Path | None = None, plot: Path | None = None
+    tables: SimTables,
+    path: str | Path,
+    per_cell: Path | None = None,
+    plot: Path | None = None,
+    state_map: Path | None = None,
+    visited: np.ndarray | None = None,
+    visited_from: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The public JSON object of ``rehearsal inspect``: :func:`coverage_report` with the
-    artifact's ``path``, after writing the per-cell CSV and the plot if asked.
+    artifact's ``path``, after writing the per-cell CSV and the plots if asked.
 
     Args:
         tables: the artifact's tables; ``path`` the directory they came from.
         per_cell: write :func:`write_per_cell_csv` here (then ``per_cell`` in the report).
-        plot: save :func:`plot_coverage` here (then ``plot`` in the report).
+        plot: save :func:`~rehearsal_data.sim.coverage_plots.plot_coverage` here (then
+            ``plot`` in the report).
+        state_map: save :func:`~rehearsal_data.sim.coverage_plots.plot_state_map` here
+            (then ``map`` in the report).
+        visited: (m, obs_dim) raw observations overlaid on the map (a run's real states).
+        visited_from: where they came from, reported as ``visited`` with their count.
     """
     report = coverage_report(tables)
     report["path"] = str(path)
     if per_cell is not None:
         write_per_cell_csv(tables, per_cell)
         report["per_cell"] = str(per_cell)
-    if plot is not None:
-        plot_coverage(tables, plot)
-        report["plot"] = str(plot)
+    if plot is not None or state_map is not None:
+        from rehearsal_data.sim.coverage_plots import plot_coverage, plot_state_map
+
+        if plot is not None:
+            plot_coverage(tables, plot)
+            report["plot"] = str(plot)
+        if state_map is not None:
+            label = (
+                "visited states"
+                if not visited_from
+                else str(visited_from.get("label", "visited states"))
+            )
+            plot_state_map(tables, state_map, visited, visited_label=label)
+            report["map"] = str(state_map)
+    if visited is not None:
+        report["visited"] = {**(visited_from or {}), "states": len(visited)}
     return report
 
 
 def write_per_cell_csv(tables: SimTables, path: Path) -> int:
-    """Write one row per cell to ``path``; returns the number of rows written."""
+    """Write one row per cell to ``path``; returns the number of rows written.
+
+    Columns: ``cell, transitions, distinct_actions, terminal_share, dead_ends,
+    mean_reward, radius`` (largest distance of a member's scaled observation from the
+    cell's scaled centre), ``radius_mean`` (the mean of those distances), ``action_gap``
+    (Box actions; empty for Discrete), then ``centre_0 … centre_k``: the mean of the
+    members' observations, in observation units. Empty cells leave the figures that
+    need a member empty.
+    """
+    from rehearsal_data.sim.cell_geometry import action_gap, cell_geometry
+
     cov = cell_coverage(tables)
+    geometry = cell_geometry(tables)
+    gap = action_gap(tables)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as fh:
@@ -197,6 +245,9 @@ def write_per_cell_csv(tables: SimTables, path: Path) -> int:
                 "dead_ends",
                 "mean_reward",
                 "radius",
+                "radius_mean",
+                "action_gap",
+                *(f"centre_{j}" for j in range(tables.obs_dim)),
             ]
         )
         for c in range(tables.n_cells):
@@ -209,6 +260,9 @@ def write_per_cell_csv(tables: SimTables, path: Path) -> int:
                     int(cov.dead_ends[c]),
                     _fmt(cov.mean_reward[c]),
                     _fmt(cov.radius[c]),
+                    _fmt(geometry.radius_mean[c]),
+                    "" if gap is None else _fmt(gap[c]),
+                    *(_fmt(v) for v in geometry.centre[c]),
                 ]
             )
     return tables.n_cells
@@ -216,57 +270,3 @@ def write_per_cell_csv(tables: SimTables, path: Path) -> int:
 
 def _fmt(x: float) -> str:
     return "" if not np.isfinite(x) else repr(float(x))
-
-
-def plot_coverage(tables: SimTables, path: Path, title: str | None = None) -> Path:
-    """Save histograms of per-cell coverage as a PNG (matplotlib's Agg backend)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    cov = cell_coverage(tables)
-    occupied = cov.transitions > 0
-    report = coverage_report(tables)
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
-    ax = axes[0, 0]
-    ax.hist(cov.transitions[occupied], bins=_int_bins(cov.transitions[occupied]), color="#4c72b0")
-    ax.set(title="transitions per cell", xlabel="transitions", ylabel="cells")
-    ax = axes[0, 1]
-    ax.hist(
-        cov.distinct_actions[occupied],
-        bins=_int_bins(cov.distinct_actions[occupied]),
-        color="#55a868",
-    )
-    ax.set(title="distinct actions per cell", xlabel="distinct actions", ylabel="cells")
-    ax = axes[1, 0]
-    shares = report["coverage"]["cells_with_at_least"]
-    ax.bar(list(shares), [100 * v for v in shares.values()], color="#c44e52")
-    ax.set(
-        title="cells with at least n distinct actions",
-        xlabel="n",
-        ylabel="% of cells",
-        ylim=(0, 100),
-    )
-    ax = axes[1, 1]
-    ax.hist(cov.radius[occupied], bins=40, color="#8172b2")
-    ax.set(title="cell radius (scaled observation units)", xlabel="radius", ylabel="cells")
-    fig.suptitle(
-        title
-        or f"coverage of artifact {tables.artifact_id[:12]}: {tables.n_cells} cells, {tables.n_rows} transitions"
-    )
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
-def _int_bins(values: np.ndarray) -> np.ndarray | int:
-    if values.size == 0:
-        return 1
-    hi = int(values.max())
-    if hi <= 60:
-        return np.arange(0.5, hi + 1.5)
-    return 50

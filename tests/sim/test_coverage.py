@@ -3,15 +3,20 @@
 from __future__ import annotations
 
 import csv
+from pathlib import Path
 
 import numpy as np
+import pytest
+from gymnasium import spaces
 
+from rehearsal_data.sim import coverage_plots
+from rehearsal_data.sim.cell_geometry import action_gap, cell_geometry, dimension_coverage
 from rehearsal_data.sim.coverage import (
     cell_coverage,
     coverage_report,
-    plot_coverage,
     write_per_cell_csv,
 )
+from rehearsal_data.sim.coverage_plots import plot_coverage
 from rehearsal_data.sim.tables import SimTables
 from tests.sim.simenv_helpers import compiled, line_tables
 
@@ -57,6 +62,10 @@ def test_csv_one_row_per_cell_and_png(tmp_path) -> None:
         rows = list(csv.DictReader(fh))
     assert [r["cell"] for r in rows] == ["0", "1", "2", "3", "4"]
     assert rows[1]["distinct_actions"] == "2" and rows[3]["mean_reward"] == ""
+    assert float(rows[1]["centre_0"]) == pytest.approx(3.2 / 3)
+    assert float(rows[1]["radius_mean"]) == pytest.approx((2 * (1.2 - 3.2 / 3) + 3.2 / 3 - 0.8) / 3)
+    assert float(rows[0]["action_gap"]) == pytest.approx(65 / 64)
+    assert rows[3]["centre_0"] == rows[3]["radius_mean"] == rows[3]["action_gap"] == ""
     png = plot_coverage(tables, tmp_path / "plots" / "coverage.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -88,3 +97,110 @@ def test_the_compilers_arrays_match_the_computed_ones(tmp_path) -> None:
     np.testing.assert_allclose(from_artifact.radius, recomputed.radius, rtol=1e-5)
     assert from_artifact.transitions.sum() == 800
     assert coverage_report(SimTables.from_artifact(artifact))["artifact_id"] == artifact.artifact_id
+
+
+def test_centres_and_radii_are_exact() -> None:
+    geometry = cell_geometry(line_tables(DATA))
+    np.testing.assert_allclose(geometry.centre[:, 0], [0.0, 3.2 / 3, 2.0, np.nan, 4.0])
+    # The line world's scaling is the identity: scaled centres are the same.
+    np.testing.assert_allclose(geometry.centre_scaled, geometry.centre)
+    far, near = 3.2 / 3 - 0.8, 1.2 - 3.2 / 3  # cell 1: 0.8 is far, the two 1.2 near
+    np.testing.assert_allclose(geometry.radius, [0.0, far, 0.0, np.nan, 0.0])
+    np.testing.assert_allclose(geometry.radius_mean, [0.0, (far + 2 * near) / 3, 0.0, np.nan, 0.0])
+
+
+def test_action_gap_is_the_mean_distance_from_spread_probes_to_the_nearest_stored() -> None:
+    gap = action_gap(line_tables(DATA))
+    # 64 unscrambled Sobol points in 1-D are k/64: probes -1 + 2k/64 over the Box [-1, 1].
+    probes = -1 + 2 * np.arange(64) / 64
+    assert gap is not None
+    assert gap[0] == pytest.approx(np.mean(np.abs(probes - 1.0)))  # one stored action, +1
+    # Cell 1 holds +1 and -1: each probe is nearest to the one on its side.
+    assert gap[1] == pytest.approx(np.mean(np.minimum(np.abs(probes - 1), np.abs(probes + 1))))
+    assert gap[4] == pytest.approx(np.mean(np.abs(probes - 0.5)))
+    assert np.isnan(gap[3])
+
+
+def test_discrete_actions_have_no_action_gap() -> None:
+    tables = line_tables(
+        [(0.0, 1, 1.0, 1.0, False, 0, 0), (1.0, 0, 1.0, 0.0, True, 0, 1)],
+        action_space=spaces.Discrete(2),
+    )
+    assert action_gap(tables) is None
+    assert coverage_report(tables)["coverage"]["action_gap"] is None
+
+
+def test_dimension_coverage_against_the_space() -> None:
+    tables = line_tables(DATA)
+    (dim,) = dimension_coverage(tables)
+    obs = np.array([row[0] for row in DATA])
+    assert (dim["dim"], dim["min"], dim["max"]) == (0, 0.0, 4.0)
+    assert dim["q50"] == pytest.approx(np.quantile(obs, 0.5))
+    assert dim["q05"] == pytest.approx(np.quantile(obs, 0.05))
+    assert (dim["low"], dim["high"]) == (-10.0, 10.0) and dim["share_of_range"] == pytest.approx(
+        0.2
+    )
+    assert coverage_report(tables)["coverage"]["dimensions"] == [dim]
+
+
+def test_unbounded_dimensions_have_no_share(tmp_path) -> None:
+    artifact = compiled(tmp_path, "Pendulum-v1", steps=300, cells=6)
+    tables = SimTables.from_artifact(artifact)
+    dims = dimension_coverage(tables)
+    assert [d["high"] for d in dims] == [1.0, 1.0, 8.0]  # Pendulum is bounded
+    tables.observation_space = spaces.Box(-np.inf, np.inf, (3,), np.float32)
+    dims = dimension_coverage(tables)
+    assert all(d["low"] is None and d["share_of_range"] is None for d in dims)
+
+
+def capture_figures(monkeypatch) -> list:
+    figures: list = []
+
+    def keep(fig, path: Path) -> Path:
+        figures.append(fig)
+        fig.savefig(path)
+        return Path(path)
+
+    monkeypatch.setattr(coverage_plots, "_save", keep)
+    return figures
+
+
+def test_the_second_panel_differs_for_box_actions(tmp_path, monkeypatch) -> None:
+    figures = capture_figures(monkeypatch)
+    coverage_plots.plot_coverage(line_tables(DATA), tmp_path / "box.png")
+    discrete = line_tables(
+        [(0.0, 1, 1.0, 1.0, False, 0, 0), (1.0, 0, 1.0, 0.0, True, 0, 1)],
+        action_space=spaces.Discrete(2),
+    )
+    coverage_plots.plot_coverage(discrete, tmp_path / "discrete.png")
+    titles = [[ax.get_title() for ax in fig.axes] for fig in figures]
+    assert titles[0][1].startswith("action gap per cell")
+    assert titles[1][1] == "distinct actions per cell"
+    assert titles[0][4].startswith("per-dimension coverage")
+    # The action gap panel holds the cells' gaps (one bar per occupied cell in all).
+    heights = [p.get_height() for p in figures[0].axes[1].patches]
+    assert sum(heights) == 4
+
+
+def test_state_map_projects_centres_and_overlays_visited(tmp_path, monkeypatch) -> None:
+    figures = capture_figures(monkeypatch)
+    artifact = compiled(tmp_path, "Pendulum-v1", steps=300, cells=6)
+    tables = SimTables.from_artifact(artifact)
+    visited = tables.obs[:25]
+    png = coverage_plots.plot_state_map(tables, tmp_path / "map.png", visited, "run states")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    left, right = figures[0].axes[:2]  # the colour bars come after the two panels
+    assert left.get_title() == "transitions per cell" and right.get_title().startswith("action gap")
+    centres, overlay = left.collections
+    assert len(centres.get_offsets()) == 6 and len(overlay.get_offsets()) == 25
+    # The overlay is where the same projection puts the visited states.
+    (projected,), _ = coverage_plots.project_2d(tables, tables.scale_obs(visited))
+    np.testing.assert_allclose(overlay.get_offsets(), projected, rtol=1e-6)
+    np.testing.assert_allclose(
+        np.sort(centres.get_array()), np.sort(cell_coverage(tables).transitions)
+    )
+
+
+def test_state_map_of_one_observation_dimension(tmp_path) -> None:
+    png = coverage_plots.plot_state_map(line_tables(DATA), tmp_path / "map.png")
+    assert png.stat().st_size > 0
