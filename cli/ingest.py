@@ -11,8 +11,8 @@ import typer
 
 from cli._common import emit_json, handle_errors, progress
 from rehearsal_data.data.sources import IngestOptions, ingest
+from rehearsal_data.data.sources.files import parse_mapping
 from rehearsal_data.data.sources.gym import DEFAULT_STEPS
-from rehearsal_data.data.sources.mapping import parse_mapping
 
 __all__ = ["register"]
 
