@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -618,3 +619,16 @@ def test_a_done_column_beside_flag_columns_is_refused(tmp_path: Path) -> None:
         InputError, match=re.escape("but the file also has ['terminated', 'truncated']")
     ):
         read_files(tmp_path / "log.parquet", IngestOptions(done_means="terminated"))
+
+
+def test_a_final_state_row_may_leave_action_and_reward_empty(tmp_path: Path) -> None:
+    log = tick_log()
+    log.loc[[3, 6], ["u", "r"]] = np.nan  # no command after the end: empty cells in the CSV
+    log.to_csv(tmp_path / "rig.csv", index=False)
+    options = rig_options("done=done", done_means="terminated", next_obs="next-row-final")
+    ingest(str(tmp_path / "rig.csv"), tmp_path / "ds", options)
+    got = TransitionStore.open(tmp_path / "ds").read_numpy()
+    np.testing.assert_array_equal(got["action"][:, 0], log["u"].to_numpy()[[0, 1, 2, 4, 5]])
+    # Only a final-state row may: an empty command on a step is refused as before.
+    with pytest.raises(InputError, match=re.escape("column 'u' has a missing value at row 3")):
+        read_files(tmp_path / "rig.csv", replace(options, next_obs="next-row"))

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
@@ -314,6 +315,15 @@ def _to_block(table: pa.Table, file: Path, options: IngestOptions) -> _Read:
     where = f"source file {str(file)!r}"
     got = mapping.resolve(table.column_names, options, where)
     cols = got.columns
+    episode_raw = columns.scalar(table, cols["episode_id"], where, "episode_id")
+    episode = np.asarray(pd.factorize(episode_raw, sort=False)[0], dtype=np.int64)
+    step = columns.integers(table, cols["step"], where, "step")
+    final: np.ndarray | None = None
+    if options.next_obs == "next-row-final":
+        # A final-state row is not a step: its action and reward may be empty (or NaN).
+        by_step = np.lexsort((step, episode))
+        final = by_step[ticks.episode_last_rows(episode[by_step])]
+        table = _blank_final_rows(table, [*cols["action"], *cols["reward"]], final)
     vectors: dict[str, np.ndarray] = {}
     for fld in ("obs", "action", "next_obs"):
         if fld in cols:
@@ -325,10 +335,9 @@ def _to_block(table: pa.Table, file: Path, options: IngestOptions) -> _Read:
         raise InputError(
             f"{where}: obs has {vectors['obs'].shape[1]} values per row but next_obs has {vectors['next_obs'].shape[1]}"
         )
-    episode_raw = columns.scalar(table, cols["episode_id"], where, "episode_id")
-    episode = np.asarray(pd.factorize(episode_raw, sort=False)[0], dtype=np.int64)
-    step = columns.integers(table, cols["step"], where, "step")
     reward = columns.floats(table, cols["reward"], where, "reward")
+    if final is not None:
+        vectors["action"][final], reward[final] = 0.0, 0.0
     n = len(step)
     flags: dict[str, np.ndarray] = {}
     for fld in (*mapping.FLAG_FIELDS, "done"):
@@ -405,6 +414,21 @@ def _to_block(table: pa.Table, file: Path, options: IngestOptions) -> _Read:
     used = {c for cs in cols.values() for c in cs}
     ignored = [c for c in table.column_names if c not in used]
     return _Read(block, integer_action, ignored, got.record, notes, dropped)
+
+
+def _blank_final_rows(table: pa.Table, names: list[str], rows: np.ndarray) -> pa.Table:
+    """``table`` with nulls in scalar columns ``names`` at ``rows`` set to 0 (unused values)."""
+    mask = np.zeros(table.num_rows, dtype=bool)
+    mask[rows] = True
+    for name in dict.fromkeys(names):
+        col = table.column(name)
+        if not col.null_count or not (
+            pa.types.is_integer(col.type) or pa.types.is_floating(col.type)
+        ):
+            continue
+        filled = pc.if_else(pa.array(mask), pa.scalar(0, col.type), col.combine_chunks())
+        table = table.set_column(table.column_names.index(name), name, filled)
+    return table
 
 
 def _next_obs_note(rule: str, derived: ticks.NextObs) -> str:

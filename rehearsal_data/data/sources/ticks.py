@@ -12,7 +12,8 @@ an episode has no next row, so:
   with its flags (the episode then ends without a flag, as a log that stopped does). The
   ingest notes how many rows were dropped and how many of them carried a flag.
 - ``next-row-final``: the last row is the **state the episode ended in**, logged after
-  the last step; it is not a step itself (its action and reward are not used). It becomes
+  the last step; it is not a step itself (its action and reward are not used, and may
+  be empty in the log). It becomes
   the previous row's ``next_obs`` and gives that transition its flags.
 
 **A single done column** (Gymnasium's old ``done = terminated or truncated``), resolved by
