@@ -154,9 +154,13 @@ class EpisodeWriter:
         directory.mkdir(parents=True, exist_ok=True)
         self.journal_id = uuid.uuid4().hex
         self.journal_path = directory / f"{self.journal_id}.arrows"
-        self._file = open(self.journal_path, "wb")  # noqa: SIM115 - lives as long as the writer
+        # Made under another name and locked before it gets its own: recovery (which
+        # looks for "*.arrows") never sees a live journal unlocked.
+        making = directory / f".{self.journal_id}.arrows.new"
+        self._file = open(making, "wb")  # noqa: SIM115 - lives as long as the writer
         # Held while the writer lives, so recovery never takes a live journal.
         fcntl.flock(self._file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.replace(making, self.journal_path)
         schema = journal_schema(self.layout, self.source, self.journal_id, self.keep_info)
         # An Arrow IPC stream, byte for byte what ``pa.ipc.new_stream`` writes, but each
         # message goes out in one ``write``: the stream writer on a Python file calls back
@@ -368,6 +372,13 @@ def _commit_journal(
     return store.commit_validated(cols, source, journal_id=journal_id)
 
 
+def _mtime(path: Path) -> float:
+    try:
+        return path.stat().st_mtime
+    except FileNotFoundError:  # committed and removed by its writer since the listing
+        return 0.0
+
+
 def recover(store: JournalTarget) -> list[int]:
     """Commit journals left by writers that died; returns the versions made.
 
@@ -377,13 +388,19 @@ def recover(store: JournalTarget) -> list[int]:
     if not directory.is_dir():
         return []
     versions = []
-    done = store.committed_journals()
-    for path in sorted(directory.glob("*.arrows"), key=lambda p: p.stat().st_mtime):
-        with open(path, "rb") as fh:
+    for path in sorted(directory.glob("*.arrows"), key=_mtime):
+        try:
+            fh = open(path, "rb")  # noqa: SIM115 - closed below
+        except FileNotFoundError:
+            continue  # committed and removed by its writer meanwhile
+        with fh:
             try:
                 fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 continue  # a live writer's
+            # Read only now, under the journal's lock: its writer may have committed it
+            # (and let go of it) since this recovery began.
+            done = store.committed_journals()
             batches, schema, source, journal_id = read_journal(path)
             rows = sum(b.num_rows for b in batches)
             if schema is not None and rows and journal_id not in done:
@@ -392,5 +409,6 @@ def recover(store: JournalTarget) -> list[int]:
                         store, batches, schema, {**source, "recovered": True}, journal_id
                     )
                 )
-        path.unlink()
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
     return versions

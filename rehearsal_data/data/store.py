@@ -17,7 +17,15 @@ durable in a journal at once and commits the lot as one version (see
 :mod:`rehearsal_data.data.journal`).
 
 One process appends to a dataset at a time (an advisory lock serialises appends made on
-one machine); any number may read.
+one machine, and the creation of a new dataset: two first ingests into one new folder both
+land); any number may read.
+
+Every commit records the sha256 and size of its log entry and of the files it added
+(:mod:`rehearsal_data.data.integrity`). Opening a dataset checks the log against the
+records; reading a version (:meth:`TransitionStore.scan`) and appending to one hash its
+files first (each file once per opened store). A damaged file is refused by name
+(:class:`~rehearsal_data.data.integrity.CorruptDatasetError`) before anything is read
+from it or built on it.
 
 Example:
     >>> store = TransitionStore.create("data/pendulum", env.observation_space,
@@ -51,9 +59,18 @@ from deltalake import (
     WriterProperties,
     write_deltalake,
 )
-from deltalake.exceptions import TableNotFoundError
+from deltalake.exceptions import DeltaError, TableNotFoundError
 from gymnasium import spaces
 
+from rehearsal_data.data.integrity import (
+    CorruptDatasetError,
+    VersionCheck,
+    check_files,
+    check_log,
+    describe_log_error,
+    read_records,
+    write_record,
+)
 from rehearsal_data.data.journal import EpisodeWriter
 from rehearsal_data.data.journal import recover as recover_journals
 from rehearsal_data.data.schema import (
@@ -90,6 +107,31 @@ _WRITER_PROPERTIES = WriterProperties(
     default_column_properties=ColumnProperties(dictionary_enabled=False),
     column_properties={"source": _DICTIONARY, "episode_id": _DICTIONARY, "info": _DICTIONARY},
 )
+
+
+@contextmanager
+def _lock(path: Path) -> Iterator[None]:
+    """The dataset's advisory lock (``PATH/_rehearsal/append.lock``), held exclusively:
+    appends and the creation of the table take it, so they never race."""
+    side = path / SIDE_DIR
+    side.mkdir(parents=True, exist_ok=True)
+    with open(side / "append.lock", "a+") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _holds_only_the_lock(path: Path) -> bool:
+    """Whether a folder holds nothing but a side folder with the lock file (left by a
+    creation that lost the race, or one refused before the table was made)."""
+    entries = list(path.iterdir())
+    if not entries:
+        return True
+    if [e.name for e in entries] != [SIDE_DIR] or not entries[0].is_dir():
+        return False
+    return all(e.name == "append.lock" for e in entries[0].iterdir())
 
 
 def parse_ref(ref: str | os.PathLike[str]) -> tuple[Path, int | None]:
@@ -168,6 +210,11 @@ class TransitionStore:
         self._history: list[VersionInfo] | None = None
         #: The rehearsal record of versions this object committed (saves reading the log).
         self._known_meta: dict[int, dict[str, Any]] = {}
+        #: The integrity records of the versions (:mod:`.integrity`), by version.
+        self._records: dict[int, dict[str, Any]] = read_records(path)
+        #: Files this object has hashed and found intact (see ``check_files``): a file is
+        #: hashed once per opened store, again only if its size or mtime changes.
+        self._hashed: set[tuple[str, int, int, int]] = set()
 
     # -- making and opening ---------------------------------------------------------------
 
@@ -189,10 +236,30 @@ class TransitionStore:
         """
         path = Path(path)
         check_supported(observation_space, action_space)
+        cls._check_new_folder(path)
+        path.mkdir(parents=True, exist_ok=True)
+        with _lock(path):
+            cls._check_new_folder(path)  # another process may have made it meanwhile
+            return cls._create_locked(
+                path, observation_space, action_space, env_id, spaces_inferred
+            )
+
+    @classmethod
+    def _check_new_folder(cls, path: Path) -> None:
         if cls.exists(path):
             raise InputError(f"{path}: a dataset already exists there")
-        if path.exists() and (not path.is_dir() or any(path.iterdir())):
+        if path.exists() and (not path.is_dir() or not _holds_only_the_lock(path)):
             raise InputError(f"{path}: exists and is not empty; give a new folder for the dataset")
+
+    @classmethod
+    def _create_locked(
+        cls,
+        path: Path,
+        observation_space: spaces.Space[Any],
+        action_space: spaces.Space[Any],
+        env_id: str | None,
+        spaces_inferred: bool,
+    ) -> TransitionStore:
         header = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
@@ -201,7 +268,6 @@ class TransitionStore:
             "action_space": space_to_dict(action_space),
             "spaces_inferred": spaces_inferred,
         }
-        path.mkdir(parents=True, exist_ok=True)
         meta = {
             "source": {"kind": "create"},
             "added_transitions": 0,
@@ -216,6 +282,7 @@ class TransitionStore:
             description=json.dumps(header),
             commit_properties=CommitProperties(custom_metadata={_META_KEY: json.dumps(meta)}),
         )
+        write_record(path, 0)
         return cls(path, table, header)
 
     @staticmethod
@@ -236,12 +303,17 @@ class TransitionStore:
             raise InputError(
                 f"{path}: no dataset there (expected a folder made by 'rehearsal ingest')"
             )
+        # The log is checked against the records before Delta reads it: a damaged entry is
+        # named, and a vanished newest one is seen (Delta would show the version before).
+        check_log(path, read_records(path))
         try:
             table = DeltaTable(path)
         except TableNotFoundError:
             raise InputError(
                 f"{path}: no dataset there (expected a folder made by 'rehearsal ingest')"
             ) from None
+        except DeltaError as exc:
+            raise describe_log_error(path, exc) from None
         try:
             header = json.loads(table.metadata().description or "")
         except json.JSONDecodeError:
@@ -264,18 +336,32 @@ class TransitionStore:
         env_id: str | None = None,
         *,
         spaces_inferred: bool = False,
+        what: str | None = None,
     ) -> TransitionStore:
         """Open the dataset at ``path`` and check it takes these spaces, or create it.
+
+        Two processes doing this at once on a new folder make one dataset: the second
+        waits for the first's creation and opens it.
+
+        Args:
+            what: names the new data in a message on differing spaces (default the env id).
 
         Raises:
             InputError: if the existing dataset's spaces differ from the given ones.
         """
+        path = Path(path)
         if not cls.exists(path):
-            return cls.create(
-                path, observation_space, action_space, env_id, spaces_inferred=spaces_inferred
-            )
+            check_supported(observation_space, action_space)
+            cls._check_new_folder(path)
+            path.mkdir(parents=True, exist_ok=True)
+            with _lock(path):
+                if not cls.exists(path):
+                    cls._check_new_folder(path)
+                    return cls._create_locked(
+                        path, observation_space, action_space, env_id, spaces_inferred
+                    )
         store = cls.open(path)
-        store.check_spaces(observation_space, action_space, what=env_id or "the new data")
+        store.check_spaces(observation_space, action_space, what=what or env_id or "the new data")
         return store
 
     def check_spaces(
@@ -357,7 +443,7 @@ class TransitionStore:
         so the file names tell such forks apart.
         """
         resolved = self.resolve(version)
-        names = sorted(Path(f).name for f in self._files(resolved))
+        names = sorted(Path(name).name for name, _ in self._files(resolved))
         digest = hashlib.sha256("\n".join(names).encode()).hexdigest()[:16]
         return f"{self._table.metadata().id}@{resolved}:{digest}"
 
@@ -410,10 +496,11 @@ class TransitionStore:
             The new version number.
         """
         order, new_ids, n_episodes = _group_by_episode(valid["episode_id"])
-        with self._append_lock():
-            # Re-read the log under the lock: another writer may have committed meanwhile
-            # (an incremental update reads only the new log entries; a reopen reads all).
-            self._table.update_incremental()
+        with _lock(self.path):
+            # Re-read the log under the lock: another writer may have committed meanwhile.
+            self._refresh()
+            # Never build on a damaged version.
+            self.ensure_intact(self.version)
             prev = self._meta(self.version)
             base = int(prev.get("next_episode_id", 0))
             if order is None:  # already grouped (a journal's episodes): no reordered copy
@@ -446,22 +533,26 @@ class TransitionStore:
             self._table.update_incremental()
             self._history = None
             version = self.version
+            self._records[version] = write_record(self.path, version)
             self._known_meta[version] = json.loads(json.dumps(meta))
             return version
 
-    @contextmanager
-    def _append_lock(self) -> Iterator[None]:
-        side = self.path / SIDE_DIR
-        side.mkdir(exist_ok=True)
-        with open(side / "append.lock", "a+") as fh:
-            fcntl.flock(fh, fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(fh, fcntl.LOCK_UN)
+    def _refresh(self) -> None:
+        """Catch up with commits made since this object read the log (by other writers):
+        their records, checked log entries, and the table's new versions (an incremental
+        update reads only the new log entries; a reopen reads all)."""
+        self._records = read_records(self.path)
+        check_log(self.path, self._records)
+        try:
+            self._table.update_incremental()
+        except DeltaError as exc:
+            raise describe_log_error(self.path, exc) from None
+        self._history = None
 
     def committed_journals(self, last: int = 50) -> set[str]:
-        """Journal ids committed by the last ``last`` versions (to make recovery idempotent)."""
+        """Journal ids committed by the last ``last`` versions (to make recovery idempotent),
+        read from the log as it is now."""
+        self._refresh()
         ids = set()
         for entry in self._table.history(limit=last):
             meta = json.loads(entry.get(_META_KEY, "{}"))
@@ -475,8 +566,10 @@ class TransitionStore:
         """A writer that makes each finished episode durable at once and commits on close.
 
         Episodes left in journals by a writer that crashed are committed first (their
-        version's source says ``"recovered": true``).
+        version's source says ``"recovered": true``). A damaged dataset is refused first,
+        before anything is recorded for it.
         """
+        self.ensure_intact()
         recover_journals(self)
         return EpisodeWriter(self, dict(source), sync_seconds=sync_seconds, keep_info=keep_info)
 
@@ -492,9 +585,13 @@ class TransitionStore:
         d_obs, d_act = obs_dim(self.observation_space), action_dim(self.action_space)
         return {"obs": d_obs, "next_obs": d_obs, "action": d_act}
 
-    def _files(self, version: int) -> list[str]:
-        """The version's Parquet files in dataset order (by episode id, then step)."""
-        table = DeltaTable(self.path, version=version)
+    def _files(self, version: int) -> list[tuple[str, int]]:
+        """The version's Parquet files (name in the folder, size per the log), in dataset
+        order (by episode id, then step)."""
+        try:
+            table = DeltaTable(self.path, version=version)
+        except DeltaError as exc:
+            raise describe_log_error(self.path, exc) from None
         actions = pa.table(table.get_add_actions(flatten=True))
         if actions.num_rows == 0:
             return []
@@ -503,9 +600,48 @@ class TransitionStore:
             actions.column("max.episode_id").to_pylist(),
             actions.column("min.step").to_pylist(),
             actions.column("path").to_pylist(),
+            actions.column("size_bytes").to_pylist(),
             strict=True,
         )
-        return [str(self.path / p) for *_, p in sorted(keys)]
+        return [(str(p), int(size)) for *_, p, size in sorted(keys)]
+
+    # -- integrity ------------------------------------------------------------------------
+
+    def verify(self, version: int | None = None, *, digests: bool = True) -> VersionCheck:
+        """Check the files of ``version`` (default latest) against the commits' records.
+
+        The store is append-only, so the latest version's files are every version's. Each
+        file must be there at the size its commit wrote; with ``digests``, a recorded
+        file's sha256 must match too (~0.25 s per 1M Hopper transitions; a file this
+        object found intact is not hashed again while its size and mtime stay the same);
+        without, and for files written before records existed, its Parquet footer must read.
+
+        Returns:
+            The report (``problems`` is empty when the version is intact).
+        """
+        resolved = self.resolve(version)
+        return check_files(
+            self.path,
+            resolved,
+            self._files(resolved),
+            self._records,
+            digests=digests,
+            hashed=self._hashed,
+        )
+
+    def ensure_intact(self, version: int | None = None, *, digests: bool = True) -> VersionCheck:
+        """:meth:`verify`, raising on the first problem.
+
+        Raises:
+            CorruptDatasetError: a file of the version is missing, truncated or altered.
+        """
+        report = self.verify(version, digests=digests)
+        if report.problems:
+            raise CorruptDatasetError(
+                f"{report.problems[0]}; {self.path}@{report.version} is damaged "
+                "(rehearsal datasets verify lists every problem)"
+            )
+        return report
 
     def scan(
         self,
@@ -521,8 +657,14 @@ class TransitionStore:
             version: the version to read (default latest).
             columns: the columns to read (default all).
             batch_size: rows per batch, at most.
+
+        Raises:
+            CorruptDatasetError: at the call, before any batch: a file of the version is
+                missing, or differs from what its commit wrote (every file is hashed).
         """
-        files = self._files(self.resolve(version))
+        resolved = self.resolve(version)
+        files = [str(self.path / name) for name, _ in self._files(resolved)]
+        self.ensure_intact(resolved)
         schema = arrow_schema(with_info=True)
         names = list(columns) if columns else schema.names
         unknown = [n for n in names if n not in schema.names]
@@ -534,6 +676,16 @@ class TransitionStore:
             for n in names
         }
         out_schema = pa.schema([pa.field(n, types[n]) for n in names])
+        return self._batches(files, names, types, out_schema, batch_size)
+
+    @staticmethod
+    def _batches(
+        files: list[str],
+        names: list[str],
+        types: dict[str, pa.DataType],
+        out_schema: pa.Schema,
+        batch_size: int,
+    ) -> Iterator[pa.RecordBatch]:
         # One file at a time, in dataset order, through ParquetFile.iter_batches: it reads
         # a row group as it is consumed. pyarrow.dataset read far ahead of a slow consumer
         # (~0.8 GB held while exporting 3M+ rows, whatever its readahead settings).

@@ -254,8 +254,14 @@ def commit_block(
         store.check_spaces(observation_space, action_space, what=where)
     else:
         validate_columns(columns, observation_space, action_space, where=where)
-        store = TransitionStore.create(
-            dataset, observation_space, action_space, env_id=env_id, spaces_inferred=spaces_inferred
+        # Another ingest may create it meanwhile: then this one appends to it.
+        store = TransitionStore.open_or_create(
+            dataset,
+            observation_space,
+            action_space,
+            env_id=env_id,
+            spaces_inferred=spaces_inferred,
+            what=where,
         )
     version = store.append(columns, source=source)
     transitions, episodes = store.count(version)

@@ -112,13 +112,10 @@ def collect(
             options.seed,
             options.vecnormalize,
         )
-        if TransitionStore.exists(dataset):
-            store = TransitionStore.open(dataset)
-            store.check_spaces(env.observation_space, env.action_space, what=f"env {env_id}")
-        else:
-            store = TransitionStore.create(
-                dataset, env.observation_space, env.action_space, env_id=env_id
-            )
+        # Under the dataset's lock: two first ingests into one new folder make one dataset.
+        store = TransitionStore.open_or_create(
+            dataset, env.observation_space, env.action_space, env_id=env_id, what=f"env {env_id}"
+        )
         source = {
             "kind": "gym",
             "env_id": env_id,
