@@ -1,4 +1,5 @@
-"""``rehearsal datasets show|export PATH[@VERSION]``: what a dataset holds; taking it elsewhere."""
+"""``rehearsal datasets show|verify|export PATH[@VERSION]``: what a dataset holds, whether
+it is intact, taking it elsewhere."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from rehearsal_data.data.export import export_minari, export_parquet
 from rehearsal_data.data.spaces import describe_space, space_from_dict
 from rehearsal_data.data.store import TransitionStore, parse_ref
 from rehearsal_data.data.summary import summarize
+from rehearsal_data.data.verify import verify_dataset
 from rehearsal_data.errors import InputError
 
 __all__ = ["register"]
@@ -66,6 +68,14 @@ def _print(summary: dict[str, Any]) -> None:
         "observations", describe_space(space_from_dict(summary["observation_space"])) + inferred
     )
     head.add_row("actions", describe_space(space_from_dict(summary["action_space"])) + inferred)
+    check = summary["integrity"]
+    head.add_row(
+        "integrity",
+        f"verified ({check['files']} files hashed against their commit's sha256)"
+        if check["status"] == "verified"
+        else f"unverified ({check['unverified_files']} of {check['files']} files written before "
+        "rehearsal kept checksums: sizes and footers checked)",
+    )
     r = summary["returns"]
     if r["complete_episodes"]:
         head.add_row(
@@ -112,6 +122,47 @@ def show_command(
         emit_json(summary)
         return
     _print(summary)
+
+
+def _print_verify(report: dict[str, Any]) -> None:
+    checked = report["checked"]
+    print(
+        f"{report['dataset']}: {report['status']}: {checked['log_entries']} log entries "
+        f"({checked['hashed_log_entries']} hashed), {checked['files']} data files, "
+        f"{checked['bytes']:,} bytes ({checked['hashed_files']} hashed)"
+    )
+    for v in report["versions"]:
+        added = v["files_added"]
+        files = (
+            "its files folded into a checkpoint"
+            if added is None
+            else f"{added} file{'' if added == 1 else 's'} added"
+        )
+        why = "" if v["recorded"] else " (no record: written before rehearsal kept checksums)"
+        print(f"  version {v['version']}: {v['status']}, {files}{why}")
+    for problem in report["problems"]:
+        print(f"  problem: {problem}")
+
+
+@datasets_app.command("verify")
+@handle_errors
+def verify_command(
+    ref: DatasetRef,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
+) -> None:
+    """Check every log entry and data file (or one version's) against the checksums
+    recorded at commit; exit 2 if anything is missing, truncated or altered."""
+    report = verify_dataset(ref)
+    if json_output:
+        emit_json(report)
+    else:
+        _print_verify(report)
+    problems = report["problems"]
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise InputError(f"{problems[0]}{more}")
 
 
 @datasets_app.command("export")

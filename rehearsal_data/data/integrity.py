@@ -41,6 +41,7 @@ __all__ = [
     "RECORD_FORMAT",
     "CorruptDatasetError",
     "VersionCheck",
+    "added_files",
     "check_files",
     "check_log",
     "describe_log_error",
@@ -81,18 +82,33 @@ def _file_entry(file: Path) -> dict[str, Any]:
     return {"size": file.stat().st_size, "sha256": sha256_file(file)}
 
 
+def added_files(path: Path, version: int) -> list[str]:
+    """The data files ``version``'s log entry adds (names in the dataset's folder).
+
+    Raises:
+        CorruptDatasetError: the entry is missing or does not parse.
+    """
+    entry = log_entry(path, version)
+    names = []
+    try:
+        for line in entry.read_text().splitlines():
+            action = json.loads(line) if line.strip() else {}
+            if isinstance(action, dict) and isinstance(action.get("add"), dict):
+                names.append(str(action["add"]["path"]))
+    except FileNotFoundError:
+        raise CorruptDatasetError(f"{entry}: missing (the log entry of version {version})") from None
+    except (OSError, UnicodeDecodeError, ValueError, KeyError):
+        raise CorruptDatasetError(f"{entry}: not a readable Delta log entry") from None
+    return names
+
+
 def write_record(path: Path, version: int) -> dict[str, Any]:
     """Record ``version``'s log entry and the files it added; returns the record.
 
     Called by the store, under its append lock, right after the commit landed.
     """
     entry = log_entry(path, version)
-    files = {}
-    for line in entry.read_text().splitlines():
-        action = json.loads(line) if line.strip() else {}
-        if "add" in action:
-            name = str(action["add"]["path"])
-            files[name] = _file_entry(path / name)
+    files = {name: _file_entry(path / name) for name in added_files(path, version)}
     record = {
         "format": RECORD_FORMAT,
         "version": version,
@@ -208,6 +224,7 @@ class VersionCheck:
             ``digests``, else by size and footer).
         digests: whether the recorded files were hashed.
         problems: one line per damaged file (empty when intact).
+        damaged: the damaged files' names, as in the log.
     """
 
     version: int
@@ -216,6 +233,11 @@ class VersionCheck:
     verified_files: int = 0
     digests: bool = True
     problems: list[str] = field(default_factory=list)
+    damaged: list[str] = field(default_factory=list)
+
+    def _damaged(self, name: str, problem: str) -> None:
+        self.damaged.append(name)
+        self.problems.append(problem)
 
     @property
     def unverified_files(self) -> int:
@@ -277,22 +299,22 @@ def check_files(
         try:
             stat = file.stat()
         except FileNotFoundError:
-            report.problems.append(f"{file}: missing (a data file of version {version})")
+            report._damaged(name, f"{file}: missing (a data file of version {version})")
             continue
         size = stat.st_size
         report.bytes += size
         key = (name, size, stat.st_mtime_ns, stat.st_ino)
         expected = int(entry["size"]) if entry is not None else int(log_size)
         if size != expected:
-            report.problems.append(
-                f"{file}: {size} bytes, its commit wrote {expected} (truncated or altered)"
+            report._damaged(
+                name, f"{file}: {size} bytes, its commit wrote {expected} (truncated or altered)"
             )
         elif entry is not None and digests:
             if hashed is not None and key in hashed:
                 continue
             if sha256_file(file) != entry["sha256"]:
-                report.problems.append(
-                    f"{file}: corrupt (sha256 differs from the one recorded at commit)"
+                report._damaged(
+                    name, f"{file}: corrupt (sha256 differs from the one recorded at commit)"
                 )
             elif hashed is not None:
                 hashed.add(key)
@@ -301,5 +323,5 @@ def check_files(
                 pq.read_metadata(file)
             except (pa.ArrowException, OSError) as exc:
                 first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                report.problems.append(f"{file}: not a readable Parquet file ({first})")
+                report._damaged(name, f"{file}: not a readable Parquet file ({first})")
     return report

@@ -629,6 +629,12 @@ class TransitionStore:
             hashed=self._hashed,
         )
 
+    @property
+    def records(self) -> dict[int, dict[str, Any]]:
+        """The versions' integrity records (:mod:`.integrity`), by version; a version
+        written before records existed has none."""
+        return dict(self._records)
+
     def ensure_intact(self, version: int | None = None, *, digests: bool = True) -> VersionCheck:
         """:meth:`verify`, raising on the first problem.
 

@@ -63,11 +63,15 @@ def summarize(ref: str) -> dict[str, Any]:
 
     Raises:
         InputError: no dataset at PATH, or an unknown version.
+        CorruptDatasetError: a file of the version is missing, truncated or altered.
     """
     path, requested = parse_ref(ref)
     store = TransitionStore.open(path)
     version = store.resolve(requested)
     transitions, episodes = store.count(version)
+    # Hashes the version's files (the scan for the returns then reads them unhashed).
+    integrity = store.ensure_intact(version).to_dict()
+    del integrity["problems"]
     return {
         "dataset": str(path),
         "version": version,
@@ -80,4 +84,5 @@ def summarize(ref: str) -> dict[str, Any]:
         "spaces_inferred": store.spaces_inferred,
         "versions": [v.to_dict() for v in store.history() if v.version <= version],
         "returns": episode_returns(store, version),
+        "integrity": integrity,
     }

@@ -1,9 +1,11 @@
 """The compiled simulator on disk: a versioned, checksummed directory, no pickle.
 
-Layout (every file but the manifest is listed in it with its sha256)::
+Layout (every file but the manifest is listed in it with its sha256, and the manifest
+carries the sha256 of its own content)::
 
     manifest.json          format, format_version, artifact_id, package_version, dataset,
-                           config, spaces, env_id, max_episode_steps, parent, counts, files
+                           config, spaces, env_id, max_episode_steps, parent, counts, files,
+                           manifest_sha256
     transitions/*.npy      one array per column, rows sorted by the cell of ``obs``
     cell_offsets.npy       (n_cells + 1,) int64
     scaling.json           per-dimension mean and scale of observations and actions
@@ -13,7 +15,11 @@ Layout (every file but the manifest is listed in it with its sha256)::
 
 The artifact id is the sha256 of the dataset fingerprint, the compile config, the
 parent's id and the format version, so the same inputs give the same id (and, since
-every step is seeded, the same files).
+every step is seeded, the same files). Loading checks the manifest's own digest (over its
+content, without that field: :func:`manifest_digest`), that the id is the one its inputs
+give, and every file's sha256, so no byte of an artifact changes unseen. An artifact of
+format version 1, made before manifests carried a digest, still loads, marked
+``manifest_verified = False`` (its files are checked; recompile it to cover the manifest).
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from typing import Any, Protocol
 import numpy as np
 from gymnasium import spaces
 
+from rehearsal_data.data.integrity import sha256_file
 from rehearsal_data.data.spaces import space_from_dict
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.action_index import ActionIndex
@@ -41,6 +48,7 @@ __all__ = [
     "SimArtifact",
     "artifact_id_for",
     "cell_coverage",
+    "manifest_digest",
     "read_manifest",
     "sha256_file",
     "write_artifact",
@@ -48,8 +56,11 @@ __all__ = [
 
 #: The ``format`` field every artifact's manifest carries.
 FORMAT = "rehearsal.sim"
-#: The newest format this code writes and reads; bumped on any incompatible change.
-FORMAT_VERSION = 1
+#: The newest format this code writes and reads; bumped on any incompatible change
+#: (2: the manifest carries ``manifest_sha256``, required from this version on).
+FORMAT_VERSION = 2
+#: The manifest field holding the sha256 of the rest of the manifest.
+DIGEST_FIELD = "manifest_sha256"
 #: Transition columns, in ``transitions/<name>.npy``, with their dtypes.
 TRANSITION_COLUMNS: dict[str, str] = {
     "obs": "float32",
@@ -75,22 +86,26 @@ COVERAGE_FIELDS = (
 )
 
 
-def sha256_file(path: Path, chunk: int = 1 << 22) -> str:
-    """Hex sha256 of a file, read in chunks."""
-    digest = hashlib.sha256()
-    with path.open("rb") as f:
-        while block := f.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
+def manifest_digest(manifest: dict[str, Any]) -> str:
+    """The sha256 of a manifest's content without :data:`DIGEST_FIELD` (canonical JSON:
+    sorted keys, no whitespace), so it does not depend on how the file is laid out."""
+    content = {k: v for k, v in manifest.items() if k != DIGEST_FIELD}
+    text = json.dumps(content, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def artifact_id_for(
-    dataset_fingerprint: str, config: dict[str, Any], parent_id: str | None, *, refit: bool = False
+    dataset_fingerprint: str,
+    config: dict[str, Any],
+    parent_id: str | None,
+    *,
+    refit: bool = False,
+    format_version: int = FORMAT_VERSION,
 ) -> str:
     """The artifact id: sha256 of the inputs that determine the artifact's content."""
     payload: dict[str, Any] = {
         "format": FORMAT,
-        "format_version": FORMAT_VERSION,
+        "format_version": format_version,
         "dataset_fingerprint": dataset_fingerprint,
         "config": config,
         "parent": parent_id,
@@ -133,6 +148,8 @@ class SimArtifact:
             manifest["spaces"]["observation"]
         )
         self.action_space: spaces.Space[Any] = space_from_dict(manifest["spaces"]["action"])
+        #: False for an artifact of format version 1 (no digest of the manifest to check).
+        self.manifest_verified: bool = DIGEST_FIELD in manifest
         for name in TRANSITION_COLUMNS:
             setattr(self, name, _load_npy(path / "transitions" / f"{name}.npy"))
         self.cell_offsets: np.ndarray = _load_npy(path / "cell_offsets.npy")
@@ -156,11 +173,12 @@ class SimArtifact:
 
     @classmethod
     def load(cls, path: str | Path) -> SimArtifact:
-        """Open an artifact directory, verifying its format and every file's sha256.
+        """Open an artifact directory, verifying its format, its manifest's digest and id,
+        and every file's sha256.
 
         Raises:
             InputError: not an artifact, a foreign or newer format (both versions named),
-                a missing or corrupt file (named).
+                a manifest that differs from its digest, a missing or corrupt file (named).
         """
         path = Path(path)
         manifest = read_manifest(path)
@@ -221,6 +239,7 @@ class SimArtifact:
             "empty_cells": int((self.coverage["transitions"] == 0).sum()),
             "env_id": self.env_id,
             "max_episode_steps": self.max_episode_steps,
+            "manifest_verified": self.manifest_verified,
         }
 
     def _check_consistent(self) -> None:
@@ -350,14 +369,17 @@ def write_artifact(
         **manifest,
         "files": {f.relative_to(directory).as_posix(): sha256_file(f) for f in sorted(written)},
     }
+    full[DIGEST_FIELD] = manifest_digest(full)
     (directory / "manifest.json").write_text(json.dumps(full, indent=2, sort_keys=True) + "\n")
 
 
 def read_manifest(path: Path) -> dict[str, Any]:
-    """Read and check an artifact's ``manifest.json`` (format and version), without the files.
+    """Read and check an artifact's ``manifest.json`` (format, version, digest and id),
+    without the files.
 
     Raises:
-        InputError: not an artifact, or a foreign or newer format.
+        InputError: not an artifact, a foreign or newer format, or a manifest that is not
+            what was written (its digest or its id differs).
     """
     manifest_path = path / "manifest.json"
     if not manifest_path.is_file():
@@ -379,10 +401,41 @@ def read_manifest(path: Path) -> dict[str, Any]:
             f"{manifest_path}: format_version {version} is newer than this rehearsal reads "
             f"(format_version {FORMAT_VERSION}); upgrade rehearsal or recompile the artifact"
         )
-    missing = [k for k in ("artifact_id", "spaces", "files") if k not in manifest]
+    required = ("artifact_id", "spaces", "files") + ((DIGEST_FIELD,) if version >= 2 else ())
+    missing = [k for k in required if k not in manifest]
     if missing:
         raise InputError(f"{manifest_path}: missing field(s) {', '.join(missing)}")
+    if version >= 2:
+        _check_digest_and_id(manifest_path, manifest, version)
     return manifest
+
+
+def _check_digest_and_id(manifest_path: Path, manifest: dict[str, Any], version: int) -> None:
+    recompile = "recompile with rehearsal compile-sim"
+    try:
+        digest = manifest_digest(manifest)
+    except ValueError:  # NaN or infinity, which rehearsal never writes
+        digest = None
+    if digest != manifest[DIGEST_FIELD]:
+        raise InputError(
+            f"{manifest_path}: corrupt ({DIGEST_FIELD} differs from the manifest's content); "
+            f"{recompile}"
+        )
+    try:
+        expected = artifact_id_for(
+            manifest["dataset_fingerprint"],
+            manifest["config"],
+            manifest["parent"],
+            refit=bool(manifest["refit"]),
+            format_version=version,
+        )
+    except (KeyError, TypeError):
+        expected = None
+    if expected != manifest["artifact_id"]:
+        raise InputError(
+            f"{manifest_path}: artifact_id is not the one its dataset, config and parent "
+            f"give; {recompile}"
+        )
 
 
 def _package_version() -> str:

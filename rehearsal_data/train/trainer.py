@@ -132,6 +132,8 @@ class Trainer:
         dataset = Path(state.dataset) if state and state.dataset else self._default_dataset()
         if TransitionStore.exists(dataset):
             existing = TransitionStore.open(dataset)
+            # Before a real step is spent: a damaged dataset would fail the first recompile.
+            existing.ensure_intact()
             check_env_spaces(
                 f"--dataset {dataset}",
                 existing.observation_space,
