@@ -214,3 +214,35 @@ def test_already_grouped_ids_keep_their_order() -> None:
         assert n == len(np.unique(ids))
     order, dense, n = _group_by_episode(np.array([3, 1, 3, 2]))  # the general path
     assert order.tolist() == [0, 2, 1, 3] and dense.tolist() == [0, 0, 1, 2] and n == 3
+
+
+def test_concurrent_first_ingests_into_one_new_folder_both_land(tmp_path: Path) -> None:
+    """Two ``ingest gym:`` at once into a folder that does not exist yet: one makes the
+    dataset, the other waits for it under the dataset's lock and appends; both land."""
+    import threading
+
+    from rehearsal_data.data.sources.base import IngestOptions
+    from rehearsal_data.data.sources.gym import collect
+
+    for attempt in range(6):  # on the code before the lock, 2 of 6 failed
+        target = tmp_path / f"ds{attempt}"
+        barrier = threading.Barrier(2)
+        errors: list[BaseException] = []
+
+        def ingest(seed: int, target: Path = target, barrier: threading.Barrier = barrier) -> None:
+            barrier.wait()
+            try:
+                collect("Pendulum-v1", target, IngestOptions(steps=50 + seed, seed=seed))
+            except BaseException as exc:  # noqa: BLE001 - reported below
+                errors.append(exc)
+
+        threads = [threading.Thread(target=ingest, args=(seed,)) for seed in (0, 1)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        assert errors == []
+        store = TransitionStore.open(target)
+        assert store.version == 2 and store.count() == (101, 2)
+        assert sorted(v.source["seed"] for v in store.history()[1:]) == [0, 1]
+        assert store.verify().status == "verified"
