@@ -96,7 +96,9 @@ def added_files(path: Path, version: int) -> list[str]:
             if isinstance(action, dict) and isinstance(action.get("add"), dict):
                 names.append(str(action["add"]["path"]))
     except FileNotFoundError:
-        raise CorruptDatasetError(f"{entry}: missing (the log entry of version {version})") from None
+        raise CorruptDatasetError(
+            f"{entry}: missing (the log entry of version {version})"
+        ) from None
     except (OSError, UnicodeDecodeError, ValueError, KeyError):
         raise CorruptDatasetError(f"{entry}: not a readable Delta log entry") from None
     return names
@@ -195,15 +197,27 @@ def check_log(path: Path, records: dict[int, dict[str, Any]]) -> None:
             )
 
 
+def _first_bad_line(entry: Path) -> int | None:
+    """The number of the first line of a log entry that is not JSON, or None."""
+    try:
+        lines = entry.read_text().splitlines()
+    except UnicodeDecodeError:
+        return 1
+    for number, line in enumerate(lines, 1):
+        try:
+            if line.strip():
+                json.loads(line)
+        except json.JSONDecodeError:
+            return number
+    return None
+
+
 def describe_log_error(path: Path, error: Exception) -> CorruptDatasetError:
     """One line naming the log entry Delta could not load, for an error it raised."""
     log_dir = path / LOG_DIR
     for entry in sorted(log_dir.glob("*.json")):
-        try:
-            for number, line in enumerate(entry.read_text().splitlines(), 1):
-                if line.strip():
-                    json.loads(line)
-        except (UnicodeDecodeError, json.JSONDecodeError):
+        number = _first_bad_line(entry)
+        if number is not None:
             return CorruptDatasetError(
                 f"{entry}: not a readable Delta log entry (line {number} is not JSON); "
                 "the dataset's log is broken"

@@ -15,7 +15,6 @@ and one line per problem, not an exception: the report is what the command print
 from __future__ import annotations
 
 import os
-from pathlib import Path
 from typing import Any
 
 from rehearsal_data.data.integrity import CorruptDatasetError, added_files

@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from rehearsal_data.data.store import TransitionStore
+from tests.data.helpers import DAMAGES, damage, snapshot
 
 runner = CliRunner()
 FIELDS = {
@@ -266,3 +267,73 @@ def test_export_refusals(
     assert message in result.stderr and "Traceback" not in result.stderr
     assert sorted(tmp_path.rglob("*")) == before
     assert (tmp_path / "log.parquet").read_bytes() == b"not mine to replace"
+
+
+# -- integrity: verify, and damage refused by every command --------------------------------
+
+INTEGRITY_FIELDS = {
+    "dataset",
+    "version",
+    "latest_version",
+    "status",
+    "checked",
+    "versions",
+    "problems",
+}
+
+
+def test_verify_intact_dataset(dataset: Path) -> None:
+    result = run("datasets", "verify", dataset, "--json")
+    assert result.exit_code == 0, result.stderr
+    out = json.loads(result.stdout)
+    assert set(out) == INTEGRITY_FIELDS
+    assert (out["status"], out["latest_version"], out["problems"]) == ("verified", 2, [])
+    assert out["checked"]["files"] == out["checked"]["hashed_files"] == 2
+    assert [v["status"] for v in out["versions"]] == ["verified"] * 3
+    one = json.loads(run("datasets", "verify", f"{dataset}@1", "--json").stdout)
+    assert (one["version"], one["checked"]["files"], len(one["versions"])) == (1, 1, 2)
+    text = run("datasets", "verify", dataset)
+    assert text.exit_code == 0 and text.stdout.startswith(f"{dataset}: verified: 3 log entries")
+    shown = json.loads(run("datasets", "show", dataset, "--json").stdout)
+    assert shown["integrity"]["status"] == "verified" and shown["integrity"]["files"] == 2
+
+
+def test_a_dataset_written_before_checksums_is_shown_unverified(dataset: Path) -> None:
+    import shutil
+
+    shutil.rmtree(dataset / "_rehearsal" / "versions")
+    shown = run("datasets", "show", dataset)
+    assert shown.exit_code == 0, shown.stderr
+    assert "unverified (2 of 2 files written before rehearsal kept checksums" in " ".join(
+        shown.stdout.split()
+    )
+    result = run("datasets", "verify", dataset, "--json")
+    assert result.exit_code == 0
+    assert json.loads(result.stdout)["status"] == "unverified"
+
+
+@pytest.mark.parametrize("how", DAMAGES)
+@pytest.mark.parametrize("command", ["show", "export", "compile-sim", "verify"])
+def test_damage_is_refused_with_one_line_and_nothing_written(
+    dataset: Path, tmp_path: Path, how: str, command: str
+) -> None:
+    hit = damage(dataset, how)
+    before = snapshot(dataset)
+    out = tmp_path / ("out.parquet" if command == "export" else "out")
+    args = {
+        "show": ("datasets", "show", dataset),
+        "export": ("datasets", "export", dataset, "--out", out),
+        "compile-sim": ("compile-sim", dataset, "--out", out, "--cells", "2"),
+        "verify": ("datasets", "verify", dataset),
+    }[command]
+    result = run(*args)
+    assert result.exit_code == 2, result.output
+    assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
+    assert result.stderr.startswith(f"error: {dataset / hit}: ")
+    if command != "verify":
+        assert result.stdout == ""
+    else:
+        assert f"problem: {dataset / hit}: " in result.stdout
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds", "log.parquet"]
+    assert snapshot(dataset) == before

@@ -32,7 +32,13 @@ def episodes(n_episodes: int, length: int, seed: int = 0, first_id: int = 0) -> 
 
 
 #: The ways a dataset gets damaged that every reader must refuse, naming the file.
-DAMAGES = ("part_cut_in_half", "part_deleted", "part_byte_flipped", "log_garbage", "newest_log_deleted")
+DAMAGES = (
+    "part_cut_in_half",
+    "part_deleted",
+    "part_byte_flipped",
+    "log_garbage",
+    "newest_log_deleted",
+)
 
 
 def damage(dataset: Any, how: str) -> str:

@@ -60,7 +60,7 @@ def test_damage_is_refused_by_every_reader_naming_the_file(dataset: Path, how: s
     before = snapshot(dataset)
     named = re.escape(str(dataset / hit))
 
-    def refused(call) -> None:  # noqa: ANN001 - a thunk
+    def refused(call) -> None:
         with pytest.raises(CorruptDatasetError, match=named):
             call()
 
@@ -95,7 +95,7 @@ def test_an_older_version_whose_files_are_intact_still_reads(dataset: Path) -> N
 def test_a_vanished_newest_entry_is_not_mistaken_for_an_older_version(dataset: Path) -> None:
     (dataset / "_delta_log" / f"{2:020d}.json").unlink()
     with pytest.raises(
-        CorruptDatasetError, match="the dataset committed version 2 .* so its log has lost it"
+        CorruptDatasetError, match=r"the dataset committed version 2 .* so its log has lost it"
     ):
         TransitionStore.open(dataset)
 

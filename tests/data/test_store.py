@@ -229,11 +229,16 @@ def test_concurrent_first_ingests_into_one_new_folder_both_land(tmp_path: Path) 
         barrier = threading.Barrier(2)
         errors: list[BaseException] = []
 
-        def ingest(seed: int, target: Path = target, barrier: threading.Barrier = barrier) -> None:
+        def ingest(
+            seed: int,
+            target: Path = target,
+            barrier: threading.Barrier = barrier,
+            errors: list[BaseException] = errors,
+        ) -> None:
             barrier.wait()
             try:
                 collect("Pendulum-v1", target, IngestOptions(steps=50 + seed, seed=seed))
-            except BaseException as exc:  # noqa: BLE001 - reported below
+            except BaseException as exc:
                 errors.append(exc)
 
         threads = [threading.Thread(target=ingest, args=(seed,)) for seed in (0, 1)]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 
@@ -16,6 +17,7 @@ from rehearsal_data.sim.artifact import (
     FORMAT_VERSION,
     SimArtifact,
     artifact_id_for,
+    manifest_digest,
     sha256_file,
 )
 from rehearsal_data.sim.compiler import CompileConfig, compile_arrays
@@ -148,3 +150,74 @@ def test_not_an_artifact(tmp_path: Path) -> None:
     (tmp_path / "manifest.json").write_text("{not json")
     with pytest.raises(InputError, match=re.escape("manifest.json: not readable JSON")):
         SimArtifact.load(tmp_path)
+
+
+def test_every_single_bit_flip_of_the_manifest_is_refused(artifact_dir: Path) -> None:
+    """A flip anywhere in manifest.json (~2,000 positions, each byte once, the bit varying)
+    is refused, or leaves the parsed manifest exactly as it was (``1e-05`` -> ``1E-05``)."""
+    path = artifact_dir / "manifest.json"
+    original = path.read_bytes()
+    content = json.loads(original)
+    loaded = unchanged = 0
+    # The byte is flipped and restored in place (truncating a file is slow on some disks).
+    with path.open("r+b") as fh:
+        for position, byte in enumerate(original):
+            os.pwrite(fh.fileno(), bytes([byte ^ (1 << (position % 8))]), position)
+            try:
+                artifact = SimArtifact.load(artifact_dir)
+            except InputError:
+                continue
+            finally:
+                os.pwrite(fh.fileno(), bytes([byte]), position)
+            loaded += 1
+            unchanged += artifact.manifest == content
+    assert path.read_bytes() == original
+    assert loaded == unchanged
+    assert SimArtifact.load(artifact_dir).manifest_verified
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("max_episode_steps", 300),
+        ("env_id", "MountainCarContinuous-v1"),
+        ("cells", 9),
+        ("config", {**CompileConfig(cells=8).to_dict(), "seed": 1}),
+    ],
+)
+def test_an_edited_manifest_is_refused(artifact_dir: Path, field: str, value: object) -> None:
+    _edit_manifest(artifact_dir, **{field: value})
+    with pytest.raises(
+        InputError,
+        match=re.escape(
+            "manifest.json: corrupt (manifest_sha256 differs from the manifest's content)"
+        ),
+    ):
+        SimArtifact.load(artifact_dir)
+
+
+def test_an_id_that_its_inputs_do_not_give_is_refused(artifact_dir: Path) -> None:
+    """Even with a digest made to match, the id must be the one its inputs give."""
+    manifest = json.loads((artifact_dir / "manifest.json").read_text())
+    manifest["artifact_id"] = "0" * 64
+    manifest["manifest_sha256"] = manifest_digest(manifest)
+    (artifact_dir / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(InputError, match="artifact_id is not the one its dataset, config and"):
+        SimArtifact.load(artifact_dir)
+
+
+def test_an_artifact_of_format_1_loads_with_its_manifest_unverified(artifact_dir: Path) -> None:
+    manifest = json.loads((artifact_dir / "manifest.json").read_text())
+    del manifest["manifest_sha256"]
+    _edit_manifest(artifact_dir, format_version=1)
+    (artifact_dir / "manifest.json").write_text(json.dumps({**manifest, "format_version": 1}))
+    artifact = SimArtifact.load(artifact_dir)
+    assert not artifact.manifest_verified and artifact.summary()["manifest_verified"] is False
+    # Its files are still checked.
+    (artifact_dir / "scaling.json").write_text("{}")
+    with pytest.raises(InputError, match=re.escape("scaling.json is corrupt")):
+        SimArtifact.load(artifact_dir)
+    # A format 2 manifest without its digest is refused (a flip of the field's name).
+    (artifact_dir / "manifest.json").write_text(json.dumps({**manifest, "format_version": 2}))
+    with pytest.raises(InputError, match=re.escape("missing field(s) manifest_sha256")):
+        SimArtifact.load(artifact_dir)

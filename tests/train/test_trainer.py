@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from rehearsal_data.data.integrity import CorruptDatasetError
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.artifact import SimArtifact
 from rehearsal_data.train.config import TrainConfig
 from rehearsal_data.train.run import RunFolder
 from rehearsal_data.train.trainer import Trainer, train
+from tests.data.helpers import damage, snapshot
 from tests.train.trainer_helpers import make_sim, run_transitions, tiny_config
 
 
@@ -166,6 +169,17 @@ def test_bad_input(tmp_path) -> None:
         train(tiny_config(tmp_path / "d", schedule="real:200,sim:400"))
     with pytest.raises(InputError, match="`real_budget`: expected a multiple of `n_envs` 2"):
         train(tiny_config(tmp_path / "e", n_envs=2, real_budget=601, schedule="real-only:200"))
+
+
+@pytest.mark.parametrize("how", ["part_cut_in_half", "part_byte_flipped"])
+def test_a_damaged_dataset_is_refused_before_a_real_step(tmp_path, how: str) -> None:
+    data, sim = make_sim(tmp_path)
+    hit = damage(data, how)
+    before = snapshot(data)
+    with pytest.raises(CorruptDatasetError, match=re.escape(str(data / hit))):
+        train(tiny_config(tmp_path / "run", sim=sim))
+    assert not (tmp_path / "run").exists()  # refused before the run folder is made
+    assert snapshot(data) == before  # no real phase recorded
 
 
 def test_halt_terminations_are_counted_per_sim_phase(tmp_path) -> None:
