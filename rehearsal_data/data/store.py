@@ -307,7 +307,15 @@ class TransitionStore:
         # named, and a vanished newest one is seen (Delta would show the version before).
         check_log(path, read_records(path))
         try:
-            table = DeltaTable(path)
+            try:
+                table = DeltaTable(path)
+            except TableNotFoundError:
+                if not (path / SIDE_DIR / "append.lock").is_file():
+                    raise
+                # A log folder without its first entry: another process may be making the
+                # dataset (under the lock). Wait for it, then look again.
+                with _lock(path):
+                    table = DeltaTable(path)
         except TableNotFoundError:
             raise InputError(
                 f"{path}: no dataset there (expected a folder made by 'rehearsal ingest')"

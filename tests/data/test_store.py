@@ -251,3 +251,30 @@ def test_concurrent_first_ingests_into_one_new_folder_both_land(tmp_path: Path) 
         assert store.version == 2 and store.count() == (101, 2)
         assert sorted(v.source["seed"] for v in store.history()[1:]) == [0, 1]
         assert store.verify().status == "verified"
+
+
+def test_open_waits_for_a_creation_in_progress(tmp_path: Path) -> None:
+    """A log folder without its first entry, while another process holds the lock making
+    the dataset: opening waits for the lock instead of saying there is no dataset."""
+    import threading
+    import time
+
+    from rehearsal_data.data.store import _lock
+
+    path = tmp_path / "ds"
+    (path / "_delta_log").mkdir(parents=True)  # what a creation shows before its first entry
+    locked = threading.Event()
+
+    def make() -> None:
+        with _lock(path):
+            locked.set()
+            time.sleep(0.3)
+            TransitionStore._create_locked(path, OBS_SPACE, ACT_SPACE, "Point-v0", False)
+
+    maker = threading.Thread(target=make)
+    maker.start()
+    locked.wait()
+    try:
+        assert TransitionStore.open(path).env_id == "Point-v0"
+    finally:
+        maker.join()
