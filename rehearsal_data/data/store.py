@@ -215,6 +215,7 @@ class TransitionStore:
         #: Files this object has hashed and found intact (see ``check_files``): a file is
         #: hashed once per opened store, again only if its size or mtime changes.
         self._hashed: set[tuple[str, int, int, int]] = set()
+        self._file_lists: dict[int, list[tuple[str, int]]] = {}
 
     # -- making and opening ---------------------------------------------------------------
 
@@ -595,7 +596,10 @@ class TransitionStore:
 
     def _files(self, version: int) -> list[tuple[str, int]]:
         """The version's Parquet files (name in the folder, size per the log), in dataset
-        order (by episode id, then step)."""
+        order (by episode id, then step). A version never changes: kept once read."""
+        known = self._file_lists.get(version)
+        if known is not None:
+            return known
         try:
             table = DeltaTable(self.path, version=version)
         except DeltaError as exc:
@@ -611,7 +615,8 @@ class TransitionStore:
             actions.column("size_bytes").to_pylist(),
             strict=True,
         )
-        return [(str(p), int(size)) for *_, p, size in sorted(keys)]
+        self._file_lists[version] = [(str(p), int(size)) for *_, p, size in sorted(keys)]
+        return self._file_lists[version]
 
     # -- integrity ------------------------------------------------------------------------
 
