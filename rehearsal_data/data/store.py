@@ -281,6 +281,9 @@ class TransitionStore:
             path,
             arrow_schema(with_info=True),
             description=json.dumps(header),
+            # Every version stays readable: deltalake's checkpoints would otherwise delete
+            # log entries older than 30 days (the versions' history).
+            configuration={"delta.enableExpiredLogCleanup": "false"},
             commit_properties=CommitProperties(custom_metadata={_META_KEY: json.dumps(meta)}),
         )
         write_record(path, 0)

@@ -278,3 +278,12 @@ def test_open_waits_for_a_creation_in_progress(tmp_path: Path) -> None:
         assert TransitionStore.open(path).env_id == "Point-v0"
     finally:
         maker.join()
+
+
+def test_a_new_dataset_keeps_its_whole_log(tmp_path) -> None:
+    """deltalake's checkpoints must not expire old log entries: every version stays readable."""
+    store = TransitionStore.create(tmp_path / "d", OBS_SPACE, ACT_SPACE)
+    from deltalake import DeltaTable
+
+    config = DeltaTable(store.path).metadata().configuration
+    assert config["delta.enableExpiredLogCleanup"] == "false"
