@@ -59,6 +59,7 @@ from rehearsal_data.data.schema import (
     validate_columns,
 )
 from rehearsal_data.errors import InputError
+from rehearsal_data.killpoints import kill_point
 
 __all__ = ["PACKED_HEAD", "EpisodeWriter", "JournalTarget", "PackedLayout", "recover"]
 
@@ -292,6 +293,7 @@ class EpisodeWriter:
         batches, schema, _, _ = read_journal(self.journal_path)
         assert schema is not None  # written and synced by this writer
         version = _commit_journal(self.store, batches, schema, self.source, self.journal_id)
+        kill_point("journal-commit")
         self._close_journal(remove=True)
         self._pending_transitions = self._pending_episodes = 0
         self.committed_versions.append(version)

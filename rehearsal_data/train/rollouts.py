@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from rehearsal_data.killpoints import kill_point
 from rehearsal_data.sim.dynamics import END_REASONS, SimDynamics
 from rehearsal_data.sim.options import SimEnvConfig
 from rehearsal_data.sim.tables import SimTables
@@ -220,4 +221,6 @@ class RolloutCallback(BaseCallback):
 
     def _round(self) -> None:
         horizon = self.rollouts.config.horizon_at(self.real_steps)
-        self.stats.add(self.rollouts.run(self.model, self.buffer, self.normalize_obs, horizon))
+        made = self.rollouts.run(self.model, self.buffer, self.normalize_obs, horizon)
+        kill_point("rollout")
+        self.stats.add(made)

@@ -37,6 +37,7 @@ from rehearsal_data.data.policy import (
     last_checkpoint,
 )
 from rehearsal_data.errors import InputError
+from rehearsal_data.killpoints import kill_point
 from rehearsal_data.sim.options import SimEnvConfig
 from rehearsal_data.train.config import TrainConfig
 
@@ -106,6 +107,8 @@ class RunState:
         last_feedback: the last phase's feedback (for the adaptive schedule).
         last_eval_real_steps: real steps at the last evaluation.
         last_eval: the last evaluation's figures.
+        last_eval_phase: ``phases_done`` at the last evaluation (equal to this state's
+            when no phase ran since: the final checkpoint's policy is evaluated).
         last_real_tag: the source tag of the last real phase's rows (simulated starts
             from the states it visited use it).
         best: the kept policy's record (``best.json``), None before the first.
@@ -136,6 +139,7 @@ class RunState:
     last_feedback: dict[str, Any] | None = None
     last_eval_real_steps: int | None = None
     last_eval: dict[str, Any] | None = None
+    last_eval_phase: int | None = None
     last_real_tag: str | None = None
     best: dict[str, Any] | None = None
     wall_seconds: float = 0.0
@@ -205,7 +209,10 @@ class RunFolder:
             save_normalizer: ``callable(path)`` writing the normalizer JSON.
         """
         directory = self.checkpoints / f"phase-{state.phases_done:04d}"
-        _write_policy_folder(directory, save_model, save_normalizer, "state.json", asdict(state))
+        _write_policy_folder(
+            directory, save_model, save_normalizer, "state.json", asdict(state), "checkpoint"
+        )
+        kill_point("checkpoint-pointer")
         pointer = {"checkpoint": directory.name, **asdict(state)}
         tmp_pointer = self.state_path.with_suffix(".tmp")
         tmp_pointer.write_text(json.dumps(pointer, indent=2) + "\n")
@@ -243,11 +250,25 @@ class RunFolder:
         Raises:
             InputError: a pointer that is unreadable or points at no complete checkpoint.
         """
+        self._finish_swaps()
         last = last_checkpoint(self.path)
         if last is None:
             return None
         directory, pointer = last
         return RunState.from_dict(pointer), directory
+
+    def _finish_swaps(self) -> None:
+        """Rename complete ``phase-N.tmp`` folders whose ``phase-N`` is missing.
+
+        A kill between removing ``phase-N`` and renaming its rewrite into place leaves
+        the pointer at a missing folder. A folder is rewritten under its own name only
+        when no phase ran in between (the final checkpoint after the last phase's), so the
+        rewrite holds the same model and normalizer and the pointer's counters still fit it.
+        """
+        for tmp in self.checkpoints.glob("phase-*.tmp"):
+            done = tmp.with_name(tmp.name.removesuffix(".tmp"))
+            if not done.exists() and (tmp / "state.json").is_file():
+                tmp.rename(done)
 
     # -- metrics ----------------------------------------------------------------------------
 
@@ -260,8 +281,11 @@ class RunFolder:
                 writer.writeheader()
             writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in METRIC_COLUMNS})
 
-    def truncate_metrics(self, phases_done: int) -> None:
+    def truncate_metrics(self, phases_done: int, keep_last_eval: bool = False) -> None:
         """Drop rows of phases after the checkpoint (a resumed run writes them again).
+
+        With ``keep_last_eval``, the evaluation at ``phases_done`` stays: the checkpoint
+        counts it (:attr:`RunState.last_eval_phase`).
 
         The kept rows are written anew with this version's columns (missing values
         empty), so a run resumed from an older version's folder keeps one consistent table.
@@ -269,7 +293,12 @@ class RunFolder:
         if not self.metrics_path.exists():
             return
         with self.metrics_path.open(newline="") as fh:
-            rows = [r for r in csv.DictReader(fh) if int(r["phase"]) < phases_done]
+            rows = [
+                r
+                for r in csv.DictReader(fh)
+                if int(r["phase"]) < phases_done
+                or (keep_last_eval and r["kind"] == "eval" and int(r["phase"]) == phases_done)
+            ]
         self.metrics_path.unlink()
         for r in rows:
             self.append_metrics(r)
@@ -327,17 +356,28 @@ def _tmp_of(directory: Path) -> Path:
 
 
 def _write_policy_folder(
-    directory: Path, save_model: Any, save_normalizer: Any, record_file: str, record: Any
+    directory: Path,
+    save_model: Any,
+    save_normalizer: Any,
+    record_file: str,
+    record: Any,
+    kill_points: str | None = None,
 ) -> None:
     """Write a model, its normalizer and a JSON record (last) into ``NAME.tmp``, then
-    swap it in for ``directory``: a folder without ``.tmp`` is always complete."""
+    swap it in for ``directory``: a folder without ``.tmp`` is always complete.
+
+    ``kill_points``: the prefix of this write's :mod:`~rehearsal_data.killpoints`."""
     tmp = _tmp_of(directory)
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     save_model(tmp / MODEL_FILE)
+    if kill_points:
+        kill_point(f"{kill_points}-model")
     save_normalizer(tmp / NORMALIZER_FILE)
     (tmp / record_file).write_text(json.dumps(record, indent=2) + "\n")
     shutil.rmtree(directory, ignore_errors=True)
+    if kill_points:
+        kill_point(f"{kill_points}-swap")
     tmp.rename(directory)
 
 

@@ -46,6 +46,7 @@ from rehearsal_data.data.policy import MODEL_FILE, NORMALIZER_FILE
 from rehearsal_data.data.spaces import box_shape
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.errors import InputError, RehearsalError
+from rehearsal_data.killpoints import kill_point
 from rehearsal_data.train.algorithms import (
     build_model,
     load_model,
@@ -144,7 +145,7 @@ class Trainer:
             )
         probe.close()
         # Everything is checked: only now does the run folder come to exist.
-        if checkpoint is None:
+        if checkpoint is None and not self.resume:
             self.folder.create()
             cfg.save(self.folder.config_path)
         self.store = TransitionStore.open_or_create(dataset, *self.real_spaces, env_id=cfg.env_id)
@@ -169,16 +170,21 @@ class Trainer:
             self._fresh_model()
             self.carry = 0
             self.feedback: PhaseFeedback | None = None
+            kill_point("setup")
             self._checkpoint()
         else:
             self.state, directory = checkpoint
             self._resume_model(directory)
+            if self.sim is not None:  # --sim-start states: the last real phase's, as before
+                self.sim.set_last_real_tag(self.store, self.state.last_real_tag)
             # best/ may be newer than the checkpoint (kept at an evaluation the kill cut
             # off from its phase): it is a policy this run evaluated, so it stays the bar.
             self.state.best = self.folder.read_best() or self.state.best
         self.model.set_logger(configure(str(self.folder.tensorboard / "sb3"), ["tensorboard"]))
         self.metrics = RunMetrics(self.folder)
-        self.policy_changed = True
+        # A checkpoint written after an evaluation of its policy (the final one) needs none
+        # again: resuming a finished run neither re-evaluates nor counts it twice.
+        self.policy_changed = checkpoint is None or not self._evaluated_checkpoint()
         self._rollouts: Rollouts | None = None
 
     def _default_dataset(self) -> Path:
@@ -197,8 +203,10 @@ class Trainer:
     def _open_checkpoint(self) -> tuple[RunState, Path] | None:
         checkpoint = self.folder.last_checkpoint()
         if checkpoint is None:
-            raise InputError(
-                f"--resume: {self.folder.path} has no checkpoint yet; start the run again with a new --out"
+            # Killed before its first checkpoint: nothing was spent yet, so the run starts
+            # over from its config.json, in its own folder.
+            self.log(
+                f"{self.folder.path}: no checkpoint yet; starting the run from its config.json"
             )
         return checkpoint
 
@@ -268,11 +276,16 @@ class Trainer:
             )
             mine = np.char.startswith(data["source"].astype(str), f"train:{self.state.run_id}:")
             refill_replay_buffer(self.model, {k: v[mine] for k, v in data.items()})
-        self.folder.truncate_metrics(self.state.phases_done)
+        self.folder.truncate_metrics(self.state.phases_done, self._evaluated_checkpoint())
         self.log(
             f"resumed {self.folder.path} after phase {self.state.phases_done}: "
             f"{recorded} real steps recorded ({self.carry} after the checkpoint)"
         )
+
+    def _evaluated_checkpoint(self) -> bool:
+        """Whether the checkpoint resumed from holds an evaluation of its own policy."""
+        state = self.state
+        return state.last_eval is not None and state.last_eval_phase == state.phases_done
 
     def _recorded_by_run(self) -> int:
         self.store = TransitionStore.open(self.store.path)
@@ -360,7 +373,7 @@ class Trainer:
                 else (verdict.label if verdict else None, self.guard.scale),
             )
             self._checkpoint()
-        if cfg.eval_episodes and (self.policy_changed or last_eval is None):
+        if cfg.eval_episodes and (self.policy_changed or state.last_eval is None):
             last_eval = self._evaluate()
         state.wall_seconds = self._elapsed()
         self._checkpoint()
@@ -411,6 +424,7 @@ class Trainer:
                 self.progress.real_steps += n
                 if self.on_real_steps is not None:
                     self.on_real_steps(n)
+                kill_point("real-step")
 
             self.progress.real_steps = base
             with self.store.writer(self._source()) as writer:
@@ -462,7 +476,9 @@ class Trainer:
         phase_tag = f"train:{self.state.run_id}:{self.state.phases_done}"
         if self.config.recompile:
             out = self.folder.artifact_dir(self.state.artifacts_compiled + 1)
+            kill_point("recompile")
             seconds = self.sim.recompile(self.store, out)
+            kill_point("recompiled")
             self._add_seconds("compile", seconds)
             self._rollouts = None
             self.state.artifacts_compiled += 1
@@ -486,7 +502,8 @@ class Trainer:
         stats = PhaseStats(covered=envs.covered)
         self.log(f"phase {self.state.phases_done}: sim, {steps} steps on {self.sim.artifact_id}")
         self.model.set_env(envs.venv)
-        self.model.learn(steps, reset_num_timesteps=False, callback=[PhaseBudget(steps), stats])
+        budget = PhaseBudget(steps, lambda _n: kill_point("sim-step"))
+        self.model.learn(steps, reset_num_timesteps=False, callback=[budget, stats])
         self.state.sim_steps += steps
         return stats
 
@@ -572,11 +589,13 @@ class Trainer:
     def _run_evaluation(self) -> EvalResult:
         cfg, state = self.config, self.state
         seed = cfg.seed * 100_003 + 77_777
+        kill_point("eval-real")
         res = evaluate_policy(
             self.model, lambda: make_gym_env(cfg.env_id), self.normalizer, cfg.eval_episodes, seed
         )
         state.eval_steps += res.steps
         sim_res = None
+        kill_point("eval-sim")
         if self.sim is not None and cfg.sim_eval_episodes:
             sim_res = evaluate_policy(
                 self.model,
@@ -590,10 +609,12 @@ class Trainer:
             )
             state.sim_eval_steps += sim_res.steps
         state.last_eval_real_steps = state.real_steps
+        state.last_eval_phase = state.phases_done
         state.last_eval = res.to_dict()
         self.policy_changed = False
         self.metrics.evaluation(state, res, sim_res, self._elapsed())
         self._keep_best(res, sim_res)
+        kill_point("eval-end")
         velocity = f", velocity {res.mean_velocity:.3f}" if res.mean_velocity is not None else ""
         gap = f", in the sim {sim_res.mean_return:.1f}" if sim_res else ""
         self.log(

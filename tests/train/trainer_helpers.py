@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+
 from rehearsal_data.data.sources import IngestOptions, ingest
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.sim.artifact import SimArtifact
@@ -57,3 +59,12 @@ def parent_chain(artifact: Path) -> list[str]:
     """The artifact's id followed by its parents' ids, as recorded in the manifests."""
     loaded = SimArtifact.load(artifact)
     return [loaded.artifact_id, *([loaded.parent_id] if loaded.parent_id else [])]
+
+
+#: Pendulum with episodes of 50 steps: a run's evaluations cost a quarter of Pendulum-v1's.
+#: Importable by id in any process (``gym.make`` imports this module first).
+SHORT_PENDULUM = "tests.train.trainer_helpers:ShortPendulum-v0"
+if "ShortPendulum-v0" not in gym.registry:
+    gym.register(
+        "ShortPendulum-v0", "gymnasium.envs.classic_control:PendulumEnv", max_episode_steps=50
+    )

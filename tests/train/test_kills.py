@@ -1,0 +1,252 @@
+"""The kill suite: a run killed at any of :mod:`rehearsal_data.killpoints`' points resumes to
+the exact real budget, with no transition recorded twice or lost.
+
+Each case kills a tiny run at one point, resumes it, and checks the finished run against
+the same run never killed (:func:`_check_finished`). The in-process cases raise
+:class:`~rehearsal_data.killpoints.SimulatedKill` at the point; the ``SIGKILL`` cases run
+``rehearsal train`` in a subprocess with ``REHEARSAL_TEST_KILL_AT`` set, which is the
+real thing (no ``finally`` runs: the journal is left as ``kill -9`` leaves it).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from rehearsal_data import killpoints
+from rehearsal_data.data.store import TransitionStore
+from rehearsal_data.sim.artifact import SimArtifact
+from rehearsal_data.train.config import TrainConfig
+from rehearsal_data.train.run import RunFolder
+from rehearsal_data.train.trainer import train
+from tests.train.trainer_helpers import SHORT_PENDULUM, make_sim
+
+REPO = Path(__file__).resolve().parents[2]
+
+#: 3 real phases of 75 steps (each cuts a 50-step episode), 3 simulated ones; evaluations
+#: at the start, before the third real phase and at the end.
+PPO = {
+    "env_id": SHORT_PENDULUM,
+    "real_budget": 225,
+    "schedule": "real:75,sim:75",
+    "hyperparams": {"n_steps": 25, "batch_size": 25, "n_epochs": 1},
+    "policy_kwargs": {"net_arch": [16]},
+    "eval_episodes": 1,
+    "sim_eval_episodes": 1,
+    "eval_every": 150,
+}
+
+#: SAC rehearsing through rollouts: 2 real phases of 75 steps, a round every 25; an
+#: evaluation before each real phase and at the end.
+SAC = {
+    "env_id": SHORT_PENDULUM,
+    "algo": "sac",
+    "real_budget": 150,
+    "schedule": "real:75",
+    "hyperparams": {"learning_starts": 25, "batch_size": 16},
+    "policy_kwargs": {"net_arch": [16]},
+    "rollouts": {"every": 25, "count": 16, "horizon": "2"},
+    "eval_episodes": 1,
+    "sim_eval_episodes": 1,
+}
+
+#: What the run never killed ends with (test_an_unkilled_run_counts_what_the_suite_expects).
+EXPECTED = {
+    "ppo": {"phases": 6, "artifacts_compiled": 3, "sim_steps": 225, "eval_steps": 150},
+    "sac": {"phases": 2, "artifacts_compiled": 2, "eval_steps": 150},
+}
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A random-policy dataset and its artifact, copied by each case."""
+    return make_sim(tmp_path_factory.mktemp("base"), env_id=SHORT_PENDULUM, steps=300, cells=20)
+
+
+def _config(root: Path, base: tuple[Path, Path], values: dict[str, Any]) -> TrainConfig:
+    data = root / "data"
+    shutil.copytree(base[0], data)
+    return TrainConfig(**values, sim=str(base[1]), dataset=str(data), out=str(root / "run"))
+
+
+def _check_finished(summary: dict[str, Any], cfg: TrainConfig) -> None:
+    """The resumed run is finished, spent the budget exactly, recorded each transition once,
+    and its counters agree with its metrics, its folder and the run never killed."""
+    run_id, data = summary["run_id"], Path(str(cfg.dataset))
+    assert summary["real_steps"] == cfg.real_budget
+    # The dataset: the run's rows, counted in the rows themselves and in the versions' records.
+    store = TransitionStore.open(data)
+    rows = store.read_numpy(columns=["episode_id", "step", "source"])
+    mine = np.char.startswith(rows["source"].astype(str), f"train:{run_id}:")
+    assert int(mine.sum()) == cfg.real_budget
+    assert sum(v.added_transitions for v in store.history() if v.source.get("run") == run_id) == (
+        cfg.real_budget
+    )
+    pairs = np.stack([rows["episode_id"], rows["step"]], axis=1)
+    assert len(np.unique(pairs, axis=0)) == len(pairs), "a transition was recorded twice"
+    assert store.count()[0] == len(pairs)
+    assert not list((data / "_rehearsal" / "journal").glob("*.arrows")), "a journal was left"
+    # The summary, the metrics and the folder.
+    folder = RunFolder(Path(cfg.out))
+    metrics = folder.read_metrics()
+    phases = [r for r in metrics if r["kind"] != "eval"]
+    assert [int(r["phase"]) for r in phases] == list(range(summary["phases"]))
+    real = [int(r["phase_steps"]) for r in phases if r["kind"] == "real"]
+    assert sum(real) == cfg.real_budget == int(phases[-1]["real_steps"])
+    if cfg.algo == "ppo":
+        assert (
+            sum(int(r["phase_steps"]) for r in phases if r["kind"] == "sim")
+            == (summary["sim_steps"])
+        )
+    assert summary["artifacts_compiled"] == len(real)
+    assert SimArtifact.load(summary["artifact_path"]).artifact_id == summary["artifact_id"]
+    assert summary["dataset_version"] == store.version
+    state, _ = folder.last_checkpoint() or pytest.fail("no checkpoint")
+    assert (state.phases_done, state.real_steps) == (summary["phases"], cfg.real_budget)
+    evals = [r for r in metrics if r["kind"] == "eval"]
+    assert summary["eval_steps"] == summary["sim_eval_steps"] == 50 * len(evals)
+    expected = EXPECTED[cfg.algo]
+    assert {k: summary[k] for k in expected} == expected
+
+
+def _kill(cfg: TrainConfig, point: str, n: int, resume: bool = False) -> None:
+    """Run (or resume) ``cfg`` and kill it at the ``n``-th passage of ``point``."""
+    killpoints.arm(point, n)
+    try:
+        with pytest.raises(killpoints.SimulatedKill):
+            _resume(cfg) if resume else train(cfg)
+    finally:
+        killpoints.disarm()
+
+
+def _resume(cfg: TrainConfig) -> dict[str, Any]:
+    return train(TrainConfig(env_id=cfg.env_id, out=cfg.out), resume=True)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_an_unkilled_run_counts_what_the_suite_expects(tmp_path, base, algo) -> None:
+    """The reference for every case, and resuming the finished run counts nothing again."""
+    cfg = _config(tmp_path, base, {"ppo": PPO, "sac": SAC}[algo])
+    first = train(cfg)
+    _check_finished(first, cfg)
+    rows = RunFolder(Path(cfg.out)).read_metrics()
+    again = _resume(cfg)
+    for key in ("real_steps", "sim_steps", "eval_steps", "sim_eval_steps", "phases", "eval"):
+        assert again[key] == first[key], key
+    assert RunFolder(Path(cfg.out)).read_metrics() == rows
+
+
+PPO_POINTS = [
+    ("setup", 1),  # before the first checkpoint
+    ("eval-real", 1),  # the first evaluation
+    ("real-step", 60),  # the first real phase: one episode in the journal, one in progress
+    ("recompile", 1),  # phase 0 committed, not compiled
+    ("recompiled", 1),  # compiled, not checkpointed
+    ("checkpoint-model", 2),  # phase 0's checkpoint half written
+    ("checkpoint-pointer", 2),  # phase 0's checkpoint complete, not pointed at
+    ("sim-step", 40),  # the first simulated phase
+    ("eval-sim", 2),  # the evaluation before the third real phase, in the simulator
+    ("eval-end", 2),  # that evaluation recorded (best/ kept), not checkpointed
+    ("real-step", 200),  # the third real phase
+    ("eval-sim", 3),  # the final evaluation
+    ("checkpoint-swap", 8),  # the final checkpoint, rewriting the last phase's folder
+]
+
+
+@pytest.mark.parametrize(("point", "n"), PPO_POINTS, ids=[f"{p}:{n}" for p, n in PPO_POINTS])
+def test_ppo_killed_at_a_point_resumes_to_the_exact_budget(tmp_path, base, point, n) -> None:
+    cfg = _config(tmp_path, base, PPO)
+    _kill(cfg, point, n)
+    _check_finished(_resume(cfg), cfg)
+
+
+SAC_POINTS = [("rollout", 2), ("real-step", 100), ("recompiled", 2)]
+
+
+@pytest.mark.parametrize(("point", "n"), SAC_POINTS, ids=[f"{p}:{n}" for p, n in SAC_POINTS])
+def test_sac_killed_at_a_point_resumes_to_the_exact_budget(tmp_path, base, point, n) -> None:
+    cfg = _config(tmp_path, base, SAC)
+    _kill(cfg, point, n)
+    _check_finished(_resume(cfg), cfg)
+
+
+def test_a_run_killed_twice_in_a_row_still_resumes(tmp_path, base) -> None:
+    """Killed in the first real phase, then again in the resumed run's recompile."""
+    cfg = _config(tmp_path, base, PPO)
+    _kill(cfg, "real-step", 60)
+    _kill(cfg, "recompile", 1, resume=True)
+    _check_finished(_resume(cfg), cfg)
+
+
+def test_a_run_resumed_in_a_simulated_phase_starts_from_the_last_real_states(
+    tmp_path, base
+) -> None:
+    """--sim-start states: killed in the last simulated phase, the resumed one starts from
+    the states the last real phase visited, as the killed one did."""
+    from rehearsal_data.train.trainer import Trainer
+
+    cfg = _config(tmp_path, base, {**PPO, "sim_options": {"start": "states", "horizon": 10}})
+    _kill(cfg, "sim-step", 190)  # the third simulated phase, after the last real one
+    resumed = Trainer(TrainConfig(env_id=cfg.env_id, out=cfg.out), resume=True)
+    summary = resumed.run()
+    rows = TransitionStore.open(Path(str(cfg.dataset))).read_numpy(columns=["obs", "source"])
+    visited = rows["obs"][rows["source"] == f"train:{summary['run_id']}:4"]
+    assert resumed.sim is not None and len(visited) == 75
+    np.testing.assert_array_equal(resumed.sim.start_states, visited)
+
+
+# ---------------------------------------------------------------------- the real SIGKILL
+
+
+def _cli_args(cfg: TrainConfig) -> list[str]:
+    args = [
+        "train", "--env", cfg.env_id, "--sim", str(cfg.sim), "--dataset", str(cfg.dataset),
+        "--out", str(cfg.out), "--real-budget", str(cfg.real_budget), "--schedule", cfg.schedule,
+        "--eval-episodes", str(cfg.eval_episodes), "--sim-eval-episodes", str(cfg.sim_eval_episodes),
+        "--eval-every", str(cfg.eval_every), "--json",
+    ]  # fmt: skip
+    for key, value in cfg.hyperparams.items():
+        args += ["--hp", f"{key}={value}"]
+    return args
+
+
+SIGKILL_POINTS = [
+    ("real-step", 60),  # mid-episode, one episode of the phase in the journal
+    ("journal-commit", 1),  # phase 0's version committed, its journal file still there
+    ("checkpoint-swap", 8),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("point", "n"), SIGKILL_POINTS, ids=[f"{p}:{n}" for p, n in SIGKILL_POINTS]
+)
+def test_sigkill_at_a_point_then_cli_resume(tmp_path, base, point, n) -> None:
+    cfg = _config(tmp_path, base, {**PPO, "policy_kwargs": {}})
+    env = {**os.environ, "OMP_NUM_THREADS": "1", killpoints.ENV_VAR: f"{point}:{n}"}
+    env.pop("PYTEST_XDIST_WORKER", None)
+    killed = subprocess.run(
+        [sys.executable, "-m", "cli.main", *_cli_args(cfg)],
+        cwd=REPO, env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
+    journal = Path(str(cfg.dataset)) / "_rehearsal" / "journal"
+    if point == "journal-commit":
+        assert list(journal.glob("*.arrows")), "the killed commit's journal should be left"
+    env.pop(killpoints.ENV_VAR)
+    resumed = subprocess.run(
+        [sys.executable, "-m", "cli.main", "train", "--out", str(cfg.out), "--resume", "--json"],
+        cwd=REPO, env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    summary = json.loads(resumed.stdout)
+    _check_finished(summary, cfg)
