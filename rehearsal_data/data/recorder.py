@@ -101,6 +101,11 @@ class Recorder(gym.Wrapper[Any, Any, Any, Any]):
         self._odd = False  # an array of another shape than the space's in this piece
 
     @property
+    def observation(self) -> np.ndarray | None:
+        """The env's current observation (None before a reset and after an episode's end)."""
+        return self._obs
+
+    @property
     def steps_in_progress(self) -> int:
         """Transitions of the current episode, not yet durable."""
         return len(self._head)

@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -144,6 +145,22 @@ class RealEnvs:
     def flush(self) -> int:
         """Record every episode in progress, cut here as truncated; returns transitions written."""
         return sum(r.flush_partial() for r in self.recorders)
+
+    def top_up(self, count: int, act: Callable[[np.ndarray], np.ndarray]) -> int:
+        """Step the first ``count`` copies once each, alone, with ``act(observations)``.
+
+        What finishes a phase whose steps left are not a whole number of vector steps: a
+        resumed phase whose killed run recorded, say, 23 transitions of 100 on 2 copies.
+        The steps are recorded (and counted), not trained on, as a rollout cut by a
+        phase's end. Returns ``count``.
+        """
+        recorders = self.recorders[:count]
+        if any(r.observation is None for r in recorders):
+            self.venv.reset()  # not stepped yet in this phase
+        observations = np.stack([np.asarray(r.observation) for r in recorders])
+        for recorder, action in zip(recorders, act(observations), strict=True):
+            recorder.step(action)
+        return count
 
     @property
     def recorded_steps(self) -> int:

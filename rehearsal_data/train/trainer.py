@@ -435,7 +435,10 @@ class Trainer:
                     self.normalizer,
                     seed=cfg.seed * 100_003 + state.phases_done * cfg.n_envs,
                 )
-                callbacks = [PhaseBudget(remaining, on_steps), stats]
+                # Whole vector steps; a killed run's recovered episodes can leave a few
+                # transitions over, taken by the first copies alone (RealEnvs.top_up).
+                vector = remaining - remaining % cfg.n_envs
+                callbacks = [PhaseBudget(vector, on_steps), stats]
                 if rollout_stats is not None:
                     callbacks.append(
                         RolloutCallback(
@@ -447,8 +450,11 @@ class Trainer:
                     scale = 1.0 if self.guard is None else self.guard.scale
                     buffer.sim_ratio = cfg.rollouts.ratio * scale if rollout_stats else 0.0
                 try:
-                    self.model.set_env(envs.venv)
-                    self.model.learn(remaining, reset_num_timesteps=False, callback=callbacks)
+                    if vector:
+                        self.model.set_env(envs.venv)
+                        self.model.learn(vector, reset_num_timesteps=False, callback=callbacks)
+                    if remaining > vector:
+                        on_steps(envs.top_up(remaining - vector, self._act))
                 finally:
                     envs.flush()  # the episode cut by the phase's end is real data too
                     envs.close()
@@ -523,6 +529,10 @@ class Trainer:
                 seed=self.config.seed * 100_003 + self.state.phases_done,
             )
         return self._rollouts
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        """Actions of the policy as it explores, for raw observations ``(n, obs_dim)``."""
+        return self.model.predict(self._policy_obs(obs), deterministic=False)[0]
 
     def _policy_obs(self, obs: np.ndarray) -> np.ndarray:
         """Raw observations → what the policy sees (the shared normalizer's scaling)."""

@@ -250,3 +250,26 @@ def test_sigkill_at_a_point_then_cli_resume(tmp_path, base, point, n) -> None:
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     summary = json.loads(resumed.stdout)
     _check_finished(summary, cfg)
+
+
+@pytest.mark.slow
+def test_sigkill_with_several_envs_leaving_an_odd_count_resumes_exactly(tmp_path) -> None:
+    """2 copies, variable-length episodes: the journal holds an odd number of transitions,
+    so the resumed phase ends with one copy stepping alone (RealEnvs.top_up)."""
+    data, out = tmp_path / "data", tmp_path / "run"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", killpoints.ENV_VAR: "real-step:85"}
+    cmd = [
+        sys.executable, "-m", "cli.main", "train", "--env", "CartPole-v1", "--n-envs", "2",
+        "--schedule", "real-only:100", "--real-budget", "200", "--hp", "n_steps=16",
+        "--hp", "batch_size=32", "--hp", "n_epochs=1", "--eval-episodes", "0",
+        "--dataset", str(data), "--out", str(out), "--seed", "1", "--json",
+    ]  # fmt: skip
+    killed = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
+    summary = train(TrainConfig(env_id="CartPole-v1", out=str(out)), resume=True)
+    store = TransitionStore.open(data)
+    mine = [v for v in store.history() if v.source.get("run") == summary["run_id"]]
+    recovered = [v.added_transitions for v in mine if v.source.get("recovered")]
+    assert len(recovered) == 1 and recovered[0] % 2 == 1, recovered  # the case under test
+    assert summary["real_steps"] == 200 == sum(v.added_transitions for v in mine)
+    assert store.count()[0] == 200
