@@ -42,6 +42,8 @@ POINTS = {
     "checkpoint-model": "a checkpoint's model written into its .tmp folder, no state.json yet",
     "checkpoint-swap": "an older checkpoint of the same name removed, the new one not renamed",
     "checkpoint-pointer": "a checkpoint complete, state.json not yet pointing at it",
+    "best-model": "a kept policy's model written into best.tmp, no best.json yet",
+    "best-swap": "the old best/ moved aside, best.tmp not yet renamed",
     "journal-commit": "a journal's version committed, its file not yet removed",
 }
 

@@ -221,7 +221,8 @@ class RunFolder:
         return directory
 
     def _prune(self, keep: int) -> None:
-        done = sorted(p for p in self.checkpoints.glob("phase-*") if not p.name.endswith(".tmp"))
+        # Complete checkpoints only: not a NAME.tmp being written nor a NAME.old replaced.
+        done = sorted(p for p in self.checkpoints.glob("phase-*") if p.name[6:].isdigit())
         for old in done[:-keep]:
             shutil.rmtree(old, ignore_errors=True)
 
@@ -229,10 +230,10 @@ class RunFolder:
         """Replace ``best/`` with a policy and its record, complete before it is swapped in.
 
         ``best.json`` is written last, so a ``best.tmp`` holding it is complete; a kill
-        between removing the old ``best/`` and renaming leaves that, and
+        between moving the old ``best/`` aside and renaming leaves that, and
         :meth:`read_best` finishes the swap.
         """
-        _write_policy_folder(self.best_path, save_model, save_normalizer, BEST_FILE, record)
+        _write_policy_folder(self.best_path, save_model, save_normalizer, BEST_FILE, record, "best")
         return self.best_path
 
     def read_best(self) -> dict[str, Any] | None:
@@ -260,7 +261,7 @@ class RunFolder:
     def _finish_swaps(self) -> None:
         """Rename complete ``phase-N.tmp`` folders whose ``phase-N`` is missing.
 
-        A kill between removing ``phase-N`` and renaming its rewrite into place leaves
+        A kill between moving ``phase-N`` aside and renaming its rewrite into place leaves
         the pointer at a missing folder. A folder is rewritten under its own name only
         when no phase ran in between (the final checkpoint after the last phase's), so the
         rewrite holds the same model and normalizer and the pointer's counters still fit it.
@@ -299,9 +300,15 @@ class RunFolder:
                 if int(r["phase"]) < phases_done
                 or (keep_last_eval and r["kind"] == "eval" and int(r["phase"]) == phases_done)
             ]
-        self.metrics_path.unlink()
-        for r in rows:
-            self.append_metrics(r)
+        # Written aside and renamed over: a kill here leaves the old table or the new one.
+        tmp = self.metrics_path.with_suffix(".tmp")
+        with tmp.open("w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=METRIC_COLUMNS, extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows(
+                {k: ("" if r.get(k) is None else r[k]) for k in METRIC_COLUMNS} for r in rows
+            )
+        tmp.replace(self.metrics_path)
 
     def read_metrics(self) -> list[dict[str, str]]:
         """The rows of ``metrics.csv`` (strings, as written)."""
@@ -366,8 +373,14 @@ def _write_policy_folder(
     """Write a model, its normalizer and a JSON record (last) into ``NAME.tmp``, then
     swap it in for ``directory``: a folder without ``.tmp`` is always complete.
 
+    The folder it replaces is renamed ``NAME.old`` first (one atomic step) and removed
+    after the swap, so a kill never leaves ``NAME`` half deleted; between the two renames
+    only a complete ``NAME.tmp`` exists, which :meth:`RunFolder.read_best` and
+    :meth:`RunFolder.last_checkpoint` rename into place.
+
     ``kill_points``: the prefix of this write's :mod:`~rehearsal_data.killpoints`."""
-    tmp = _tmp_of(directory)
+    tmp, old = _tmp_of(directory), directory.with_name(directory.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     save_model(tmp / MODEL_FILE)
@@ -375,10 +388,12 @@ def _write_policy_folder(
         kill_point(f"{kill_points}-model")
     save_normalizer(tmp / NORMALIZER_FILE)
     (tmp / record_file).write_text(json.dumps(record, indent=2) + "\n")
-    shutil.rmtree(directory, ignore_errors=True)
+    if directory.exists():
+        directory.rename(old)
     if kill_points:
         kill_point(f"{kill_points}-swap")
     tmp.rename(directory)
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def run_summary(

@@ -110,6 +110,9 @@ def _check_finished(summary: dict[str, Any], cfg: TrainConfig) -> None:
     assert summary["artifacts_compiled"] == len(real)
     assert SimArtifact.load(summary["artifact_path"]).artifact_id == summary["artifact_id"]
     assert summary["dataset_version"] == store.version
+    leftovers = [p.name for p in [*folder.checkpoints.iterdir(), *folder.path.iterdir()]]
+    assert not [n for n in leftovers if n.endswith((".tmp", ".old"))], leftovers
+    assert (folder.best_path / "best.json").is_file()
     state, _ = folder.last_checkpoint() or pytest.fail("no checkpoint")
     assert (state.phases_done, state.real_steps) == (summary["phases"], cfg.real_budget)
     evals = [r for r in metrics if r["kind"] == "eval"]
@@ -159,6 +162,8 @@ PPO_POINTS = [
     ("real-step", 200),  # the third real phase
     ("eval-sim", 3),  # the final evaluation
     ("checkpoint-swap", 8),  # the final checkpoint, rewriting the last phase's folder
+    ("best-model", 1),  # the first kept policy half written
+    ("best-swap", 1),  # the first kept policy written, not renamed into place
 ]
 
 
@@ -220,36 +225,53 @@ def _cli_args(cfg: TrainConfig) -> list[str]:
 
 
 SIGKILL_POINTS = [
-    ("real-step", 60),  # mid-episode, one episode of the phase in the journal
-    ("journal-commit", 1),  # phase 0's version committed, its journal file still there
-    ("checkpoint-swap", 8),
+    # The first real phase, mid-episode: one finished episode of it in the journal.
+    ("real-step", 60, "cli"),
+    # Phase 0's version committed, its journal file not yet removed.
+    ("journal-commit", 1, "library"),
+    # The final checkpoint: the last phase's folder moved aside, its rewrite not renamed in.
+    ("checkpoint-swap", 8, "library"),
 ]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("point", "n"), SIGKILL_POINTS, ids=[f"{p}:{n}" for p, n in SIGKILL_POINTS]
+    ("point", "n", "resume"), SIGKILL_POINTS, ids=[f"{p}:{n}" for p, n, _ in SIGKILL_POINTS]
 )
-def test_sigkill_at_a_point_then_cli_resume(tmp_path, base, point, n) -> None:
+def test_sigkill_at_a_point_then_resume(tmp_path, base, point, n, resume) -> None:
     cfg = _config(tmp_path, base, {**PPO, "policy_kwargs": {}})
     env = {**os.environ, "OMP_NUM_THREADS": "1", killpoints.ENV_VAR: f"{point}:{n}"}
-    env.pop("PYTEST_XDIST_WORKER", None)
     killed = subprocess.run(
         [sys.executable, "-m", "cli.main", *_cli_args(cfg)],
         cwd=REPO, env=env, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
-    journal = Path(str(cfg.dataset)) / "_rehearsal" / "journal"
-    if point == "journal-commit":
-        assert list(journal.glob("*.arrows")), "the killed commit's journal should be left"
-    env.pop(killpoints.ENV_VAR)
-    resumed = subprocess.run(
-        [sys.executable, "-m", "cli.main", "train", "--out", str(cfg.out), "--resume", "--json"],
-        cwd=REPO, env=env, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
-    summary = json.loads(resumed.stdout)
+    # What the kill left, as only a real kill leaves it.
+    journals = list((Path(str(cfg.dataset)) / "_rehearsal" / "journal").glob("*.arrows"))
+    assert len(journals) == (0 if point == "checkpoint-swap" else 1)
+    if point == "checkpoint-swap":
+        pointer = json.loads((Path(cfg.out) / "state.json").read_text())["checkpoint"]
+        assert not (Path(cfg.out) / "checkpoints" / pointer).exists()
+        assert (Path(cfg.out) / "checkpoints" / f"{pointer}.tmp" / "state.json").is_file()
+    if resume == "cli":
+        env.pop(killpoints.ENV_VAR)
+        resumed = subprocess.run(
+            [sys.executable, "-m", "cli.main", "train", "--out", str(cfg.out), "--resume", "--json"],
+            cwd=REPO, env=env, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert resumed.returncode == 0, resumed.stderr[-2000:]
+        summary = json.loads(resumed.stdout)
+    else:
+        summary = _resume(cfg)
     _check_finished(summary, cfg)
+    history = TransitionStore.open(Path(str(cfg.dataset))).history()
+    recovered = [
+        v.added_transitions
+        for v in history
+        if v.source.get("run") == summary["run_id"] and v.source.get("recovered")
+    ]
+    # The journal's episode is committed once: by recovery, or by the killed commit itself.
+    assert recovered == ([50] if point == "real-step" else [])
 
 
 @pytest.mark.slow
