@@ -324,7 +324,9 @@ class Trainer:
                 rehearses = cfg.rehearses_off_policy and (
                     self.guard is None or self.guard.scale > 0
                 )
-                if rehearses and self.guard is not None and not self.carry:
+                # Resumed inside this phase too: the model is the checkpoint's, the policy
+                # the killed run snapshotted, and the phase's rehearsal is still judged.
+                if rehearses and self.guard is not None:
                     self._guard_begin()
                 rollout_stats = RolloutStats() if rehearses else None
                 stats = self._real_phase(steps, rollout_stats)

@@ -60,10 +60,16 @@ SAC = {
 }
 
 #: What the run never killed ends with (test_an_unkilled_run_counts_what_the_suite_expects).
+#: With the rehearsal guard, PPO ends with its last real phase (S5 could not be judged)
+#: and each rehearsal is judged once (kept: these phases have too few episodes to judge).
 EXPECTED = {
     "ppo": {"phases": 6, "artifacts_compiled": 3, "sim_steps": 225, "eval_steps": 150},
     "sac": {"phases": 2, "artifacts_compiled": 2, "eval_steps": 150},
+    "ppo-guard": {"phases": 5, "artifacts_compiled": 3, "sim_steps": 150, "judged": 2},
+    "sac-guard": {"phases": 2, "artifacts_compiled": 2, "eval_steps": 150, "judged": 2},
 }
+GUARD = {"guard": {"mode": "rollback"}}
+CONFIGS = {"ppo": PPO, "sac": SAC, "ppo-guard": {**PPO, **GUARD}, "sac-guard": {**SAC, **GUARD}}
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +123,9 @@ def _check_finished(summary: dict[str, Any], cfg: TrainConfig) -> None:
     assert (state.phases_done, state.real_steps) == (summary["phases"], cfg.real_budget)
     evals = [r for r in metrics if r["kind"] == "eval"]
     assert summary["eval_steps"] == summary["sim_eval_steps"] == 50 * len(evals)
-    expected = EXPECTED[cfg.algo]
+    expected = dict(EXPECTED[cfg.algo + ("-guard" if cfg.guard.on else "")])
+    if "judged" in expected:
+        assert summary["guard"]["kept"] + summary["guard"]["rolled_back"] == expected.pop("judged")
     assert {k: summary[k] for k in expected} == expected
 
 
@@ -135,10 +143,10 @@ def _resume(cfg: TrainConfig) -> dict[str, Any]:
     return train(TrainConfig(env_id=cfg.env_id, out=cfg.out), resume=True)
 
 
-@pytest.mark.parametrize("algo", ["ppo", "sac"])
-def test_an_unkilled_run_counts_what_the_suite_expects(tmp_path, base, algo) -> None:
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_an_unkilled_run_counts_what_the_suite_expects(tmp_path, base, name) -> None:
     """The reference for every case, and resuming the finished run counts nothing again."""
-    cfg = _config(tmp_path, base, {"ppo": PPO, "sac": SAC}[algo])
+    cfg = _config(tmp_path, base, CONFIGS[name])
     first = train(cfg)
     _check_finished(first, cfg)
     rows = RunFolder(Path(cfg.out)).read_metrics()
@@ -180,6 +188,22 @@ SAC_POINTS = [("rollout", 2), ("real-step", 100), ("recompiled", 2)]
 @pytest.mark.parametrize(("point", "n"), SAC_POINTS, ids=[f"{p}:{n}" for p, n in SAC_POINTS])
 def test_sac_killed_at_a_point_resumes_to_the_exact_budget(tmp_path, base, point, n) -> None:
     cfg = _config(tmp_path, base, SAC)
+    _kill(cfg, point, n)
+    _check_finished(_resume(cfg), cfg)
+
+
+GUARD_POINTS = [
+    ("ppo-guard", "sim-step", 40),  # the first rehearsal, its snapshot taken
+    ("ppo-guard", "real-step", 100),  # the real phase judging it
+    ("sac-guard", "real-step", 100),  # SAC's second rehearsing real phase (judged by itself)
+]
+
+
+@pytest.mark.parametrize(
+    ("name", "point", "n"), GUARD_POINTS, ids=[f"{c}-{p}:{n}" for c, p, n in GUARD_POINTS]
+)
+def test_a_guarded_run_killed_mid_rehearsal_judges_it_once(tmp_path, base, name, point, n) -> None:
+    cfg = _config(tmp_path, base, CONFIGS[name])
     _kill(cfg, point, n)
     _check_finished(_resume(cfg), cfg)
 
