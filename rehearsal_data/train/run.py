@@ -241,6 +241,7 @@ class RunFolder:
         best, tmp = self.best_path, _tmp_of(self.best_path)
         if not best.exists() and (tmp / BEST_FILE).is_file():
             tmp.rename(best)  # a swap cut short by a kill
+        shutil.rmtree(best.with_name(best.name + ".old"), ignore_errors=True)
         if not (best / BEST_FILE).is_file():
             return None
         return json.loads((best / BEST_FILE).read_text())
@@ -270,6 +271,8 @@ class RunFolder:
             done = tmp.with_name(tmp.name.removesuffix(".tmp"))
             if not done.exists() and (tmp / "state.json").is_file():
                 tmp.rename(done)
+        for old in self.checkpoints.glob("phase-*.old"):  # replaced, its removal cut short
+            shutil.rmtree(old, ignore_errors=True)
 
     # -- metrics ----------------------------------------------------------------------------
 
