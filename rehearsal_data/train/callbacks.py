@@ -156,6 +156,11 @@ class PhaseStats(BaseCallback):
         return float(np.mean(self.returns)) if self.returns else None
 
     @property
+    def recent_return(self) -> float | None:
+        """Mean return of the last (up to 10) episodes that finished (a progress display's)."""
+        return float(np.mean(self.returns[-10:])) if self.returns else None
+
+    @property
     def well_covered_share(self) -> float | None:
         """Share of simulated steps that started in a well-covered cell."""
         return self.covered_steps / self.cell_steps if self.cell_steps else None

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,6 +53,8 @@ NORMALIZER_UPDATES = ("real", "both")
 #: sim env's (``"paper"``), and before HALT's ``"worst"`` reward on ``"min"``. A config
 #: written since records every option, so this changes nothing for it.
 _AS_WRITTEN_BEFORE = dataclasses.replace(SIM_PRESETS["paper"], halt_reward="min")
+#: The ``eval_budget`` of a config written before real evaluation had a budget: no limit.
+_NO_EVAL_LIMIT = 2**62
 
 
 @dataclass(frozen=True)
@@ -60,7 +62,11 @@ class TrainConfig:
     """Everything a training run depends on.
 
     Attributes:
-        env_id: the real Gymnasium env (``--env``).
+        env_id: the real system (``--env``): a Gymnasium id or spec string (what
+            :func:`~.envs.make_gym_env` takes), or, from Python, an env factory (a callable
+            returning a ``gymnasium.Env``). The run opens it once (``n_envs`` instances)
+            and closes it at the end; ``config.json`` records a factory by its
+            ``module:qualname`` (:attr:`env_name`).
         out: the run folder (``--out``).
         sim: the starting artifact (``--sim``); None only for a real-only schedule.
         algo: ``"ppo"`` (default), ``"a2c"``, ``"sac"`` or ``"td3"``.
@@ -94,11 +100,24 @@ class TrainConfig:
         refit_growth: at a recompile, fit the scaling and cells anew (instead of reusing
             the parent's) once the dataset holds this many times the transitions they
             were fitted on; 0: never (always warm-start).
-        eval_episodes: deterministic episodes per evaluation on a separate real env.
+        eval_episodes: deterministic episodes per evaluation on the real env; real
+            evaluation is opt-in where the run has a simulator. None: 0 with ``sim`` (the
+            policy is evaluated and chosen in the simulator, no real trial spent), 10
+            without (a real-only run has nothing else to evaluate in).
+        eval_budget: real evaluation steps the whole run may spend, apart from
+            ``real_budget`` (which counts training transitions only). An evaluation stops
+            at it: an episode the env's time limit says may not fit is not started, one
+            of an env without a known limit is cut there (its steps count, its return is
+            left out). An evaluation before the run's end is skipped unless what is
+            left would still pay for two like the last one, so the final evaluation is
+            kept. None: ``real_budget`` when ``eval_episodes`` > 0, else 0.
         eval_every: evaluate when at least this many real steps passed since the last
             evaluation (0: after every cycle); the end of the run is always evaluated.
-        sim_eval_episodes: deterministic episodes in the simulator per evaluation, for the
-            sim-vs-real gap (0: skip).
+        sim_eval_episodes: deterministic episodes in the simulator per evaluation (0:
+            skip); they pick the kept policy (``keep_best``) and draw the learning curve
+            where the run evaluates in the simulator only.
+        separate_eval_env: open a fresh real env for each evaluation (closed after it)
+            instead of evaluating on the run's own real env between phases.
         keep_best: which evaluation picks the policy kept in ``RUN_DIR/best`` (the best
             evaluated so far, like SB3's ``EvalCallback`` best model): ``"sim"``, the
             simulated return (it costs no real trials); ``"real"``, the real evaluation's;
@@ -121,7 +140,7 @@ class TrainConfig:
         device: torch device.
     """
 
-    env_id: str
+    env_id: str | Callable[[], Any]
     out: str
     sim: str | None = None
     algo: str = "ppo"
@@ -139,9 +158,11 @@ class TrainConfig:
     sim_options: SimEnvConfig = field(default_factory=lambda: SIM_PRESETS["default"])
     recompile: bool = True
     refit_growth: float = 0.0
-    eval_episodes: int = 10
+    eval_episodes: int | None = None
+    eval_budget: int | None = None
     eval_every: int = 0
     sim_eval_episodes: int = 5
+    separate_eval_env: bool = False
     keep_best: str = "auto"
     well_covered: int = 4
     rollouts: RolloutConfig = field(default_factory=RolloutConfig)
@@ -156,6 +177,11 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.schedule is None:
             object.__setattr__(self, "schedule", self.schedule_spec)
+        if self.eval_episodes is None:
+            object.__setattr__(self, "eval_episodes", 0 if self.sim is not None else 10)
+        if self.eval_budget is None:
+            budget = self.real_budget if self.eval_episodes else 0
+            object.__setattr__(self, "eval_budget", budget)
         for name, cls in (("rollouts", RolloutConfig), ("guard", GuardConfig)):
             object.__setattr__(self, name, _nested_options(name, cls, getattr(self, name)))
         if self.utd is not None and self.algo in OFF_POLICY:
@@ -170,6 +196,26 @@ class TrainConfig:
                 self, "hyperparams", {**self.hyperparams, "gradient_steps": steps, "train_freq": 1}
             )
         object.__setattr__(self, "sim_options", _sim_options(self.sim_options))
+
+    @property
+    def env_name(self) -> str:
+        """The env as ``config.json``, the dataset and the logs name it: the id or spec
+        string, or a factory's ``module:qualname``."""
+        if isinstance(self.env_id, str):
+            return self.env_id
+        module = getattr(self.env_id, "__module__", None)
+        name = getattr(self.env_id, "__qualname__", None) or type(self.env_id).__qualname__
+        return f"{module}:{name}" if module else str(name)
+
+    @property
+    def real_eval_episodes(self) -> int:
+        """``eval_episodes`` resolved (an int, never None)."""
+        return int(self.eval_episodes or 0)
+
+    @property
+    def real_eval_budget(self) -> int:
+        """``eval_budget`` resolved (an int, never None)."""
+        return int(self.eval_budget or 0)
 
     @property
     def schedule_spec(self) -> str:
@@ -191,7 +237,13 @@ class TrainConfig:
             raise InputError(f"`algo`: expected one of {list(ALGORITHMS)}, got {self.algo!r}")
         _int_at_least("`real_budget`", self.real_budget, 1)
         _int_at_least("`n_envs`", self.n_envs, 1)
+        if not (isinstance(self.env_id, str) or callable(self.env_id)):
+            raise InputError(
+                f"`env_id`: expected an env id or an env factory (a callable returning a "
+                f"gymnasium.Env), got {self.env_id!r}"
+            )
         _int_at_least("`eval_episodes`", self.eval_episodes, 0)
+        _int_at_least("`eval_budget`", self.eval_budget, 0)
         _int_at_least("`eval_every`", self.eval_every, 0)
         _int_at_least("`sim_eval_episodes`", self.sim_eval_episodes, 0)
         _int_at_least("`well_covered`", self.well_covered, 1)
@@ -243,8 +295,13 @@ class TrainConfig:
             raise InputError(
                 "`keep_best` 'sim': needs `sim` (an artifact) and `sim_eval_episodes` > 0"
             )
-        if self.keep_best == "real" and not self.eval_episodes:
-            raise InputError("`keep_best` 'real': needs `eval_episodes` > 0")
+        if self.keep_best == "real" and not (self.eval_episodes and self.eval_budget):
+            raise InputError("`keep_best` 'real': needs `eval_episodes` > 0 and `eval_budget` > 0")
+        if self.eval_episodes and not self.eval_budget:
+            raise InputError(
+                f"`eval_budget`: 0 leaves no real step for `eval_episodes` {self.eval_episodes}; "
+                "give a budget of real evaluation steps, or `eval_episodes` 0"
+            )
         if self.guard.on and self.sim is None:
             raise InputError(
                 f"`guard` {self.guard.mode!r}: judges rehearsals, so it needs `sim` (an artifact)"
@@ -264,11 +321,16 @@ class TrainConfig:
             return None if self.keep_best == "off" else self.keep_best
         if self.sim is not None and self.sim_eval_episodes:
             return "sim"
-        return "real" if self.eval_episodes else None
+        return "real" if self.eval_episodes and self.eval_budget else None
+
+    @property
+    def evaluates(self) -> bool:
+        """Whether the run evaluates at all (for real, or in its simulator)."""
+        return bool(self.eval_episodes) or (self.sim is not None and bool(self.sim_eval_episodes))
 
     def to_dict(self) -> dict[str, Any]:
         """The config as plain JSON types (``sim_options`` as a dict of every option)."""
-        data = dataclasses.asdict(self)
+        data = dataclasses.asdict(dataclasses.replace(self, env_id=self.env_name))
         data["sim_options"] = option_values(self.sim_options)
         return json.loads(json.dumps(data))
 
@@ -277,7 +339,8 @@ class TrainConfig:
         """Rebuild a config written by :meth:`to_dict` (unknown keys are refused).
 
         ``sim_options`` keys missing from an old config read as that run used them
-        (:data:`_AS_WRITTEN_BEFORE`).
+        (:data:`_AS_WRITTEN_BEFORE`); so does a missing ``eval_budget``: real evaluation
+        had no budget before it, so such a run reads with :data:`_NO_EVAL_LIMIT`.
 
         Raises:
             InputError: a key that is not a field of this version's config.
@@ -288,6 +351,8 @@ class TrainConfig:
             raise InputError(
                 f"config.json: unknown fields {unknown} (written by another version of rehearsal?)"
             )
+        if "eval_budget" not in data and data.get("eval_episodes"):
+            data = {**data, "eval_budget": _NO_EVAL_LIMIT}
         if "sim_options" in data:
             written = data["sim_options"] or {}
             data = {**data, "sim_options": _sim_options(written, base=_AS_WRITTEN_BEFORE)}

@@ -1,10 +1,14 @@
 """The envs a run trains on, as SB3 VecEnvs sharing one normalizer.
 
-- the real env: ``n_envs`` copies of ``gym.make(env_id)``, each wrapped by the data
-  wing's :class:`~rehearsal_data.data.recorder.Recorder` writing into one
+- the real env: ``n_envs`` instances opened **once for the run** (:class:`RealEnvs`; on
+  hardware each is a connection), from an env id or spec (:func:`make_gym_env`) or an
+  env factory (:func:`make_env`). Each real phase wraps them in the data wing's
+  :class:`~rehearsal_data.data.recorder.Recorder` writing into that phase's
   :class:`~rehearsal_data.data.journal.EpisodeWriter`, in a ``DummyVecEnv`` (no
   subprocesses: the machines this runs on have few cores and the recorder's journal is
-  per process), then ``VecMonitor`` (episode returns) and the shared normalizer;
+  per process), then ``VecMonitor`` (episode returns) and the shared normalizer. Between
+  phases the first instance serves evaluation, unrecorded (the phase's cut episode was
+  recorded truncated at the phase's end); the instances are closed with the run;
 - the simulator: the batched :class:`~rehearsal_data.sim.sb3_vec.SB3VecEnv` (one index
   query per batch), ``VecMonitor``, the shared normalizer.
 """
@@ -35,7 +39,19 @@ from rehearsal_data.sim.options import SimEnvConfig
 from rehearsal_data.sim.sb3_vec import SB3VecEnv
 from rehearsal_data.train.normalize import SharedNormalizer
 
-__all__ = ["RealEnvs", "SimEnvs", "check_env_spaces", "make_gym_env", "recorded_env_id"]
+__all__ = [
+    "EnvSource",
+    "RealEnvs",
+    "SimEnvs",
+    "check_env_spaces",
+    "make_env",
+    "make_gym_env",
+    "recorded_env_id",
+    "spaces_only_env",
+]
+
+#: What names the real system: an id or spec string, or a factory returning a gymnasium.Env.
+EnvSource = str | Callable[[], Any]
 
 
 def recorded_env_id(sim: str | None, dataset: str | None) -> tuple[str, str] | None:
@@ -73,6 +89,46 @@ def make_gym_env(env_id: str) -> gym.Env[Any, Any]:
         raise InputError(f"--env {env_id!r}: {exc}") from None
 
 
+def make_env(env: EnvSource, name: str | None = None) -> gym.Env[Any, Any]:
+    """One instance of the real env: :func:`make_gym_env` for a string, else ``env()``.
+
+    Args:
+        env: an env id or spec, or a factory returning a ``gymnasium.Env``.
+        name: how messages name a factory (its ``module:qualname``).
+
+    Raises:
+        InputError: an unknown id, or a factory that returned something else than an env.
+    """
+    if isinstance(env, str):
+        return make_gym_env(env)
+    made = env()
+    if not isinstance(made, gym.Env):
+        raise InputError(
+            f"env factory {name or env!r}: returned {type(made).__name__}, not a gymnasium.Env"
+        )
+    return made
+
+
+class _SpacesOnly(gym.Env[Any, Any]):
+    """An env that has the real env's spaces and is never stepped (SB3 builds a model on it)."""
+
+    def __init__(self, observation_space: Any, action_space: Any) -> None:
+        self.observation_space = observation_space
+        self.action_space = action_space
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        raise RuntimeError("a placeholder env for building a model; it is never reset")
+
+    def step(self, action: Any) -> Any:
+        raise RuntimeError("a placeholder env for building a model; it is never stepped")
+
+
+def spaces_only_env(observation_space: Any, action_space: Any, n_envs: int) -> DummyVecEnv:
+    """A VecEnv of ``n_envs`` placeholders with these spaces: SB3 needs an env to build a
+    model, and opening the real system for it would be one more connection."""
+    return DummyVecEnv([lambda: _SpacesOnly(observation_space, action_space)] * n_envs)
+
+
 def check_env_spaces(
     what: str,
     observation_space: Any,
@@ -107,44 +163,72 @@ def check_env_spaces(
 
 
 class RealEnvs:
-    """The recorded real env for one real phase.
+    """The run's real env: ``n_envs`` instances, opened once, recorded in each real phase.
+
+    Use it as a context manager (or call :meth:`close`): the instances are closed when the
+    run ends, normally or not.
 
     Args:
-        env_id: the Gymnasium id.
-        n_envs: copies.
-        writer: the phase's episode writer.
-        normalizer: the run's shared normalizer (None: no normalization).
-        seed: copy ``i`` first resets with ``seed + i``.
+        env: an env id or spec, or an env factory.
+        n_envs: instances.
+        name: how messages name the env.
+
+    Attributes:
+        envs: the instances (``envs[0]`` also serves evaluation between phases).
+        opened: instances made so far (``n_envs``: none is ever remade).
     """
 
-    def __init__(
-        self,
-        env_id: str,
-        n_envs: int,
-        writer: EpisodeWriter,
-        normalizer: SharedNormalizer | None,
-        seed: int,
-    ) -> None:
+    def __init__(self, env: EnvSource, n_envs: int, name: str | None = None) -> None:
+        self.envs: list[gym.Env[Any, Any]] = []
         self.recorders: list[Recorder] = []
+        try:
+            for _ in range(n_envs):
+                self.envs.append(make_env(env, name))
+        except BaseException:
+            self.close()
+            raise
+        self.opened = len(self.envs)
+        self.venv: VecEnv | None = None
 
-        def make(i: int) -> Any:
-            def build() -> gym.Env[Any, Any]:
-                recorder = Recorder(make_gym_env(env_id), writer)
-                self.recorders.append(recorder)
-                return recorder
+    def __enter__(self) -> RealEnvs:
+        return self
 
-            return build
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
-        base = DummyVecEnv([make(i) for i in range(n_envs)])
+    @property
+    def observation_space(self) -> Any:
+        return self.envs[0].observation_space
+
+    @property
+    def action_space(self) -> Any:
+        return self.envs[0].action_space
+
+    def phase(
+        self, writer: EpisodeWriter, normalizer: SharedNormalizer | None, seed: int
+    ) -> VecEnv:
+        """The VecEnv of one real phase: every instance recorded into ``writer``.
+
+        Args:
+            writer: the phase's episode writer.
+            normalizer: the run's shared normalizer (None: no normalization).
+            seed: instance ``i`` first resets with ``seed + i``.
+        """
+        self.recorders = [Recorder(env, writer) for env in self.envs]
+        base = DummyVecEnv([lambda r=r: r for r in self.recorders])  # type: ignore[misc]
         base.seed(seed)
         monitored = VecMonitor(base)
-        self.venv: VecEnv = (
-            monitored if normalizer is None else normalizer.wrap(monitored, update=True)
-        )
+        self.venv = monitored if normalizer is None else normalizer.wrap(monitored, update=True)
+        return self.venv
 
     def flush(self) -> int:
-        """Record every episode in progress, cut here as truncated; returns transitions written."""
-        return sum(r.flush_partial() for r in self.recorders)
+        """Record every episode in progress, cut here as truncated; returns transitions written.
+
+        The phase's VecEnv is dropped, not closed: closing it would close the instances.
+        """
+        written = sum(r.flush_partial() for r in self.recorders)
+        self.venv = None
+        return written
 
     def top_up(self, count: int, act: Callable[[np.ndarray], np.ndarray]) -> int:
         """Step the first ``count`` copies once each, alone, with ``act(observations)``.
@@ -156,6 +240,8 @@ class RealEnvs:
         """
         recorders = self.recorders[:count]
         if any(r.observation is None for r in recorders):
+            if self.venv is None:
+                raise RuntimeError("RealEnvs.top_up: no phase is open (call phase() first)")
             self.venv.reset()  # not stepped yet in this phase
         observations = np.stack([np.asarray(r.observation) for r in recorders])
         for recorder, action in zip(recorders, act(observations), strict=True):
@@ -168,8 +254,10 @@ class RealEnvs:
         return sum(r.recorded_steps for r in self.recorders)
 
     def close(self) -> None:
-        """Close the envs (after :meth:`flush`, nothing is pending)."""
-        self.venv.close()
+        """Close every instance (after :meth:`flush`, nothing is pending)."""
+        envs, self.envs = self.envs, []
+        for env in envs:
+            env.close()
 
 
 class _SpacesAs(VecEnvWrapper):

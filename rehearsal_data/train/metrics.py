@@ -33,16 +33,20 @@ class RunMetrics:
         self.tb = SummaryWriter(str(folder.tensorboard / "rehearsal"))
 
     def evaluation(
-        self, state: RunState, real: EvalResult, sim: EvalResult | None, wall: float
+        self, state: RunState, real: EvalResult | None, sim: EvalResult | None, wall: float
     ) -> None:
-        """Record an evaluation on the real env (and in the simulator, for the gap)."""
+        """Record an evaluation: on the real env (None: not evaluated for real) and in the
+        simulator (None: not there); the gap when both ran."""
         self._write({
             "phase": state.phases_done, "kind": "eval", "real_steps": state.real_steps,
-            "sim_steps": state.sim_steps, "eval_steps": state.eval_steps, "artifact_id": state.artifact_id,
-            "dataset_version": state.dataset_version, "eval_return": real.mean_return,
-            "eval_std": real.std_return, "eval_velocity": real.mean_velocity,
+            "sim_steps": state.sim_steps, "eval_steps": state.eval_steps,
+            "sim_eval_steps": state.sim_eval_steps, "artifact_id": state.artifact_id,
+            "dataset_version": state.dataset_version,
+            "eval_return": real.mean_return if real else None,
+            "eval_std": real.std_return if real else None,
+            "eval_velocity": real.mean_velocity if real else None,
             "sim_eval_return": sim.mean_return if sim else None,
-            "sim_real_gap": sim.mean_return - real.mean_return if sim else None,
+            "sim_real_gap": sim.mean_return - real.mean_return if sim and real else None,
             "wall_seconds": round(wall, 1),
         })  # fmt: skip
 
@@ -72,6 +76,7 @@ class RunMetrics:
                 "real_steps": state.real_steps,
                 "sim_steps": state.sim_steps,
                 "eval_steps": state.eval_steps,
+                "sim_eval_steps": state.sim_eval_steps,
                 "artifact_id": state.artifact_id,
                 "dataset_version": state.dataset_version,
                 "train_return": stats.mean_return,

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -187,16 +188,24 @@ class RolloutCallback(BaseCallback):
         real_steps: the run's real steps before this phase (rounds fall on multiples of
             ``every`` of the run's count, so a resumed run keeps its rhythm).
         stats: where the rounds' figures are added.
+        on_transitions: called with each round's simulated transitions (a progress
+            display: rollouts are simulated steps too).
     """
 
     def __init__(
-        self, rollouts: Rollouts, normalize_obs: Any, real_steps: int, stats: RolloutStats
+        self,
+        rollouts: Rollouts,
+        normalize_obs: Any,
+        real_steps: int,
+        stats: RolloutStats,
+        on_transitions: Callable[[int], object] | None = None,
     ) -> None:
         super().__init__()
         self.rollouts = rollouts
         self.normalize_obs = normalize_obs
         self.real_steps = real_steps
         self.stats = stats
+        self.on_transitions = on_transitions
 
     @property
     def buffer(self) -> MixedReplayBuffer:
@@ -224,3 +233,5 @@ class RolloutCallback(BaseCallback):
         made = self.rollouts.run(self.model, self.buffer, self.normalize_obs, horizon)
         kill_point("rollout")
         self.stats.add(made)
+        if self.on_transitions is not None:
+            self.on_transitions(made.transitions)

@@ -83,6 +83,7 @@ METRIC_COLUMNS = (
     "rollout_seconds",
     "guard",
     "guard_scale",
+    "sim_eval_steps",
 )
 
 
@@ -95,8 +96,11 @@ class RunState:
         phases_done: phases completed (the next phase's index).
         real_steps: real transitions recorded by this run (committed to the dataset).
         sim_steps: simulated steps trained on.
-        eval_steps: real steps spent evaluating (not counted in the budget).
+        eval_steps: real steps spent evaluating (not in ``real_steps``; bounded by the
+            config's ``eval_budget``).
         sim_eval_steps: simulated steps spent evaluating.
+        last_real_eval_cost: real steps the last real evaluation took (an evaluation
+            before the end runs only while the budget left pays for two like it).
         initial_artifact_id: the artifact the run started from (None: real-only).
         artifact_id: the artifact in use (the last one compiled).
         artifact_path: where that artifact lives.
@@ -106,9 +110,10 @@ class RunState:
         schedule_state: the schedule's :meth:`state_dict`.
         last_feedback: the last phase's feedback (for the adaptive schedule).
         last_eval_real_steps: real steps at the last evaluation.
-        last_eval: the last evaluation's figures.
+        last_eval: the last real evaluation's figures.
         last_eval_phase: ``phases_done`` at the last evaluation (equal to this state's
             when no phase ran since: the final checkpoint's policy is evaluated).
+        last_sim_eval: the last simulated evaluation's figures.
         last_real_tag: the source tag of the last real phase's rows (simulated starts
             from the states it visited use it).
         best: the kept policy's record (``best.json``), None before the first.
@@ -129,6 +134,7 @@ class RunState:
     sim_steps: int = 0
     eval_steps: int = 0
     sim_eval_steps: int = 0
+    last_real_eval_cost: int = 0
     initial_artifact_id: str | None = None
     artifact_id: str | None = None
     artifact_path: str | None = None
@@ -140,6 +146,7 @@ class RunState:
     last_eval_real_steps: int | None = None
     last_eval: dict[str, Any] | None = None
     last_eval_phase: int | None = None
+    last_sim_eval: dict[str, Any] | None = None
     last_real_tag: str | None = None
     best: dict[str, Any] | None = None
     wall_seconds: float = 0.0
@@ -321,8 +328,9 @@ class RunFolder:
             return list(csv.DictReader(fh))
 
     def plot_learning_curve(self, title: str) -> Path | None:
-        """Draw evaluation return (and the simulator's) against real steps; None without evaluations."""
-        rows = [r for r in self.read_metrics() if r.get("eval_return")]
+        """Draw evaluation returns against real steps: the real env's and the simulator's
+        (the same policy); None without evaluations."""
+        rows = [r for r in self.read_metrics() if r.get("eval_return") or r.get("sim_eval_return")]
         if not rows:
             return None
         import matplotlib
@@ -330,17 +338,19 @@ class RunFolder:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        real = [int(r["real_steps"]) for r in rows]
-        ret = [float(r["eval_return"]) for r in rows]
-        std = [float(r["eval_std"] or 0.0) for r in rows]
         fig, ax = plt.subplots(figsize=(7, 4))
-        ax.plot(real, ret, marker="o", label="real env (deterministic eval)")
-        ax.fill_between(
-            real,
-            [m - s for m, s in zip(ret, std, strict=True)],
-            [m + s for m, s in zip(ret, std, strict=True)],
-            alpha=0.2,
-        )
+        real_rows = [r for r in rows if r.get("eval_return")]
+        if real_rows:
+            real = [int(r["real_steps"]) for r in real_rows]
+            ret = [float(r["eval_return"]) for r in real_rows]
+            std = [float(r["eval_std"] or 0.0) for r in real_rows]
+            ax.plot(real, ret, marker="o", label="real env (deterministic eval)")
+            ax.fill_between(
+                real,
+                [m - s for m, s in zip(ret, std, strict=True)],
+                [m + s for m, s in zip(ret, std, strict=True)],
+                alpha=0.2,
+            )
         sim = [
             (int(r["real_steps"]), float(r["sim_eval_return"]))
             for r in rows
@@ -400,15 +410,25 @@ def _write_policy_folder(
 
 
 def run_summary(
-    folder: RunFolder, state: RunState, last_eval: Any, bc_report: dict[str, Any] | None
+    folder: RunFolder,
+    state: RunState,
+    last_eval: Any,
+    bc_report: dict[str, Any] | None,
+    config: TrainConfig | None = None,
 ) -> dict[str, Any]:
     """The ``rehearsal train --json`` object (fields are added, never renamed).
+
+    ``real_steps``, ``eval_steps``, ``sim_steps`` and ``sim_eval_steps`` are the counts
+    they always were; ``real_cost`` and ``sim_cost`` say them apart in one place: real
+    training and evaluation steps with their budgets, simulated training and evaluation
+    steps.
 
     Args:
         folder: the run folder.
         state: the run's counters at the end.
-        last_eval: the final :class:`~.evaluate.EvalResult`, or None without evaluation.
+        last_eval: the final real :class:`~.evaluate.EvalResult`, or None without one.
         bc_report: what ``--bc-init`` did, or None.
+        config: the run's config (for the budgets in ``real_cost``).
     """
     if last_eval is not None:
         ev = last_eval.to_dict()
@@ -421,6 +441,14 @@ def run_summary(
         "sim_steps": state.sim_steps,
         "eval_steps": state.eval_steps,
         "sim_eval_steps": state.sim_eval_steps,
+        "real_cost": {
+            "train_steps": state.real_steps,
+            "eval_steps": state.eval_steps,
+            "total_steps": state.real_steps + state.eval_steps,
+            "train_budget": config.real_budget if config else None,
+            "eval_budget": config.eval_budget if config else None,
+        },
+        "sim_cost": {"train_steps": state.sim_steps, "eval_steps": state.sim_eval_steps},
         "initial_artifact_id": state.initial_artifact_id,
         "artifact_id": state.artifact_id,
         "artifact_path": state.artifact_path,
@@ -429,6 +457,7 @@ def run_summary(
         "dataset_version": state.dataset_version,
         "phases": state.phases_done,
         "eval": ev,
+        "sim_eval": state.last_sim_eval,
         "best": {**state.best, "path": str(folder.best_path)} if state.best else None,
         "bc_init": bc_report,
         "wall_seconds": round(state.wall_seconds, 1),

@@ -14,9 +14,14 @@ steps (:class:`~.callbacks.PhaseBudget`).
 - An **off-policy** learner (SAC, TD3) rehearses inside its real phases instead: every
   few real steps, branched rollouts from real replay states through the simulator fill a
   simulated replay that every gradient batch mixes in (:mod:`.rollouts`, :mod:`.replay`).
+- The run opens its real env **once** (``n_envs`` instances, :class:`~.envs.RealEnvs`),
+  checks the data's and the artifact's spaces against it, and closes it at the end or
+  on an error; no probe or placeholder instance is opened.
 - Before each real phase (a cycle's end) and at the end, the policy is **evaluated**
-  deterministically on a separate, unrecorded real env (and in the simulator, for the
-  sim-vs-real gap).
+  deterministically in the simulator (``sim_eval_episodes``) and, opted in with
+  ``eval_episodes``, on the real env between phases, unrecorded, within its own budget
+  (``eval_budget``, apart from ``real_budget``). Every real step is counted: training
+  (``real_steps``) and evaluation (``eval_steps``) apart.
 - The best evaluated policy so far is kept in ``RUN_DIR/best`` (``--keep-best``): by
   its simulated return when the run has a simulator (no real trial is spent on
   choosing), else by the real evaluation's.
@@ -31,6 +36,7 @@ steps (:class:`~.callbacks.PhaseBudget`).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import uuid
 from collections.abc import Callable
@@ -56,7 +62,13 @@ from rehearsal_data.train.algorithms import (
 from rehearsal_data.train.bc import behaviour_clone
 from rehearsal_data.train.callbacks import PhaseBudget, PhaseStats, RealProgress
 from rehearsal_data.train.config import OFF_POLICY, TrainConfig
-from rehearsal_data.train.envs import RealEnvs, SimEnvs, check_env_spaces, make_gym_env
+from rehearsal_data.train.envs import (
+    RealEnvs,
+    SimEnvs,
+    check_env_spaces,
+    make_env,
+    spaces_only_env,
+)
 from rehearsal_data.train.evaluate import EvalResult, evaluate_policy
 from rehearsal_data.train.guard import RehearsalGuard, Verdict
 from rehearsal_data.train.metrics import RunMetrics
@@ -70,6 +82,13 @@ from rehearsal_data.train.simulator import Simulator
 __all__ = ["Trainer", "train"]
 
 Log = Callable[[str], None]
+#: ``on_sim_steps(n, recent_return)``: ``n`` new simulated transitions (a simulated
+#: phase's, or an off-policy phase's branched rollouts) and the mean return of the last
+#: simulated episodes (None before the first ends, and for rollouts).
+SimProgress = Callable[[int, float | None], None]
+#: Simulated steps gathered before ``on_sim_steps`` is called (a display need not hear of
+#: every step, and a simulated step is cheap enough for the call to show).
+SIM_PROGRESS_EVERY = 256
 
 
 def train(
@@ -77,9 +96,16 @@ def train(
     resume: bool = False,
     on_real_steps: Callable[[int], None] | None = None,
     log: Log | None = None,
+    on_sim_steps: SimProgress | None = None,
 ) -> dict[str, Any]:
-    """Run (or resume) a training run; returns the summary (``rehearsal train --json``)."""
-    return Trainer(config, resume=resume, on_real_steps=on_real_steps, log=log).run()
+    """Run (or resume) a training run; returns the summary (``rehearsal train --json``).
+
+    ``config.env_id`` may be an env factory (a callable returning a ``gymnasium.Env``)
+    instead of an id; to resume such a run, pass a config with the same factory.
+    """
+    return Trainer(
+        config, resume=resume, on_real_steps=on_real_steps, log=log, on_sim_steps=on_sim_steps
+    ).run()
 
 
 class Trainer:
@@ -91,6 +117,7 @@ class Trainer:
         resume: continue the run in ``config.out`` from its last checkpoint.
         on_real_steps: called with the number of new real transitions (progress bars).
         log: called with one line per event (stderr in the CLI).
+        on_sim_steps: called as simulated transitions are made (:data:`SimProgress`).
     """
 
     def __init__(
@@ -99,21 +126,30 @@ class Trainer:
         resume: bool = False,
         on_real_steps: Callable[[int], None] | None = None,
         log: Log | None = None,
+        on_sim_steps: SimProgress | None = None,
     ) -> None:
         self.folder = RunFolder(Path(config.out))
         self.resume = resume
         if resume and not self.folder.is_run():
             raise InputError(f"--resume: {self.folder.path} holds no run (no config.json)")
         self.config = TrainConfig.load(self.folder.config_path) if resume else config
+        if resume and callable(config.env_id) and config.env_name == self.config.env_id:
+            # config.json names a factory by module:qualname; the caller gives it again.
+            self.config = dataclasses.replace(self.config, env_id=config.env_id)
         self.config.validate()
         self.on_real_steps = on_real_steps
+        self.on_sim_steps = on_sim_steps
         self.log = log or (lambda _msg: None)
+        self.real: RealEnvs | None = None
 
     # ------------------------------------------------------------------ set-up
 
     def _setup(self) -> None:
         cfg = self.config
-        probe = make_gym_env(cfg.env_id)
+        # The run's real env, opened once: the spaces are checked on it, the real phases
+        # record it, evaluation reuses it between phases (run() closes it).
+        self.real = RealEnvs(cfg.env_id, cfg.n_envs, name=cfg.env_name)
+        probe = self.real.envs[0]
         self.real_spaces = (probe.observation_space, probe.action_space)
         self.schedule = parse_schedule(cfg.schedule_spec)
         self.guard = RehearsalGuard(cfg.guard) if cfg.guard.on else None
@@ -127,7 +163,7 @@ class Trainer:
                 f"--sim {artifact_path}",
                 *self.sim.spaces,
                 probe,
-                cfg.env_id,
+                cfg.env_name,
                 inferred=self.sim.artifact.env_id is None,
             )
         dataset = Path(state.dataset) if state and state.dataset else self._default_dataset()
@@ -140,15 +176,14 @@ class Trainer:
                 existing.observation_space,
                 existing.action_space,
                 probe,
-                cfg.env_id,
+                cfg.env_name,
                 inferred=existing.spaces_inferred,
             )
-        probe.close()
         # Everything is checked: only now does the run folder come to exist.
         if checkpoint is None and not self.resume:
             self.folder.create()
             cfg.save(self.folder.config_path)
-        self.store = TransitionStore.open_or_create(dataset, *self.real_spaces, env_id=cfg.env_id)
+        self.store = TransitionStore.open_or_create(dataset, *self.real_spaces, env_id=cfg.env_name)
         self.normalizer = (
             SharedNormalizer(
                 box_shape(self.real_spaces[0]),
@@ -211,8 +246,8 @@ class Trainer:
         return checkpoint
 
     def _placeholder_env(self) -> DummyVecEnv:
-        # SB3 needs an env to build a model; this one is never stepped.
-        return DummyVecEnv([lambda: make_gym_env(self.config.env_id)] * self.config.n_envs)
+        # SB3 needs an env to build a model; this one has the spaces and is never stepped.
+        return spaces_only_env(*self.real_spaces, self.config.n_envs)
 
     def _fresh_model(self) -> None:
         cfg = self.config
@@ -285,7 +320,7 @@ class Trainer:
     def _evaluated_checkpoint(self) -> bool:
         """Whether the checkpoint resumed from holds an evaluation of its own policy."""
         state = self.state
-        return state.last_eval is not None and state.last_eval_phase == state.phases_done
+        return state.last_eval_real_steps is not None and state.last_eval_phase == state.phases_done
 
     def _recorded_by_run(self) -> int:
         self.store = TransitionStore.open(self.store.path)
@@ -298,7 +333,17 @@ class Trainer:
     # ------------------------------------------------------------------ the loop
 
     def run(self) -> dict[str, Any]:
-        """Train until the real budget is spent (and the rehearsal after it is done)."""
+        """Train until the real budget is spent (and the rehearsal after it is done).
+
+        The run's real env is closed when it returns or raises.
+        """
+        try:
+            return self._run()
+        finally:
+            if self.real is not None:
+                self.real.close()
+
+    def _run(self) -> dict[str, Any]:
         self._setup()
         cfg, state = self.config, self.state
         if self.on_real_steps is not None and self.progress.real_steps:
@@ -309,7 +354,7 @@ class Trainer:
         wall_before = state.wall_seconds
         self._elapsed = lambda: wall_before + time.monotonic() - started
         last_eval: EvalResult | None = None
-        if state.phases_done == 0 and state.last_eval is None and cfg.eval_episodes:
+        if state.phases_done == 0 and state.last_eval_real_steps is None and cfg.evaluates:
             last_eval = self._evaluate()
         while True:
             phase = self.schedule.next_phase(self.feedback)
@@ -375,19 +420,19 @@ class Trainer:
                 else (verdict.label if verdict else None, self.guard.scale),
             )
             self._checkpoint()
-        if cfg.eval_episodes and (self.policy_changed or state.last_eval is None):
-            last_eval = self._evaluate()
+        if cfg.evaluates and (self.policy_changed or state.last_eval_real_steps is None):
+            last_eval = self._evaluate(final=True) or last_eval
         state.wall_seconds = self._elapsed()
         self._checkpoint()
         self.metrics.close()
         self.folder.plot_learning_curve(
             f"{cfg.env_id}: {cfg.algo.upper()}, schedule {cfg.schedule}"
         )
-        return run_summary(self.folder, self.state, last_eval, self.bc_report)
+        return run_summary(self.folder, self.state, last_eval, self.bc_report, cfg)
 
     def _eval_due(self) -> bool:
         cfg, state = self.config, self.state
-        if not cfg.eval_episodes or not self.policy_changed:
+        if not cfg.evaluates or not self.policy_changed:
             return False
         last = state.last_eval_real_steps
         return last is None or state.real_steps - last >= cfg.eval_every
@@ -400,7 +445,7 @@ class Trainer:
             "kind": "train",
             "run": state.run_id,
             "phase": state.phases_done,
-            "env_id": cfg.env_id,
+            "env_id": cfg.env_name,
             "algo": cfg.algo,
             "seed": cfg.seed,
             "tag": f"train:{state.run_id}:{state.phases_done}",
@@ -429,10 +474,11 @@ class Trainer:
                 kill_point("real-step")
 
             self.progress.real_steps = base
+            envs = self.real
+            if envs is None:
+                raise RehearsalError("the run's real env is not open")
             with self.store.writer(self._source()) as writer:
-                envs = RealEnvs(
-                    cfg.env_id,
-                    cfg.n_envs,
+                venv = envs.phase(
                     writer,
                     self.normalizer,
                     seed=cfg.seed * 100_003 + state.phases_done * cfg.n_envs,
@@ -444,7 +490,11 @@ class Trainer:
                 if rollout_stats is not None:
                     callbacks.append(
                         RolloutCallback(
-                            self._rollout_maker(), self._policy_obs, base, rollout_stats
+                            self._rollout_maker(),
+                            self._policy_obs,
+                            base,
+                            rollout_stats,
+                            on_transitions=self._sim_progress(None),
                         )
                     )
                 buffer = getattr(self.model, "replay_buffer", None)
@@ -453,13 +503,14 @@ class Trainer:
                     buffer.sim_ratio = cfg.rollouts.ratio * scale if rollout_stats else 0.0
                 try:
                     if vector:
-                        self.model.set_env(envs.venv)
+                        self.model.set_env(venv)
                         self.model.learn(vector, reset_num_timesteps=False, callback=callbacks)
                     if remaining > vector:
                         on_steps(envs.top_up(remaining - vector, self._act))
                 finally:
-                    envs.flush()  # the episode cut by the phase's end is real data too
-                    envs.close()
+                    # The episode cut by the phase's end is real data too: recorded
+                    # truncated now, before an evaluation resets the same instances.
+                    envs.flush()
                 recorded = envs.recorded_steps
             if recorded != remaining:
                 raise RehearsalError(
@@ -510,10 +561,26 @@ class Trainer:
         stats = PhaseStats(covered=envs.covered)
         self.log(f"phase {self.state.phases_done}: sim, {steps} steps on {self.sim.artifact_id}")
         self.model.set_env(envs.venv)
-        budget = PhaseBudget(steps, lambda _n: kill_point("sim-step"))
-        self.model.learn(steps, reset_num_timesteps=False, callback=[budget, stats])
+        report = self._sim_progress(stats)
+
+        def sim_steps_done(n: int) -> None:
+            kill_point("sim-step")
+            if report is not None:
+                report(n)
+
+        self.model.learn(
+            steps, reset_num_timesteps=False, callback=[stats, PhaseBudget(steps, sim_steps_done)]
+        )
+        if report is not None:
+            report(0, flush=True)
         self.state.sim_steps += steps
         return stats
+
+    def _sim_progress(self, stats: PhaseStats | None) -> _SimReport | None:
+        """What reports simulated steps to ``on_sim_steps`` (None when nobody listens)."""
+        if self.on_sim_steps is None:
+            return None
+        return _SimReport(self.on_sim_steps, stats)
 
     # ------------------------------------------------------------------ off-policy rehearsal
 
@@ -592,20 +659,61 @@ class Trainer:
 
     # ------------------------------------------------------------------ measuring
 
-    def _evaluate(self) -> EvalResult:
+    def _evaluate(self, final: bool = False) -> EvalResult | None:
         started = time.monotonic()
-        res = self._run_evaluation()
+        res = self._run_evaluation(final)
         self._add_seconds("eval", time.monotonic() - started)
         return res
 
-    def _run_evaluation(self) -> EvalResult:
+    def _real_eval_budget_left(self, final: bool) -> int:
+        """Real evaluation steps this evaluation may take (0: skip it).
+
+        An evaluation before the end runs only if what is left after it would still pay
+        for one like the last, so the final evaluation is not starved.
+        """
+        cfg, state = self.config, self.state
+        if not cfg.eval_episodes:
+            return 0
+        left = max(0, cfg.real_eval_budget - state.eval_steps)
+        if not final and left < 2 * state.last_real_eval_cost:
+            return 0
+        return left
+
+    def _run_evaluation(self, final: bool) -> EvalResult | None:
+        """Evaluate in the simulator and, opted in and within its budget, on the real env.
+
+        Returns:
+            The real evaluation, or None when none ran (or none finished an episode).
+        """
         cfg, state = self.config, self.state
         seed = cfg.seed * 100_003 + 77_777
         kill_point("eval-real")
-        res = evaluate_policy(
-            self.model, lambda: make_gym_env(cfg.env_id), self.normalizer, cfg.eval_episodes, seed
-        )
-        state.eval_steps += res.steps
+        res: EvalResult | None = None
+        left = self._real_eval_budget_left(final)
+        if left > 0:
+            env: Any = (
+                (lambda: make_env(cfg.env_id, cfg.env_name))
+                if cfg.separate_eval_env or self.real is None
+                else self.real.envs[0]  # between phases: the cut episode is recorded already
+            )
+            res = evaluate_policy(
+                self.model, env, self.normalizer, cfg.real_eval_episodes, seed, budget=left
+            )
+            state.eval_steps += res.steps
+            state.last_real_eval_cost = res.steps
+            if res.cut or res.not_started:
+                self.log(
+                    f"eval: the real evaluation budget ({cfg.eval_budget} steps) stopped it "
+                    f"after {res.episodes} of {cfg.eval_episodes} episodes"
+                    + (" (one cut, its return left out)" if res.cut else "")
+                )
+            if not res.episodes:
+                res = None
+        elif cfg.eval_episodes:
+            self.log(
+                f"eval: real evaluation skipped, {cfg.real_eval_budget - state.eval_steps} of "
+                f"its budget of {cfg.eval_budget} steps left"
+            )
         sim_res = None
         kill_point("eval-sim")
         if self.sim is not None and cfg.sim_eval_episodes:
@@ -622,20 +730,34 @@ class Trainer:
             state.sim_eval_steps += sim_res.steps
         state.last_eval_real_steps = state.real_steps
         state.last_eval_phase = state.phases_done
-        state.last_eval = res.to_dict()
+        if res is not None:
+            state.last_eval = res.to_dict()
+        if sim_res is not None:
+            state.last_sim_eval = sim_res.to_dict()
         self.policy_changed = False
+        if res is None and sim_res is None:
+            return None
         self.metrics.evaluation(state, res, sim_res, self._elapsed())
         self._keep_best(res, sim_res)
         kill_point("eval-end")
-        velocity = f", velocity {res.mean_velocity:.3f}" if res.mean_velocity is not None else ""
-        gap = f", in the sim {sim_res.mean_return:.1f}" if sim_res else ""
-        self.log(
-            f"eval at {state.real_steps} real steps: return {res.mean_return:.1f} ± {res.std_return:.1f}"
-            f"{velocity}{gap}"
-        )
+        if res is not None:
+            velocity = (
+                f", velocity {res.mean_velocity:.3f}" if res.mean_velocity is not None else ""
+            )
+            gap = f", in the sim {sim_res.mean_return:.1f}" if sim_res else ""
+            self.log(
+                f"eval at {state.real_steps} real steps: return {res.mean_return:.1f} ± "
+                f"{res.std_return:.1f}{velocity}{gap} ({state.eval_steps} real evaluation "
+                f"steps of {cfg.eval_budget})"
+            )
+        elif sim_res is not None:
+            self.log(
+                f"eval at {state.real_steps} real steps: in the sim {sim_res.mean_return:.1f} "
+                f"± {sim_res.std_return:.1f} (no real trial spent)"
+            )
         return res
 
-    def _keep_best(self, res: EvalResult, sim_res: EvalResult | None) -> None:
+    def _keep_best(self, res: EvalResult | None, sim_res: EvalResult | None) -> None:
         """Keep the policy in ``best/`` if this evaluation beats the kept one's."""
         by = self.config.best_by()
         chosen = sim_res if by == "sim" else res if by == "real" else None
@@ -649,7 +771,7 @@ class Trainer:
             "score": chosen.mean_return,
             "real_steps": self.state.real_steps,
             "phase": self.state.phases_done,
-            "eval_return": res.mean_return,
+            "eval_return": None if res is None else res.mean_return,
             "sim_eval_return": None if sim_res is None else sim_res.mean_return,
         }
         self.folder.write_best(record, self.model.save, self._save_normalizer)
@@ -665,3 +787,20 @@ class Trainer:
 
     def _checkpoint(self) -> None:
         self.folder.write_checkpoint(self.state, self.model.save, self._save_normalizer)
+
+
+class _SimReport:
+    """Gathers simulated steps for ``on_sim_steps``, calling it every
+    :data:`SIM_PROGRESS_EVERY` steps with the recent simulated return."""
+
+    def __init__(self, listener: SimProgress, stats: PhaseStats | None) -> None:
+        self.listener = listener
+        self.stats = stats
+        self.pending = 0
+
+    def __call__(self, n: int, flush: bool = False) -> None:
+        self.pending += n
+        if self.pending and (flush or self.pending >= SIM_PROGRESS_EVERY):
+            recent = self.stats.recent_return if self.stats is not None else None
+            self.listener(self.pending, recent)
+            self.pending = 0

@@ -43,6 +43,8 @@ def tiny_config(
         "schedule": "real:200,sim:400" if sim else "real-only:200",
         "hyperparams": dict(TINY_PPO),
         "eval_episodes": 1,
+        # Enough for every evaluation of these short runs (tests of the budget give theirs).
+        "eval_budget": 10_000,
         "sim_eval_episodes": 1,
     }
     values.update(overrides)
