@@ -8,8 +8,9 @@ from typing import Annotated, Any
 
 import typer
 
-from cli._common import emit_json, handle_errors, progress
+from cli._common import emit_json, handle_errors
 from cli._options import Given, with_options
+from cli._progress import train_progress
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
 from rehearsal_data.train.guard import GuardConfig
@@ -167,7 +168,26 @@ def train_command(
     eval_episodes: Annotated[
         int | None,
         typer.Option(
-            help="Deterministic real episodes per evaluation [10].", rich_help_panel=_EVAL
+            help="Deterministic real episodes per evaluation; real evaluation is opt-in "
+            "with --sim [0 with --sim, 10 without].",
+            rich_help_panel=_EVAL,
+        ),
+    ] = None,
+    eval_budget: Annotated[
+        int | None,
+        typer.Option(
+            help="Real evaluation steps the run may spend, apart from --real-budget; "
+            "evaluation stops at it [--real-budget when evaluating for real].",
+            rich_help_panel=_EVAL,
+        ),
+    ] = None,
+    separate_eval_env: Annotated[
+        bool | None,
+        typer.Option(
+            "--separate-eval-env/--no-separate-eval-env",
+            help="Open a fresh real env per evaluation instead of evaluating on the run's "
+            "own between phases [off].",
+            rich_help_panel=_EVAL,
         ),
     ] = None,
     eval_every: Annotated[
@@ -178,7 +198,10 @@ def train_command(
     ] = None,
     sim_eval_episodes: Annotated[
         int | None,
-        typer.Option(help="Simulated episodes per evaluation [5].", rich_help_panel=_EVAL),
+        typer.Option(
+            help="Simulated episodes per evaluation (they pick --keep-best sim) [5].",
+            rich_help_panel=_EVAL,
+        ),
     ] = None,
     keep_best: Annotated[
         str | None,
@@ -237,14 +260,16 @@ def train_command(
             n_envs=n_envs, device=device, normalize=normalize, normalize_reward=normalize_reward,
             normalizer_update=normalizer_update, normalizer_init=normalizer_init,
             sim_options=sim_options.values, rollouts=rollout_options.values or None, guard=guard_options.values or None, utd=utd,
-            recompile=recompile, refit_growth=refit_growth, eval_episodes=eval_episodes, eval_every=eval_every,
+            recompile=recompile, refit_growth=refit_growth, eval_episodes=eval_episodes, eval_budget=eval_budget,
+            separate_eval_env=separate_eval_env, eval_every=eval_every,
             sim_eval_episodes=sim_eval_episodes, keep_best=keep_best, well_covered=well_covered,
             bc_init=bc_init, bc_top=bc_top,
             bc_epochs=bc_epochs,
         )  # fmt: skip
     trainer = Trainer(config, resume=resume, log=lambda line: print(line, file=sys.stderr))
-    with progress("real steps", config.real_budget) as advance:
-        trainer.on_real_steps = advance
+    with train_progress(config.real_budget) as display:
+        trainer.on_real_steps = display.real_steps
+        trainer.on_sim_steps = display.sim_steps
         summary = trainer.run()
     if json_output:
         emit_json(summary)
@@ -264,19 +289,39 @@ def _print_summary(s: dict[str, Any], config: Any) -> None:
         if ev.get("mean_velocity") is not None
         else ""
     )
+    cost, sim_cost = s["real_cost"], s["sim_cost"]
+    sim_ev = s.get("sim_eval")
+    final = (
+        f"final evaluation on {config.env_name}: return {ret} over {ev.get('episodes', 0)} "
+        f"deterministic episodes{velocity}"
+        if ev.get("episodes")
+        else f"final evaluation on {config.env_name}: none on the real system (--eval-episodes 0)"
+    )
+    if sim_ev:
+        final += (
+            f"; in the simulator {sim_ev['mean_return']:.1f} over {sim_ev['episodes']} episodes"
+        )
     lines = [
-        f"run {s['run_dir']}: {s['real_steps']} real steps (recorded), {s['sim_steps']} simulated steps, "
-        f"{s['eval_steps']} evaluation steps (not counted in the budget), {s['phases']} phases",
-        f"final evaluation on {config.env_id}: return {ret} over {ev.get('episodes', 0)} deterministic episodes{velocity}",
+        f"run {s['run_dir']}: {s['phases']} phases",
+        f"real steps {cost['total_steps']}: {cost['train_steps']} training (recorded; budget "
+        f"{cost['train_budget']}), {cost['eval_steps']} evaluation (budget {cost['eval_budget']})",
+        f"simulated steps {sim_cost['train_steps'] + sim_cost['eval_steps']}: "
+        f"{sim_cost['train_steps']} training, {sim_cost['eval_steps']} evaluation",
+        final,
         f"dataset    {s['dataset']} (now at version {s['dataset_version']})",
     ]
     lines += _eval_table(RunFolder(Path(s["run_dir"])).read_metrics())
     if s.get("best"):
         b = s["best"]
-        sim = "" if b["sim_eval_return"] is None else f", in the sim {b['sim_eval_return']:.1f}"
+        scores = [
+            f"return {b['eval_return']:.1f}" if b.get("eval_return") is not None else "",
+            f"in the sim {b['sim_eval_return']:.1f}"
+            if b.get("sim_eval_return") is not None
+            else "",
+        ]
         lines.append(
-            f"best       {b['path']}: evaluated at {b['real_steps']} real steps, return "
-            f"{b['eval_return']:.1f}{sim} (picked by the {b['by']} evaluation)"
+            f"best       {b['path']}: evaluated at {b['real_steps']} real steps, "
+            f"{', '.join(x for x in scores if x)} (picked by the {b['by']} evaluation)"
         )
     if s["artifact_id"]:
         lines.append(
@@ -292,7 +337,7 @@ def _print_summary(s: dict[str, Any], config: Any) -> None:
     if s["artifact_id"]:
         lines.append(f"  rehearsal inspect {s['artifact_path']}")
     lines.append(
-        f"  rehearsal train --env {config.env_id} --schedule real-only --real-budget {s['real_steps']} "
+        f"  rehearsal train --env {config.env_name} --schedule real-only --real-budget {s['real_steps']} "
         f"--out {s['run_dir']}-real-only   # the same budget without rehearsal"
     )
     print("\n".join(lines))
@@ -304,14 +349,15 @@ def _eval_table(metrics: list[dict[str, str]]) -> list[str]:
     if not rows:
         return []
     out = [
-        "evaluations (real env, deterministic):",
+        "evaluations (deterministic; return on the real env, - where not evaluated for real):",
         "  real steps  sim steps     return   velocity  in the sim",
     ]
     for r in rows:
+        ret = f"{float(r['eval_return']):10.1f}" if r["eval_return"] else "         -"
         velocity = f"{float(r['eval_velocity']):9.3f}" if r["eval_velocity"] else "        -"
         sim = f"{float(r['sim_eval_return']):10.1f}" if r["sim_eval_return"] else "         -"
         out.append(
-            f"  {int(r['real_steps']):10d} {int(r['sim_steps']):10d} {float(r['eval_return']):10.1f}  {velocity}  {sim}"
+            f"  {int(r['real_steps']):10d} {int(r['sim_steps']):10d} {ret}  {velocity}  {sim}"
         )
     return out
 

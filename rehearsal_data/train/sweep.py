@@ -24,7 +24,32 @@ from rehearsal_data.train.results import (
     write_csv,
 )
 
-__all__ = ["prepare_prior_data", "run_grid", "run_job"]
+__all__ = [
+    "BENCH_EVAL_BUDGET_FACTOR",
+    "BENCH_EVAL_EPISODES",
+    "bench_eval",
+    "prepare_prior_data",
+    "run_grid",
+    "run_job",
+]
+
+
+#: A benchmark compares real returns, so its runs evaluate on the real env (opt-in for a
+#: run with a simulator since real evaluation became so): 10 episodes per evaluation, as
+#: every exported run did, within a budget of real evaluation steps of this many times
+#: the run's real budget; the most an exported run spent was 5.1 times (SAC on
+#: InvertedPendulum-v5). A grid config's own
+#: ``eval_episodes`` / ``eval_budget`` win.
+BENCH_EVAL_EPISODES = 10
+BENCH_EVAL_BUDGET_FACTOR = 10
+
+
+def bench_eval(real_budget: int) -> dict[str, int]:
+    """The evaluation keys the bench gives every run (under the grid config's own)."""
+    return {
+        "eval_episodes": BENCH_EVAL_EPISODES,
+        "eval_budget": BENCH_EVAL_BUDGET_FACTOR * real_budget,
+    }
 
 
 def _run(task: str, request: dict[str, Any], log: Path) -> dict[str, Any] | None:
@@ -118,7 +143,7 @@ def run_job(job: Job, sweep: Path, grid: BenchGrid) -> dict[str, Any]:
             real_budget=job.env.real_budget,
             seed=job.seed,
             sim=sim,
-            keys=job.flags,
+            keys={**bench_eval(job.env.real_budget), **job.flags},
         )
     start = time.monotonic()
     summary = _run("train", train_request, log)

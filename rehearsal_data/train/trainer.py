@@ -494,7 +494,7 @@ class Trainer:
                             self._policy_obs,
                             base,
                             rollout_stats,
-                            on_transitions=self._sim_progress(None),
+                            on_transitions=self._rollout_progress(),
                         )
                     )
                 buffer = getattr(self.model, "replay_buffer", None)
@@ -575,6 +575,11 @@ class Trainer:
             report(0, flush=True)
         self.state.sim_steps += steps
         return stats
+
+    def _rollout_progress(self) -> Callable[[int], None] | None:
+        """What reports a round of branched rollouts (each round at once: it is a batch)."""
+        report = self._sim_progress(None)
+        return None if report is None else (lambda n: report(n, flush=True))
 
     def _sim_progress(self, stats: PhaseStats | None) -> _SimReport | None:
         """What reports simulated steps to ``on_sim_steps`` (None when nobody listens)."""

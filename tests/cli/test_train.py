@@ -18,8 +18,8 @@ from tests.train.trainer_helpers import make_sim
 runner = CliRunner()
 JSON_FIELDS = {"run_dir", "real_steps", "sim_steps", "eval_steps", "initial_artifact_id", "artifact_id",
                "dataset_version", "eval", "best"}  # fmt: skip
-TINY = ["--hp", "n_steps=64", "--hp", "batch_size=32", "--hp", "n_epochs=1", "--eval-episodes", "1",
-        "--sim-eval-episodes", "1"]  # fmt: skip
+HP = ["--hp", "n_steps=64", "--hp", "batch_size=32", "--hp", "n_epochs=1"]
+TINY = [*HP, "--eval-episodes", "1", "--eval-budget", "5000", "--sim-eval-episodes", "1"]
 
 
 def run(*args: object):
@@ -142,7 +142,9 @@ def test_human_summary_names_the_places_and_next_commands(tmp_path: Path) -> Non
         *TINY,
     )
     assert result.exit_code == 0, result.stderr
-    assert "128 real steps (recorded), 0 simulated steps" in result.stdout
+    assert "128 training (recorded; budget 128)" in result.stdout
+    assert "evaluation (budget 5000)" in result.stdout
+    assert "simulated steps 0: 0 training, 0 evaluation" in result.stdout
     assert f"rehearsal datasets show {tmp_path / 'run' / 'real-data'}" in result.stdout
     assert "eval at 128 real steps" in result.stderr
     best = tmp_path / "run" / "best"
@@ -244,6 +246,14 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
             "--guard-mode: expected one of ['off', 'rollback'], got 'always'",
         ),
         (["--resume"], "--resume: give the run folder with --out RUN_DIR"),
+        (
+            ["--env", "CartPole-v1", "--schedule", "real-only", "--eval-budget", "-5"],
+            "--eval-budget: expected an integer >= 0, got -5",
+        ),
+        (
+            ["--env", "CartPole-v1", "--schedule", "real-only", "--eval-budget", "0"],
+            "--eval-budget: 0 leaves no real step for --eval-episodes 10",
+        ),
         ([], "--env: required"),
         (["--dataset", "nowhere", "--schedule", "real-only"], "--env: required"),
         (
@@ -305,3 +315,27 @@ def test_data_without_an_env_gets_a_hint_when_its_spaces_do_not_match(tmp_path: 
     assert result.exit_code == 2 and result.stderr.count("\n") == 1
     assert "its data names no env, so its spaces are the data's own; files ingested into a " \
         "new dataset with --env Pendulum-v1 take the env's" in result.stderr  # fmt: skip
+
+
+def test_with_a_simulator_real_evaluation_is_opt_in(tmp_path: Path) -> None:
+    _data, sim = make_sim(tmp_path)
+    common = ["--sim", sim, "--env", "Pendulum-v1", "--real-budget", 200,
+              "--schedule", "real:200,sim:128", *HP, "--sim-eval-episodes", 1]  # fmt: skip
+    result = run(*common, "--out", tmp_path / "a", "--json")
+    assert result.exit_code == 0, result.stderr
+    out = json.loads(result.stdout)
+    assert out["eval_steps"] == 0 and out["eval"]["episodes"] == 0
+    assert out["real_cost"] == {
+        "train_steps": 200, "eval_steps": 0, "total_steps": 200,
+        "train_budget": 200, "eval_budget": 0,
+    }  # fmt: skip
+    assert out["sim_cost"] == {"train_steps": 128, "eval_steps": out["sim_eval_steps"]}
+    assert out["best"]["by"] == "sim" and out["sim_eval"]["episodes"] == 1
+    # Opted in: the real evaluation runs within its own budget (one 200-step episode at 0
+    # real steps, the final one at 200).
+    result = run(*common, "--eval-episodes", 1, "--eval-budget", 400, "--out", tmp_path / "b")
+    assert result.exit_code == 0, result.stderr
+    assert "real steps 600: 200 training (recorded; budget 200), 400 evaluation (budget 400)" in (
+        result.stdout
+    )
+    assert "(400 real evaluation steps of 400)" in result.stderr

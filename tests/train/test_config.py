@@ -1,4 +1,4 @@
-"""``TrainConfig.sim_options``: the trainer's preset under what was given, and old run folders."""
+"""``TrainConfig``: the trainer's preset under what was given, evaluation defaults and budget, old run folders."""
 
 from __future__ import annotations
 
@@ -108,3 +108,58 @@ def _write_old_config(folder: Path, sim_options: object) -> Path:
 def test_an_old_config_json_loads_with_the_meaning_it_had(tmp_path: Path, written, meant) -> None:
     config = TrainConfig.load(_write_old_config(tmp_path, written))
     assert config.sim_options == meant
+
+
+def test_real_evaluation_is_opt_in_with_a_simulator_and_has_its_own_budget() -> None:
+    with_sim = TrainConfig(env_id="Pendulum-v1", out="r", sim="sim", real_budget=4096)
+    assert (with_sim.eval_episodes, with_sim.eval_budget, with_sim.best_by()) == (0, 0, "sim")
+    assert with_sim.evaluates  # in the simulator
+    real_only = TrainConfig(env_id="Pendulum-v1", out="r", schedule="real-only", real_budget=4096)
+    assert (real_only.eval_episodes, real_only.eval_budget, real_only.best_by()) == (
+        10, 4096, "real",
+    )  # fmt: skip
+    opted_in = TrainConfig(env_id="Pendulum-v1", out="r", sim="sim", eval_episodes=5)
+    assert opted_in.eval_budget == opted_in.real_budget
+    nothing = TrainConfig(
+        env_id="Pendulum-v1", out="r", sim="sim", sim_eval_episodes=0, keep_best="off"
+    )
+    assert not nothing.evaluates
+
+
+def test_eval_budget_is_checked() -> None:
+    with pytest.raises(
+        InputError, match=re.escape("`eval_budget`: expected an integer >= 0, got -1")
+    ):
+        TrainConfig(env_id="Pendulum-v1", out="r", eval_budget=-1).validate()
+    with pytest.raises(
+        InputError, match=re.escape("`eval_budget`: 0 leaves no real step for `eval_episodes` 10")
+    ):
+        TrainConfig(env_id="Pendulum-v1", out="r", schedule="real-only", eval_budget=0).validate()
+    with pytest.raises(
+        InputError, match=re.escape("`keep_best` 'real': needs `eval_episodes` > 0")
+    ):
+        TrainConfig(env_id="Pendulum-v1", out="r", sim="s", keep_best="real").validate()
+    with pytest.raises(
+        InputError, match=re.escape("`env_id`: expected an env id or an env factory")
+    ):
+        TrainConfig(env_id=3, out="r").validate()  # type: ignore[arg-type]
+
+
+def test_a_config_json_from_before_the_eval_budget_reads_without_a_limit(tmp_path: Path) -> None:
+    config = TrainConfig.load(_write_old_config(tmp_path, {}))
+    assert config.eval_episodes == 10 and config.eval_budget >= 2**62
+
+
+def test_an_env_factory_is_recorded_by_its_module_and_name(tmp_path: Path) -> None:
+    import gymnasium as gym
+
+    def pendulum() -> gym.Env:
+        return gym.make("Pendulum-v1")
+
+    config = TrainConfig(env_id=pendulum, out=str(tmp_path / "r"))
+    assert (
+        config.env_name
+        == f"{__name__}:test_an_env_factory_is_recorded_by_its_module_and_name.<locals>.pendulum"
+    )
+    config.save(tmp_path / "config.json")
+    assert TrainConfig.load(tmp_path / "config.json").env_id == config.env_name
