@@ -27,10 +27,10 @@ from rehearsal_data.train.results import (
 __all__ = [
     "BENCH_EVAL_BUDGET_FACTOR",
     "BENCH_EVAL_EPISODES",
-    "bench_eval",
     "prepare_prior_data",
     "run_grid",
     "run_job",
+    "run_keys",
 ]
 
 
@@ -44,11 +44,13 @@ BENCH_EVAL_EPISODES = 10
 BENCH_EVAL_BUDGET_FACTOR = 10
 
 
-def bench_eval(real_budget: int) -> dict[str, int]:
-    """The evaluation keys the bench gives every run (under the grid config's own)."""
+def run_keys(job: Job) -> dict[str, Any]:
+    """The ``rehearsal train`` keys of a job's run: the grid config's, over the bench's
+    real evaluation (:data:`BENCH_EVAL_EPISODES`, :data:`BENCH_EVAL_BUDGET_FACTOR`)."""
     return {
         "eval_episodes": BENCH_EVAL_EPISODES,
-        "eval_budget": BENCH_EVAL_BUDGET_FACTOR * real_budget,
+        "eval_budget": BENCH_EVAL_BUDGET_FACTOR * job.env.real_budget,
+        **job.flags,
     }
 
 
@@ -143,7 +145,7 @@ def run_job(job: Job, sweep: Path, grid: BenchGrid) -> dict[str, Any]:
             real_budget=job.env.real_budget,
             seed=job.seed,
             sim=sim,
-            keys={**bench_eval(job.env.real_budget), **job.flags},
+            keys=run_keys(job),
         )
     start = time.monotonic()
     summary = _run("train", train_request, log)

@@ -160,3 +160,23 @@ def test_plan_may_take_only_some_configs_and_seeds(tmp_path: Path) -> None:
 def test_the_shipped_grids_load(grid: Path) -> None:
     loaded = load_grid(grid)
     assert loaded.configs and loaded.seeds
+
+
+def test_every_run_of_a_sweep_evaluates_for_real_unless_its_config_says_otherwise(
+    tmp_path: Path,
+) -> None:
+    from rehearsal_data.train.presets import config_from_keys
+    from rehearsal_data.train.sweep import run_keys
+
+    text = GRID + '[configs.cheap]\nschedule = "real:100,sim:400"\neval_episodes = 1\n'
+    jobs = {j.config: j for j in plan_jobs(load_grid(grid_file(tmp_path, text)))}
+    for name, episodes in (("rehearse", 10), ("cheap", 1)):
+        job = jobs[name]
+        config = config_from_keys(
+            run_keys(job), env_id=job.env.env_id, sim="sim0", out=str(tmp_path / name),
+            real_budget=job.env.real_budget, seed=job.seed,
+        )  # fmt: skip
+        # With a simulator the trainer would not evaluate for real; the bench asks it to.
+        assert config.eval_episodes == episodes
+        assert config.eval_budget == 10 * job.env.real_budget
+        assert config.best_by() == "sim"
