@@ -46,6 +46,7 @@ step "4/5 Train: PPO, behaviour-cloned on the data, rehearsing between real phas
 # states with the joint lookup, 8192 simulated steps per 2048 real ones (docs/training.md).
 rehearsal train --sim "$DEMO_DIR/sim" --env Hopper-v5 --preset zoo-ppo-hopper \
     --bc-init --bc-top 0.02 --real-budget "$BUDGET" --eval-episodes 5 --eval-every 5000 \
+    --eval-budget 30000 \
     --seed "$SEED" --out "$DEMO_DIR/run" --json >"$DEMO_DIR/summary.json"
 
 step "5/5 What happened"
@@ -67,7 +68,7 @@ def fmt(x, spec=".1f"):
 
 print(f"real steps spent      {s['real_steps']:>9,}  (every one recorded in {s['dataset']}, now version {s['dataset_version']})")
 print(f"simulated steps       {s['sim_steps']:>9,}  ({s['sim_steps'] / max(s['real_steps'], 1):.1f} per real step)")
-print(f"evaluation steps      {s['eval_steps']:>9,}  (on a separate real env, not counted in the budget)")
+print(f"evaluation steps      {s['eval_steps']:>9,}  (real, unrecorded, within --eval-budget, apart from --real-budget)")
 if bc:
     print(f"--bc-init             cloned {bc['episodes']} episodes ({bc['transitions']:,} transitions) before the first phase")
 rows = list(csv.DictReader(open(s["metrics"])))

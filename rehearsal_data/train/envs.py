@@ -254,10 +254,17 @@ class RealEnvs:
         return sum(r.recorded_steps for r in self.recorders)
 
     def close(self) -> None:
-        """Close every instance (after :meth:`flush`, nothing is pending)."""
+        """Close every instance (after :meth:`flush`, nothing is pending); an instance
+        whose ``close`` raises does not keep the others open (the first error is raised)."""
         envs, self.envs = self.envs, []
+        error: BaseException | None = None
         for env in envs:
-            env.close()
+            try:
+                env.close()
+            except Exception as exc:  # noqa: BLE001 - each connection is released first
+                error = error or exc
+        if error is not None:
+            raise error
 
 
 class _SpacesAs(VecEnvWrapper):
