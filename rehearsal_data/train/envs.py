@@ -261,7 +261,7 @@ class RealEnvs:
         for env in envs:
             try:
                 env.close()
-            except Exception as exc:  # noqa: BLE001 - each connection is released first
+            except Exception as exc:  # each connection is released before raising
                 error = error or exc
         if error is not None:
             raise error
