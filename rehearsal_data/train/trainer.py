@@ -426,7 +426,7 @@ class Trainer:
         self._checkpoint()
         self.metrics.close()
         self.folder.plot_learning_curve(
-            f"{cfg.env_id}: {cfg.algo.upper()}, schedule {cfg.schedule}"
+            f"{cfg.env_name}: {cfg.algo.upper()}, schedule {cfg.schedule}"
         )
         return run_summary(self.folder, self.state, last_eval, self.bc_report, cfg)
 
