@@ -31,6 +31,13 @@ stdout = Console()
 stderr = Console(stderr=True)
 
 
+#: What an ``--env`` (and ``ingest gym:``) takes, for the commands' help.
+ENV_FORMS = (
+    "a registered Gymnasium id (e.g. Pendulum-v1), or your own env as module:Class "
+    "(a gymnasium.Env subclass) or module:factory (a function returning one)"
+)
+
+
 def fail(message: str, code: int = 2) -> typer.Exit:
     """Print ``error: message`` as one line on stderr and return the Exit to raise."""
     # Plain print: rich would wrap a long message over several lines.

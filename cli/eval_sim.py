@@ -9,7 +9,7 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from cli._common import check_artifact, emit_json, handle_errors, stdout
+from cli._common import ENV_FORMS, check_artifact, emit_json, handle_errors, stdout
 from cli._options import Given, with_options
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.eval_sim import UNTRAINED
@@ -71,9 +71,9 @@ def eval_sim_command(
         str | None,
         typer.Option(
             "--env",
-            metavar="ENV_ID",
-            help="--policy: also run it in this real Gymnasium env (the artifact's spaces) "
-            "and report the u the simulator would assign to each real step.",
+            metavar="ENV",
+            help="--policy: also run it in this real env (the artifact's spaces) and report "
+            f"the u the simulator would assign to each real step. ENV is {ENV_FORMS}.",
         ),
     ] = None,
     episodes: Annotated[

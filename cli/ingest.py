@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from cli._common import emit_json, handle_errors, progress
+from cli._common import ENV_FORMS, emit_json, handle_errors, progress
 from rehearsal_data.data.sources import IngestOptions, ingest
 from rehearsal_data.data.sources.files import parse_mapping
 from rehearsal_data.data.sources.gym import DEFAULT_STEPS
@@ -49,8 +49,9 @@ def ingest_command(
         str,
         typer.Argument(
             metavar="SOURCE",
-            help="gym:ENV_ID (collect on a real env), minari:DATASET_ID (a local Minari "
-            "dataset), or a .parquet/.csv file or folder.",
+            help="gym:ENV (collect on a real env; ENV is "
+            f"{ENV_FORMS}), minari:DATASET_ID (a local Minari dataset), or a .parquet/.csv "
+            "file or folder.",
             show_default=False,
         ),
     ],
@@ -115,8 +116,9 @@ def ingest_command(
         str | None,
         typer.Option(
             "--env",
-            metavar="ENV_ID",
-            help="files: the Gymnasium env whose spaces the data must fit (default: inferred).",
+            metavar="ENV",
+            help=f"files: the env whose spaces the data must fit ({ENV_FORMS}; it is built "
+            "once to read them) [default: inferred].",
         ),
     ] = None,
     mapping: Annotated[

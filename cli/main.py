@@ -6,9 +6,12 @@ one library call that a notebook can make too.
 
 from __future__ import annotations
 
+import os
+import sys
+
 import typer
 
-from cli import bench, compile_sim, datasets, eval_sim, ingest, inspect, train
+from cli import bench, compile_sim, datasets, eval_sim, ingest, inspect, run, train
 
 app = typer.Typer(
     name="rehearsal",
@@ -19,7 +22,7 @@ app = typer.Typer(
     add_completion=False,
 )
 
-for module in (ingest, datasets, compile_sim, inspect, eval_sim, train, bench):
+for module in (ingest, datasets, compile_sim, inspect, eval_sim, train, run, bench):
     module.register(app)
 
 
@@ -33,6 +36,10 @@ def version_command() -> None:
 
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point."""
+    # ``--env mymodule:MyEnv`` names the user's own module: find it in the folder the
+    # command runs in, as ``python -m`` does (a console script starts without it).
+    if "" not in sys.path and os.getcwd() not in sys.path:
+        sys.path.insert(0, "")
     app(args=argv)
 
 

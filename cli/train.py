@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from cli._common import emit_json, handle_errors
+from cli._common import ENV_FORMS, emit_json, handle_errors
 from cli._options import Given, with_options
 from cli._progress import train_progress
 from rehearsal_data.errors import InputError
@@ -75,7 +75,8 @@ def train_command(
         str | None,
         typer.Option(
             "--env",
-            help="The real Gymnasium env id, e.g. Hopper-v5 [default: the env the --sim "
+            metavar="ENV",
+            help=f"The real env: {ENV_FORMS} [default: the env the --sim "
             "artifact's, else the --dataset's, data came from].",
         ),
     ] = None,
@@ -256,7 +257,7 @@ def train_command(
             preset,
             hp=parse_hyperparams(hp, name="--hp"),
             env_id=env, sim=sim, algo=algo, real_budget=real_budget, schedule=schedule, dataset=dataset,
-            out=str(out or Path("runs") / f"train-{env.replace('/', '_')}-seed{seed}"), seed=seed,
+            out=str(out or Path("runs") / f"train-{env.replace('/', '_').replace(':', '_')}-seed{seed}"), seed=seed,
             n_envs=n_envs, device=device, normalize=normalize, normalize_reward=normalize_reward,
             normalizer_update=normalizer_update, normalizer_init=normalizer_init,
             sim_options=sim_options.values, rollouts=rollout_options.values or None, guard=guard_options.values or None, utd=utd,

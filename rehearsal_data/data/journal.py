@@ -199,6 +199,20 @@ class EpisodeWriter:
         """Transitions durable in the journal but not yet committed as a version."""
         return self._pending_transitions
 
+    def describe_kept(self) -> str:
+        """What this writer kept so far, for the message of a recording that failed."""
+        if self.committed_versions:
+            return (
+                f"the {self.recorded_transitions} transitions recorded before it are committed "
+                f"as version {self.committed_versions[-1]}"
+            )
+        if self.pending_transitions:
+            return (
+                f"the {self.pending_transitions} transitions recorded before it are kept in the "
+                "dataset's journal and committed by the next ingest"
+            )
+        return "no transition was recorded"
+
     def add_episode(self, columns: Mapping[str, Any]) -> int:
         """Validate one episode (or a piece of one) and make it durable.
 

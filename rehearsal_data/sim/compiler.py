@@ -25,7 +25,6 @@ Example::
 from __future__ import annotations
 
 import hashlib
-import importlib
 import os
 import shutil
 import tempfile
@@ -36,10 +35,10 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from rehearsal_data.data.env_spec import episode_limit
 from rehearsal_data.data.schema import REQUIRED_COLUMNS, columns_from_arrow
 from rehearsal_data.data.spaces import (
     action_dim,
@@ -349,7 +348,7 @@ def _compile(
             "action": space_to_dict(source.action_space),
         },
         "env_id": source.env_id,
-        "max_episode_steps": _max_episode_steps(source.env_id),
+        "max_episode_steps": episode_limit(source.env_id),
         "parent": parent.artifact_id if parent else None,
         "refit": refit,
         "fit_transitions": fit_transitions,
@@ -534,16 +533,3 @@ def _atomic_directory(out_dir: Path) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-
-
-def _max_episode_steps(env_id: str | None) -> int | None:
-    if not env_id:
-        return None
-    module, _, name = env_id.rpartition(":")
-    try:
-        if module:  # "module:EnvId", as gym.make takes it: the module registers the id
-            importlib.import_module(module)
-        spec = gym.spec(name)
-    except (gym.error.Error, ImportError):
-        return None
-    return None if spec.max_episode_steps is None else int(spec.max_episode_steps)

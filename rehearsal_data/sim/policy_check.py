@@ -264,8 +264,8 @@ def policy_check(
         InputError: an unknown env, an env whose spaces are not the artifact's, a policy
             that cannot be loaded or was made for other spaces, ``episodes < 1``.
     """
+    from rehearsal_data.data.env_spec import make_env
     from rehearsal_data.data.policy import load_policy
-    from rehearsal_data.data.sources.gym import make_env
 
     _check_episodes(episodes)
     tables, _ = load_tables(tables)

@@ -1,8 +1,9 @@
 """The envs a run trains on, as SB3 VecEnvs sharing one normalizer.
 
 - the real env: ``n_envs`` instances opened **once for the run** (:class:`RealEnvs`; on
-  hardware each is a connection), from an env id or spec (:func:`make_gym_env`) or an
-  env factory (:func:`make_env`). Each real phase wraps them in the data wing's
+  hardware each is a connection) of the env ``--env`` names (an id or spec, see
+  :mod:`~rehearsal_data.data.env_spec`; :func:`make_gym_env`) or an env factory
+  (:func:`make_env`). Each real phase wraps them in the data wing's
   :class:`~rehearsal_data.data.recorder.Recorder` writing into that phase's
   :class:`~rehearsal_data.data.journal.EpisodeWriter`, in a ``DummyVecEnv`` (no
   subprocesses: the machines this runs on have few cores and the recorder's journal is
@@ -15,6 +16,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -30,10 +32,10 @@ from stable_baselines3.common.vec_env import (
     VecNormalize,
 )
 
+from rehearsal_data.data.env_spec import resolve_env
 from rehearsal_data.data.journal import EpisodeWriter
 from rehearsal_data.data.recorder import Recorder
 from rehearsal_data.data.spaces import check_same_spaces
-from rehearsal_data.errors import InputError
 from rehearsal_data.sim.coverage import cell_coverage
 from rehearsal_data.sim.options import SimEnvConfig
 from rehearsal_data.sim.sb3_vec import SB3VecEnv
@@ -78,35 +80,36 @@ def recorded_env_id(sim: str | None, dataset: str | None) -> tuple[str, str] | N
 
 
 def make_gym_env(env_id: str) -> gym.Env[Any, Any]:
-    """``gym.make(env_id)``, with an unknown id reported as bad input.
+    """The real env ``--env`` names: a Gymnasium id, ``module:Class`` or ``module:factory``.
+
+    Resolved by :func:`rehearsal_data.data.env_spec.resolve_env`, as every command's env is.
 
     Raises:
-        InputError: the id is not registered.
+        InputError: the spec names no env rehearsal can use.
+        RehearsalError: the env's constructor raised.
     """
-    try:
-        return gym.make(env_id)
-    except gym.error.Error as exc:
-        raise InputError(f"--env {env_id!r}: {exc}") from None
+    return resolve_env(env_id, flag="--env ").make()
 
 
 def make_env(env: EnvSource, name: str | None = None) -> gym.Env[Any, Any]:
-    """One instance of the real env: :func:`make_gym_env` for a string, else ``env()``.
+    """One instance of the real env: :func:`make_gym_env` for a string, else the factory's
+    env, resolved and checked by :mod:`~rehearsal_data.data.env_spec` as a spec's is.
 
     Args:
         env: an env id or spec, or a factory returning a ``gymnasium.Env``.
-        name: how messages name a factory (its ``module:qualname``).
+        name: how messages name a factory (default its ``module:qualname``).
 
     Raises:
-        InputError: an unknown id, or a factory that returned something else than an env.
+        InputError: the spec names no env rehearsal can use, or a factory returned
+            something else than an env (or spaces rehearsal cannot model).
+        RehearsalError: the env's constructor (or the factory) raised.
     """
     if isinstance(env, str):
         return make_gym_env(env)
-    made = env()
-    if not isinstance(made, gym.Env):
-        raise InputError(
-            f"env factory {name or env!r}: returned {type(made).__name__}, not a gymnasium.Env"
-        )
-    return made
+    maker = resolve_env(env, flag="env ")
+    if name:
+        maker = dataclasses.replace(maker, label=name)
+    return maker.make()
 
 
 class _SpacesOnly(gym.Env[Any, Any]):

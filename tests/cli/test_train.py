@@ -219,7 +219,10 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
             "--schedule 'real:2048;sim:8192':",
         ),
         (["--env", "CartPole-v1", "--preset", "fast"], "--preset: unknown preset 'fast'"),
-        (["--env", "NoSuchEnv-v0", "--schedule", "real-only"], "--env 'NoSuchEnv-v0':"),
+        (
+            ["--env", "NoSuchEnv-v0", "--schedule", "real-only"],
+            "--env NoSuchEnv-v0: unknown or unavailable env id",
+        ),
         (["--env", "CartPole-v1", "--hp", "n_steps"], "--hp 'n_steps': expected KEY=VALUE"),
         (
             ["--env", "CartPole-v1", "--sim-pessimism", "maybe", "--schedule", "real-only"],

@@ -230,7 +230,7 @@ def test_model_for_other_spaces_is_refused(tmp_path: Path) -> None:
     ("source", "options", "message"),
     [
         ("gym:NoSuchEnv-v0", IngestOptions(), "gym:NoSuchEnv-v0: unknown or unavailable env id"),
-        ("gym:", IngestOptions(), "the env id is empty"),
+        ("gym:", IngestOptions(), "gym:'': no env given"),
         ("gym:Pendulum-v1", IngestOptions(steps=5, episodes=5), "give one of them, not both"),
         ("gym:Pendulum-v1", IngestOptions(steps=0), "--steps must be at least 1, got 0"),
         (

@@ -206,7 +206,7 @@ def ingest(
     Raises:
         InputError: the files cannot be read or mapped, or the data does not fit the spaces.
     """
-    from rehearsal_data.data.sources.gym import make_env
+    from rehearsal_data.data.env_spec import make_env
     from rehearsal_data.data.store import TransitionStore
 
     if options.env_id is not None and options.spaces_file is not None:

@@ -1,4 +1,7 @@
-"""Collect transitions on a real Gymnasium env, run by a random policy or a saved SB3 model.
+"""Collect transitions on a real env, run by a random policy or a saved SB3 model.
+
+The env is what :mod:`~rehearsal_data.data.env_spec` resolves ``gym:SPEC`` to: a
+registered Gymnasium id, or the user's own ``module:Class`` / ``module:factory``.
 
 Every finished episode goes through the :class:`~rehearsal_data.data.recorder.Recorder`
 into the store's episode writer, which makes it durable at once; so a crash loses at
@@ -22,54 +25,20 @@ normalizer is :mod:`rehearsal_data.data.policy`'s.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-import gymnasium as gym
-
+from rehearsal_data.data.env_spec import resolve_env
 from rehearsal_data.data.policy import Policy, load_policy
 from rehearsal_data.data.sources.base import Advance, IngestOptions, IngestResult, no_progress
-from rehearsal_data.data.spaces import check_supported
 from rehearsal_data.errors import InputError, RehearsalError
 
 if TYPE_CHECKING:
-    from rehearsal_data.data.journal import EpisodeWriter
     from rehearsal_data.data.recorder import Recorder
 
-__all__ = [
-    "DEFAULT_STEPS",
-    "collect",
-    "make_env",
-]
+__all__ = ["DEFAULT_STEPS", "collect"]
 
 #: Steps recorded when neither ``steps`` nor ``episodes`` is given.
 DEFAULT_STEPS = 1000
-
-
-def make_env(env_id: str, flag: str = "gym:") -> gym.Env[Any, Any]:
-    """``gym.make(env_id)``, with an unknown id or unsupported spaces as :class:`InputError`.
-
-    Raises:
-        InputError: an empty or unknown id, or spaces rehearsal cannot model.
-        RehearsalError: the env's constructor raised.
-    """
-    if not env_id:
-        raise InputError(f"{flag}: the env id is empty; expected e.g. gym:Pendulum-v1")
-    try:
-        env = gym.make(env_id)
-    except (gym.error.Error, ImportError) as exc:
-        raise InputError(
-            f"{flag}{env_id}: unknown or unavailable env id ({' '.join(str(exc).split())})"
-        ) from None
-    except Exception as exc:  # the env's own constructor failed: a run-time failure
-        raise RehearsalError(
-            f"{flag}{env_id}: making the env failed ({type(exc).__name__}: {exc})"
-        ) from exc
-    try:
-        check_supported(env.observation_space, env.action_space)
-    except InputError as exc:
-        env.close()
-        raise InputError(f"{flag}{env_id}: {exc}") from None
-    return env
 
 
 def collect(
@@ -78,14 +47,15 @@ def collect(
     """Run the policy on ``env_id`` and record every transition into ``dataset``.
 
     Args:
-        env_id: a registered Gymnasium id, e.g. ``"Hopper-v5"``.
+        env_id: what :mod:`~rehearsal_data.data.env_spec` resolves: a registered
+            Gymnasium id (``"Hopper-v5"``), ``module:Class`` or ``module:factory``.
         dataset: the dataset folder; created with the env's spaces and id on first ingest.
         options: ``steps`` or ``episodes`` (neither: :data:`DEFAULT_STEPS` steps), ``policy``,
             ``algo``, ``deterministic``, ``vecnormalize``, ``seed``, ``keep_info``.
         advance: progress callback: one per step with ``steps``, one per episode with ``episodes``.
 
     Raises:
-        InputError: bad budget, unknown env id, bad policy, spaces that do not match the
+        InputError: bad budget, an env spec that names no env, bad policy, spaces that do not match the
             existing dataset — all found before any step is taken; or the env returned
             data its own spaces refuse (NaN, out of bounds).
         RehearsalError: the env or the policy raised; what was recorded before is kept.
@@ -102,7 +72,7 @@ def collect(
         if value is not None and value < 1:
             raise InputError(f"{flag} must be at least 1, got {value}")
 
-    env = make_env(env_id)
+    env = resolve_env(env_id, flag="gym:").make()
     try:
         act, policy_info = load_policy(
             options.policy,
@@ -131,11 +101,11 @@ def collect(
                 recorder = Recorder(env, writer, keep_info=options.keep_info)
                 _run(recorder, act, steps, episodes, options.seed, advance)
         except InputError as exc:  # the env returned data its own spaces refuse
-            raise InputError(f"gym:{env_id}: {exc}; {_kept(writer)}") from exc
+            raise InputError(f"gym:{env_id}: {exc}; {writer.describe_kept()}") from exc
         except Exception as exc:
             raise RehearsalError(
                 f"gym:{env_id}: the env or policy failed ({type(exc).__name__}: {exc}); "
-                f"{_kept(writer)}"
+                f"{writer.describe_kept()}"
             ) from exc
     finally:
         env.close()
@@ -149,21 +119,6 @@ def collect(
         transitions=transitions,
         episodes=n_episodes,
     )
-
-
-def _kept(writer: EpisodeWriter) -> str:
-    """What a failed collection kept, for its error message."""
-    if writer.committed_versions:
-        return (
-            f"the {writer.recorded_transitions} transitions recorded before it are committed "
-            f"as version {writer.committed_versions[-1]}"
-        )
-    if writer.pending_transitions:
-        return (
-            f"the {writer.pending_transitions} transitions recorded before it are kept in the "
-            "dataset's journal and committed by the next ingest"
-        )
-    return "no transition was recorded"
 
 
 def _run(
