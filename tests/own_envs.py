@@ -64,6 +64,20 @@ class Busy(Drift):
         raise OSError("the serial port is busy")
 
 
+class Flaky(Drift):
+    """An env whose link drops at its 30th step (in the second episode)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.total = 0
+
+    def step(self, action: np.ndarray):
+        self.total += 1
+        if self.total == 30:
+            raise OSError("the link dropped")
+        return super().step(action)
+
+
 class NotAnEnv:
     """A class, but not a ``gymnasium.Env``."""
 

@@ -70,3 +70,16 @@ if "ShortPendulum-v0" not in gym.registry:
     gym.register(
         "ShortPendulum-v0", "gymnasium.envs.classic_control:PendulumEnv", max_episode_steps=50
     )
+
+
+def train_own_env(root: Path, env_id: str = "tests.own_envs:Drift") -> tuple[Path, dict[str, Any]]:
+    """A real-only PPO run of 128 steps on a user's own env class (seconds).
+
+    Returns:
+        ``(run_dir, the run's summary)``.
+    """
+    from rehearsal_data.train.trainer import Trainer
+
+    out = root / "run"
+    cfg = tiny_config(out, env_id=env_id, real_budget=128, schedule="real-only:128")
+    return out, Trainer(cfg).run()
