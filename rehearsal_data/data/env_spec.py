@@ -166,9 +166,11 @@ def make_env(spec: EnvLike, flag: str = "--env ") -> gym.Env[Any, Any]:
 def episode_limit(spec: str | None) -> int | None:
     """The episode limit Gymnasium registered for ``spec`` (``max_episode_steps``), else None.
 
-    Builds no env: an env class or factory has no registered limit (its own env ends its
-    episodes), and a spec that cannot be resolved here (a dataset made on another machine)
-    has none known.
+    Builds no env. A registered id has its spec's limit. A class or factory has the limit
+    its module registered it with (``gym.register("Rig-v0", entry_point=RigEnv,
+    max_episode_steps=200)``: the id whose entry point it is), if one and only one; else
+    none, and its env ends its episodes itself. A spec that cannot be resolved here (a
+    dataset made on another machine) has none known.
     """
     if not spec:
         return None
@@ -176,10 +178,18 @@ def episode_limit(spec: str | None) -> int | None:
         maker = resolve_env(spec)
     except InputError:
         return None
-    if maker.registered_id is None:
-        return None
-    limit = gym.spec(maker.registered_id).max_episode_steps
-    return None if limit is None else int(limit)
+    if maker.registered_id is not None:
+        limit = gym.spec(maker.registered_id).max_episode_steps
+        return None if limit is None else int(limit)
+    target = maker.target
+    path = f"{getattr(target, '__module__', '')}:{getattr(target, '__qualname__', '')}"
+    limits = {
+        int(registered.max_episode_steps)
+        for registered in gym.registry.values()
+        if registered.max_episode_steps is not None
+        and (registered.entry_point is target or registered.entry_point == path)
+    }
+    return limits.pop() if len(limits) == 1 else None
 
 
 def _registered(env_id: str, label: str, where: str, flag: str) -> EnvMaker:

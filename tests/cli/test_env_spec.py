@@ -80,13 +80,19 @@ def test_train_takes_a_class_and_records_its_data_under_it(tmp_path: Path) -> No
     assert TransitionStore.open(out["dataset"]).env_id == "tests.own_envs:Drift"
 
 
-def test_compile_sim_records_the_registered_episode_limit_only(drift, tmp_path: Path) -> None:
-    # The dataset names the class: an own env ends its own episodes, no limit is recorded.
-    assert SimArtifact.load(drift["sim"]).max_episode_steps is None
-    run("ingest", "gym:tests.own_envs:Drift-v0", "--dataset", tmp_path / "ds", "--steps", 60)
+@pytest.mark.parametrize(
+    ("spec", "limit"),
+    [
+        ("tests.own_envs:Drift-v0", own_envs.EPISODE),  # the id's
+        ("tests.own_envs:Drift", own_envs.EPISODE),  # the class is Drift-v0's entry point
+        ("tests.own_envs:make_drift", None),  # registered nowhere: its env ends its episodes
+    ],
+)
+def test_compile_sim_records_the_registered_episode_limit(spec, limit, tmp_path: Path) -> None:
+    run("ingest", f"gym:{spec}", "--dataset", tmp_path / "ds", "--steps", 60)
     result = run("compile-sim", tmp_path / "ds", "--out", tmp_path / "sim", "--cells", 4)
     assert result.exit_code == 0, result.stderr
-    assert SimArtifact.load(tmp_path / "sim").max_episode_steps == own_envs.EPISODE
+    assert SimArtifact.load(tmp_path / "sim").max_episode_steps == limit
 
 
 BAD = [

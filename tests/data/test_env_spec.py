@@ -64,8 +64,11 @@ def test_episode_limit_is_the_registered_one_and_builds_no_env() -> None:
     assert episode_limit("Pendulum-v1") == gym.spec("Pendulum-v1").max_episode_steps
     assert episode_limit("tests.own_envs:Drift-v0") == own_envs.EPISODE
     before = own_envs.Drift.made
-    assert episode_limit("tests.own_envs:Drift") is None  # a class ends its own episodes
+    # The class is the entry point of Drift-v0: it has that id's limit.
+    assert episode_limit("tests.own_envs:Drift") == own_envs.EPISODE
     assert own_envs.Drift.made == before
+    # A factory registered under no id has none: its env ends its own episodes.
+    assert episode_limit("tests.own_envs:make_drift") is None
     assert episode_limit("no_such_module_here:Env") is None  # made on another machine
     assert episode_limit(None) is None
 

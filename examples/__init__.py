@@ -1,0 +1,1 @@
+"""Worked examples run by tests/examples (see docs/own-system.md)."""
