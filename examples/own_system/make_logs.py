@@ -2,18 +2,17 @@
 
 This stands in for the logs you already have. An operator ran the rig under a hand-tuned
 controller (a PD law with a different gain each run, plus exploration noise on the
-command); every control tick is one row:
+command); every control tick is one row, and each run ends with one more row, the state
+it ended in (no command, no reward), flagged ``done``:
 
 =================  ===================================================
 ``run``            the run's number (an episode)
 ``tick``           the tick within the run, from 0
-``pos``, ``vel``   position and velocity before the command (m, m/s)
-``cmd``            the motor command sent, in [-1, 1]
-``reward``         the bench's score of the tick
-``pos_next``,      position and velocity read after the command
-``vel_next``
-``end_stop``       1 when the slider hit an end stop (the run ended there)
-``timeout``        1 on the last tick of a run cut by the bench's timer
+``pos``, ``vel``   position and velocity read at the tick (m, m/s)
+``cmd``            the motor command sent then, in [-1, 1] (empty on the final row)
+``reward``         the bench's score of the tick (empty on the final row)
+``done``           1 on the final row: the run hit an end stop, or the bench's timer
+                   cut it after 200 ticks
 =================  ===================================================
 
 Usage: ``python -m examples.own_system.make_logs OUT.csv [--runs N] [--seed S]``
@@ -29,12 +28,12 @@ import numpy as np
 
 from examples.own_system.rig_env import RigEnv
 
-COLUMNS = ["run", "tick", "pos", "vel", "cmd", "reward", "pos_next", "vel_next", "end_stop",
-           "timeout"]  # fmt: skip
+COLUMNS = ["run", "tick", "pos", "vel", "cmd", "reward", "done"]
 
 
 def write_logs(out: Path, runs: int = 20, seed: int = 0) -> int:
-    """Run the operator's controller for ``runs`` runs and write every tick; returns rows."""
+    """Run the operator's controller for ``runs`` runs and write them; returns the ticks
+    (the rows of steps, not counting each run's final-state row)."""
     rng = np.random.default_rng(seed)
     env = RigEnv()
     rows = 0
@@ -49,11 +48,12 @@ def write_logs(out: Path, runs: int = 20, seed: int = 0) -> int:
             while not done:
                 cmd = float(np.clip(-kp * obs[0] - kd * obs[1] + rng.normal(0, 0.5), -1, 1))
                 nxt, reward, end_stop, timeout, _ = env.step(np.array([cmd], np.float32))
-                writer.writerow([run, tick, f"{obs[0]:.6f}", f"{obs[1]:.6f}", f"{cmd:.6f}",
-                                 f"{reward:.6f}", f"{nxt[0]:.6f}", f"{nxt[1]:.6f}",
-                                 int(end_stop), int(timeout)])  # fmt: skip
+                writer.writerow(
+                    [run, tick, f"{obs[0]:.6f}", f"{obs[1]:.6f}", f"{cmd:.6f}", f"{reward:.6f}", 0]
+                )
                 obs, done, tick = nxt, end_stop or timeout, tick + 1
                 rows += 1
+            writer.writerow([run, tick, f"{obs[0]:.6f}", f"{obs[1]:.6f}", "", "", 1])
     return rows
 
 

@@ -14,13 +14,13 @@ BUDGET="${RIG_BUDGET:-2048}"
 ENV=examples.own_system.rig_env:RigEnv
 step() { printf '\n== %s\n' "$*" >&2; }
 
-step "1. The rig's logs: one row per control tick, the bench's own column names"
+step "1. The rig's logs: one row per control tick (and a final one per run), the bench's names"
 python -m examples.own_system.make_logs "$RIG_DIR/logs.csv" --runs 20 --seed 0
 
 step "2. Ingest them: map the columns onto the store's fields; the env gives the spaces"
 rehearsal ingest "$RIG_DIR/logs.csv" --dataset "$RIG_DIR/data" --env "$ENV" \
     --map run=episode_id --map tick=step --map pos,vel=obs --map cmd=action \
-    --map pos_next,vel_next=next_obs --map end_stop=terminated --map timeout=truncated
+    --done-means auto --max-episode-steps 200 --next-obs next-row-final
 rehearsal datasets show "$RIG_DIR/data"
 
 step "3. Compile the simulator and look at its coverage"
