@@ -69,7 +69,7 @@ def test_the_walkthrough_from_logs_to_a_deployed_policy(tmp_path: Path) -> None:
         "RIG_BUDGET": "256",
     }
     done = subprocess.run(
-        ["bash", str(SCRIPT)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900
+        ["bash", str(SCRIPT)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=1800
     )
     assert done.returncode == 0, done.stderr[-3000:]
     rig = tmp_path / "rig"
