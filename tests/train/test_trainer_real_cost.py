@@ -119,7 +119,7 @@ def test_a_factory_that_makes_no_env_is_bad_input(tmp_path: Path) -> None:
     from rehearsal_data.errors import InputError
 
     cfg = tiny_config(tmp_path / "run", env_id=lambda: "Pendulum-v1")
-    with pytest.raises(InputError, match=r"returned str, not a gymnasium\.Env"):
+    with pytest.raises(InputError, match=r"the factory returned a str, not a gymnasium\.Env"):
         train(cfg)
     assert not (tmp_path / "run" / "config.json").exists()
 
