@@ -20,7 +20,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from rehearsal_data.errors import InputError, RehearsalError
+from rehearsal_data.errors import InputError, RehearsalError, StorageError, os_fault
 from rehearsal_data.jsonable import dumps
 
 P = ParamSpec("P")
@@ -45,24 +45,50 @@ def fail(message: str, code: int = 2) -> typer.Exit:
     return typer.Exit(code)
 
 
+#: A command's path options, in the order a fault the OS named no file for is put on
+#: (deltalake's Rust errors name none): the dataset first, which only deltalake writes.
+_PATH_OPTIONS = (("dataset", "--dataset"), ("out", "--out"), ("export", "--export"))
+
+
 def handle_errors(fn: Callable[P, R]) -> Callable[P, R]:
-    """Turn library errors into one line on stderr and an exit code (2 input, 1 run time)."""
+    """Turn library errors into one line on stderr and an exit code.
+
+    2: bad input (:class:`InputError`) or a disk that refused (:class:`StorageError`, or
+    any error that is a filesystem fault, :func:`~rehearsal_data.errors.os_fault`:
+    ``PATH: Read-only file system``); 1: a failure at run time (another
+    :class:`RehearsalError`); 130: interrupted. Anything else is a bug, reported by
+    :func:`cli.main.main`.
+    """
 
     @functools.wraps(fn)
     def wrapper(*args: P.args, **kwargs: P.kwargs) -> R:
         try:
             return fn(*args, **kwargs)
-        except InputError as exc:
+        except (InputError, StorageError) as exc:
             raise fail(_one_line(exc), 2) from None
-        except RehearsalError as exc:
-            raise fail(_one_line(exc), 1) from None
         except KeyboardInterrupt:
             raise fail("interrupted", 130) from None
+        except Exception as exc:
+            fault = os_fault(exc)
+            if fault is not None:
+                raise fail(_one_line(fault.message(_named_path(kwargs))), 2) from None
+            if isinstance(exc, RehearsalError):
+                raise fail(_one_line(exc), 1) from None
+            raise
 
     return wrapper
 
 
-def _one_line(exc: BaseException) -> str:
+def _named_path(kwargs: dict[str, Any]) -> str | None:
+    """``--dataset PATH``: the path option a fault with no file name is put on."""
+    for name, flag in _PATH_OPTIONS:
+        value = kwargs.get(name)
+        if value is not None:
+            return f"{flag} {value}"
+    return None
+
+
+def _one_line(exc: BaseException | str) -> str:
     return " ".join(str(exc).split())
 
 
@@ -100,6 +126,22 @@ def progress(
             bar.advance(task, n)
 
         yield advance
+
+
+def check_folder(flag: str, path: Path) -> None:
+    """Refuse a folder option that names a file, or a path under a file, before any work.
+
+    Raises:
+        InputError: ``--out PATH: is a file, not a folder`` or ``--out PATH: not a
+            directory (PARENT is a file)``.
+    """
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{flag} {path}: is a file, not a folder")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"{flag} {path}: not a directory ({parent} is a file)")
+            return
 
 
 def check_artifact(artifact: Path) -> None:

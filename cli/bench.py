@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from cli._common import emit_json, fail, handle_errors, progress, stderr
+from cli._common import check_folder, emit_json, fail, handle_errors, progress, stderr
 
 
 def register(app: typer.Typer) -> None:
@@ -63,6 +63,11 @@ def bench(
     from rehearsal_data.train.results import collect_results, export_sweep, sweep_summary
     from rehearsal_data.train.sweep import run_grid
 
+    check_folder("--out", out)
+    if export is not None:
+        check_folder("--export", export)
+        if export.resolve() == out.resolve():
+            raise fail(f"--export {export}: must differ from --out")
     spec = load_grid(grid)
     rows: list[dict] = []
     if report_only:
@@ -73,6 +78,7 @@ def bench(
         collect_results(spec, out)
     else:
         total = len(plan_jobs(spec, configs, seeds))
+        out.mkdir(parents=True, exist_ok=True)  # a folder that cannot be made: before any run
         with progress(f"bench {spec.name}", total) as advance:
 
             def done(row: dict) -> None:
@@ -87,8 +93,6 @@ def bench(
             )
     report = write_report(spec, out)
     if export is not None:
-        if export.resolve() == out.resolve():
-            raise fail(f"--export {export}: must differ from --out")
         report.update(export_sweep(spec, out, export))
     summary = sweep_summary(spec, out, rows, report)
     if json_out:

@@ -11,6 +11,7 @@ from typing import Annotated
 import typer
 
 from cli._common import emit_json, handle_errors, progress
+from rehearsal_data.errors import InputError
 
 __all__ = ["compile_command", "register"]
 
@@ -76,8 +77,8 @@ def compile_command(
         try:
             parsed_cells = int(parsed_cells)
         except ValueError:
-            raise typer.BadParameter(
-                f"expected a positive integer or 'auto', got {cells!r}"
+            raise InputError(
+                f"--cells: expected a positive integer or 'auto', got {cells!r}"
             ) from None
     config = CompileConfig(
         discretizer=discretizer.value,

@@ -130,6 +130,8 @@ def eval_sim_command(
                 raise InputError(f"{flag} applies only with --policy")
     if horizon < 1:
         raise InputError(f"--horizon: expected an integer >= 1, got {horizon}")
+    if seed < 0:
+        raise InputError(f"--seed: expected an integer >= 0, got {seed}")
     if episodes is not None and episodes < 1:
         raise InputError(f"--episodes: expected an integer >= 1, got {episodes}")
     if sim_options.flags.get("horizon") == "--horizon-steps":

@@ -23,20 +23,21 @@ def inspect_command(
         bool, typer.Option("--json", help="Print one JSON object on stdout.")
     ] = False,
     per_cell: Annotated[
-        Path | None, typer.Option("--per-cell", help="Write one CSV row per cell to this file.")
+        Path | None,
+        typer.Option("--per-cell", help="Write one CSV row per cell to this new file."),
     ] = None,
     plot: Annotated[
         Path | None,
         typer.Option(
             "--plot",
-            help="Save coverage histograms and per-dimension coverage to this PNG.",
+            help="Save coverage histograms and per-dimension coverage to this new PNG.",
         ),
     ] = None,
     state_map: Annotated[
         Path | None,
         typer.Option(
             "--map",
-            help="Save a state-space map to this PNG: cell centres projected to 2-D (PCA), "
+            help="Save a state-space map to this new PNG: cell centres projected to 2-D (PCA), "
             "coloured by transitions and by distinct actions (Box actions: action gap).",
         ),
     ] = None,
@@ -58,6 +59,12 @@ def inspect_command(
             raise InputError(f"{flag} {value}: expected a .png file name")
     if run is not None and state_map is None:
         raise InputError("--run draws a run's states on the map; give --map MAP.png too")
+    for flag, out in (("--per-cell", per_cell), ("--plot", plot), ("--map", state_map)):
+        if out is not None and (out.exists() or out.is_symlink()):
+            raise InputError(
+                f"{flag} {str(out)!r} already exists; rehearsal never overwrites "
+                "(give a new file name)"
+            )
     check_artifact(artifact)
     tables, _ = load_tables(artifact)
     visited, visited_from = None, None

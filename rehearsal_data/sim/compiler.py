@@ -117,6 +117,8 @@ class CompileConfig:
             raise InputError(f"--max-cells must be a positive integer, got {self.max_cells}")
         if self.fit_sample < 1:
             raise InputError(f"--fit-sample must be a positive integer, got {self.fit_sample}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise InputError(f"--seed must be an integer >= 0, got {self.seed!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready fields."""

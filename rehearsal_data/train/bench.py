@@ -69,6 +69,7 @@ results :mod:`.results` (``results.csv``, ``runs.csv``, the export) and its repo
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import os
 import tomllib
 from collections.abc import Iterable
@@ -82,7 +83,17 @@ from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
 from rehearsal_data.train.guard import GuardConfig
 from rehearsal_data.train.rollout_options import RolloutConfig
 
-__all__ = ["GRID_OPTIONS", "BenchGrid", "EnvSpec", "Job", "load_grid", "plan_jobs"]
+__all__ = [
+    "ENV_KEYS",
+    "GRID_OPTIONS",
+    "RESERVED_KEYS",
+    "TOP_KEYS",
+    "BenchGrid",
+    "EnvSpec",
+    "Job",
+    "load_grid",
+    "plan_jobs",
+]
 
 #: Names that moved to :mod:`.sweep` (running a grid) and :mod:`.results` (its results),
 #: still importable from here.
@@ -184,13 +195,44 @@ def _require(table: dict[str, Any], key: str, kind: type | tuple[type, ...], whe
     return value
 
 
-def _int_list(value: Any) -> bool:
-    """Whether ``value`` is a non-empty list of integers (booleans are not integers here)."""
+def _int_list(value: Any, minimum: int | None = None) -> bool:
+    """Whether ``value`` is a non-empty list of integers (booleans are not integers here),
+    each at least ``minimum`` if given."""
     return (
         isinstance(value, list)
         and bool(value)
         and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+        and (minimum is None or min(value) >= minimum)
     )
+
+
+def _whole(value: Any, minimum: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
+
+
+#: The keys of a grid's top level and of each ``[envs.ID]`` table.
+TOP_KEYS = ("name", "seeds", "budgets", "envs", "compile", "configs")
+ENV_KEYS = tuple(f.name for f in dataclasses.fields(EnvSpec) if f.name != "env_id")
+#: The keys the bench sets itself for every run: a config may not set them.
+RESERVED_KEYS = ("env", "env_id", "sim", "dataset", "out", "seed", "real_budget", "json", "resume")
+
+
+def _refuse_unknown(table: dict[str, Any], known: Iterable[str], where: str) -> None:
+    """``WHERE: platau: unknown key; did you mean plateau?`` for a key not in ``known``."""
+    known = sorted(known)
+    for key in table:
+        if key not in known:
+            near = difflib.get_close_matches(key, known, n=1)
+            hint = f"did you mean {near[0]}?" if near else f"known keys: {', '.join(known)}"
+            raise InputError(f"{where}: {key}: unknown key; {hint}")
+
+
+def _config_keys() -> list[str]:
+    """The keys a config may hold besides the ``sim_*``/``rollout_*`` options."""
+    from rehearsal_data.train.config import TrainConfig
+
+    fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"sim_options", "rollouts"}
+    return sorted((fields | {"preset", "hp", "compile", "seeds"}) - set(RESERVED_KEYS))
 
 
 def _check_option_keys(flags: dict[str, Any], where: str) -> None:
@@ -211,98 +253,167 @@ def _check_option_keys(flags: dict[str, Any], where: str) -> None:
         for key in set(flags) - set(rest):
             if isinstance(flags[key], list):
                 flags[key] = option_text(flags[key])
+    prefixes = tuple(f"{prefix}_" for prefix in GRID_OPTIONS)
+    plain = {k: v for k, v in flags.items() if not k.startswith(prefixes) or k in trainer_fields}
+    _refuse_unknown(plain, _config_keys(), where)
+
+
+def _read_grid(path: Path) -> tuple[str, dict[str, Any]]:
+    """The grid file's text and its TOML tables."""
+    if not path.is_file():
+        raise InputError(f"{path}: no such grid file")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not a TOML grid (not UTF-8 text: byte {exc.start})") from None
+    try:
+        return text, tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
+
+
+def _env_spec(env_id: str, spec: Any, at: str) -> EnvSpec:
+    """One ``[envs.ID]`` table, checked: keys, values, the env id and the prior policy."""
+    from rehearsal_data.data.sources.gym import make_env
+
+    if not isinstance(spec, dict):
+        raise InputError(f"{at}: expected a table")
+    _refuse_unknown(spec, ENV_KEYS, at)
+    budget = _require(spec, "real_budget", int, at)
+    if budget < 1:
+        raise InputError(f"{at}: 'real_budget' must be at least 1, got {budget}")
+    initial = spec.get("initial_steps", 10_000)
+    if not _whole(initial, 1):
+        raise InputError(f"{at}: 'initial_steps' must be an integer >= 1, got {initial!r}")
+    policy = spec.get("initial_policy", "random")
+    if not isinstance(policy, str) or not policy:
+        raise InputError(f"{at}: 'initial_policy' must be 'random' or a model path, got {policy!r}")
+    if policy != "random" and not Path(policy).exists():
+        raise InputError(f"{at}: 'initial_policy' {policy!r}: no such model file or run folder")
+    plateau = spec.get("plateau")
+    if plateau is not None and (isinstance(plateau, bool) or not isinstance(plateau, int | float)):
+        raise InputError(f"{at}: 'plateau' must be a number, got {plateau!r}")
+    make_env(env_id, flag=f"{at}: env ").close()  # an unknown id is refused here, not in a run
+    return EnvSpec(
+        env_id=env_id,
+        real_budget=budget,
+        initial_steps=initial,
+        initial_policy=policy,
+        plateau=None if plateau is None else float(plateau),
+    )
+
+
+def _check_compile(flags: Any, where: str) -> dict[str, Any]:
+    """A ``[compile]`` table: ``rehearsal compile-sim`` flags (CompileConfig), checked."""
+    from rehearsal_data.sim.compiler import CompileConfig
+
+    if not isinstance(flags, dict):
+        raise InputError(f"{where}: must be a table of `rehearsal compile-sim` flags")
+    _refuse_unknown(flags, [f.name for f in dataclasses.fields(CompileConfig)], where)
+    try:
+        CompileConfig.from_dict({"seed": 0, **flags})
+    except InputError as exc:
+        raise InputError(f"{where}: {exc}") from None
+    return dict(flags)
+
+
+def _check_config(grid: BenchGrid, cname: str, where: str) -> None:
+    """Build the TrainConfig of each of the config's runs, as the sweep will, and check it."""
+    from rehearsal_data.train.presets import config_from_keys
+
+    flags = grid.configs[cname]
+    real_only = str(flags.get("schedule", "")) == "real-only"
+    for env in grid.envs:
+        try:
+            config_from_keys(
+                flags,
+                env_id=env.env_id,
+                real_budget=env.real_budget,
+                seed=grid.seeds_of(cname)[0],
+                out="RUN",
+                dataset="DATA",
+                sim=None if real_only else "SIM",
+            ).validate()
+        except InputError as exc:
+            raise InputError(f"{where}: {exc}") from None
 
 
 def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
-    """Read and check a grid file.
+    """Read and check a grid file, all of it, before any run starts.
+
+    Every key at every level is checked (an unknown one is refused with the nearest
+    known one), and every value as the run would check it: the env ids are made, each
+    config becomes its runs' :class:`~rehearsal_data.train.config.TrainConfig` and is
+    validated, each ``[compile]`` table its :class:`~rehearsal_data.sim.compiler.CompileConfig`.
 
     Raises:
-        InputError: a missing file, bad TOML, a missing or ill-typed key (named), or an
-            unknown or bad ``sim_*`` key (with the nearest known one).
+        InputError: a missing or unreadable file, bad TOML, an unknown, missing or
+            ill-typed key, a bad value (named, with its table).
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such grid file")
-    text = path.read_text()
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    text, data = _read_grid(path)
     where = str(path)
-    name = str(data.get("name", path.stem))
+    _refuse_unknown(data, TOP_KEYS, where)
+    name = data.get("name", path.stem)
+    if not isinstance(name, str) or not name:
+        raise InputError(f"{where}: 'name' must be a non-empty string, got {name!r}")
     seeds = _require(data, "seeds", list, where)
-    if not _int_list(seeds):
-        raise InputError(f"{where}: 'seeds' must be a non-empty list of integers, got {seeds!r}")
+    if not _int_list(seeds, minimum=0) or len(set(seeds)) != len(seeds):
+        raise InputError(
+            f"{where}: 'seeds' must be a non-empty list of distinct integers >= 0, got {seeds!r}"
+        )
+    budgets = data.get("budgets", [])
+    if budgets != [] and not _int_list(budgets, minimum=1):
+        raise InputError(f"{where}: 'budgets' must be a list of integers >= 1, got {budgets!r}")
     envs_table = _require(data, "envs", dict, where)
     if not envs_table:
         raise InputError(f"{where}: [envs] names no env")
-    envs = []
-    for env_id, spec in envs_table.items():
-        at = f"{where} [envs.{env_id!r}]"
-        if not isinstance(spec, dict):
-            raise InputError(f"{at}: expected a table")
-        budget = _require(spec, "real_budget", int, at)
-        if budget < 1:
-            raise InputError(f"{at}: 'real_budget' must be at least 1, got {budget}")
-        plateau = spec.get("plateau")
-        if plateau is not None and not isinstance(plateau, int | float):
-            raise InputError(f"{at}: 'plateau' must be a number, got {plateau!r}")
-        envs.append(
-            EnvSpec(
-                env_id=env_id,
-                real_budget=budget,
-                initial_steps=int(spec.get("initial_steps", 10_000)),
-                initial_policy=str(spec.get("initial_policy", "random")),
-                plateau=None if plateau is None else float(plateau),
-            )
-        )
+    envs = [
+        _env_spec(env_id, spec, f"{where} [envs.{env_id!r}]") for env_id, spec in envs_table.items()
+    ]
+    compile_flags = _check_compile(data.get("compile", {}), f"{where} [compile]")
     configs = _require(data, "configs", dict, where)
     if not configs:
         raise InputError(f"{where}: [configs] names no config")
     config_compile: dict[str, dict[str, Any]] = {}
     config_seeds: dict[str, tuple[int, ...]] = {}
     for cname, flags in configs.items():
+        at = f"{where} [configs.{cname}]"
         if not isinstance(flags, dict):
-            raise InputError(
-                f"{where} [configs.{cname}]: expected a table of `rehearsal train` flags"
-            )
+            raise InputError(f"{at}: expected a table of `rehearsal train` flags")
         if "compile" in flags:
             own = flags.pop("compile")
-            if not isinstance(own, dict):
-                raise InputError(
-                    f"{where} [configs.{cname}]: 'compile' must be a table of "
-                    "`rehearsal compile-sim` flags"
-                )
+            config_compile[cname] = _check_compile(
+                {**compile_flags, **own} if isinstance(own, dict) else own,
+                f"{where} [configs.{cname}.compile]",
+            )
             config_compile[cname] = dict(own)
         if "seeds" in flags:
             own_seeds = flags.pop("seeds")
             if not _int_list(own_seeds) or not set(own_seeds) <= set(seeds):
                 raise InputError(
-                    f"{where} [configs.{cname}]: 'seeds' must be a non-empty list of the "
+                    f"{at}: 'seeds' must be a non-empty list of the "
                     f"grid's seeds {seeds}, got {own_seeds!r}"
                 )
             config_seeds[cname] = tuple(own_seeds)
-        for reserved in ("env", "sim", "dataset", "out", "seed", "real_budget", "json", "resume"):
+        for reserved in RESERVED_KEYS:
             if reserved in flags:
-                raise InputError(
-                    f"{where} [configs.{cname}]: '{reserved}' is set by the bench for every run; remove it"
-                )
-        _check_option_keys(flags, f"{where} [configs.{cname}]")
-    budgets = tuple(int(b) for b in data.get("budgets", []))
-    compile_flags = data.get("compile", {})
-    if not isinstance(compile_flags, dict):
-        raise InputError(f"{where}: [compile] must be a table of `rehearsal compile-sim` flags")
-    return BenchGrid(
+                raise InputError(f"{at}: '{reserved}' is set by the bench for every run; remove it")
+        _check_option_keys(flags, at)
+    grid = BenchGrid(
         name=name,
         seeds=tuple(seeds),
         envs=tuple(envs),
         configs={k: dict(v) for k, v in configs.items()},
-        compile=dict(compile_flags),
+        compile=compile_flags,
         config_compile=config_compile,
         config_seeds=config_seeds,
-        budgets=budgets,
+        budgets=tuple(budgets),
         source=text,
     )
+    for cname in grid.configs:
+        _check_config(grid, cname, f"{where} [configs.{cname}]")
+    return grid
 
 
 def plan_jobs(

@@ -236,6 +236,8 @@ class TrainConfig:
         if self.algo not in ALGORITHMS:
             raise InputError(f"`algo`: expected one of {list(ALGORITHMS)}, got {self.algo!r}")
         _int_at_least("`real_budget`", self.real_budget, 1)
+        _int_at_least("`seed`", self.seed, 0)
+        _check_device(self.device)
         _int_at_least("`n_envs`", self.n_envs, 1)
         if not (isinstance(self.env_id, str) or callable(self.env_id)):
             raise InputError(
@@ -424,6 +426,26 @@ def _sim_options(given: Any, base: SimEnvConfig = SIM_PRESETS["default"]) -> Sim
             "sim_options.start_states",
         )
     return options
+
+
+def _check_device(device: Any) -> None:
+    """Refuse a ``device`` torch cannot name (``bogus``) before the run folder exists.
+
+    ``cuda`` on a machine without one is no error: SB3 falls back to the CPU.
+    """
+    import torch
+
+    ok = isinstance(device, str) and device == "auto"
+    if isinstance(device, str) and not ok:
+        try:
+            torch.device(device)
+            ok = True
+        except (RuntimeError, TypeError, ValueError):
+            pass
+    if not ok:
+        raise InputError(
+            f"`device`: expected a torch device (cpu, cuda, cuda:1, mps, auto), got {device!r}"
+        )
 
 
 def _int_at_least(field: str, value: Any, minimum: int) -> None:

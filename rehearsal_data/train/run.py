@@ -21,9 +21,12 @@ policy is found by (pointer, checkpoints, model, normalizer) are
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,6 +51,7 @@ __all__ = [
     "RunState",
     "run_summary",
     "trained_sim_options",
+    "undo_new_run",
 ]
 
 #: The kept policy's record in ``best/``.
@@ -159,6 +163,28 @@ class RunState:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunState:
         return cls(**data)
+
+
+@contextmanager
+def undo_new_run(folder: RunFolder, dataset: Path) -> Iterator[None]:
+    """Take back a new run that fails before its first checkpoint.
+
+    The run folder goes if this run made it (emptied again if it was an empty folder
+    given as ``--out``), and so does the dataset if the run created it elsewhere; no real
+    step has been taken yet, so nothing real is lost. A refused run (``--hp
+    n_steps=-5``) then leaves no ``config.json`` that would block rerunning it.
+    """
+    from rehearsal_data.data.sources.base import undo_new_dataset
+    from rehearsal_data.data.store import TransitionStore
+
+    inside = dataset.resolve().is_relative_to(folder.path.resolve())
+    outside = (
+        undo_new_dataset(dataset, keep=lambda: False)
+        if not inside and not TransitionStore.exists(dataset)
+        else contextlib.nullcontext()
+    )
+    with undo_new_dataset(folder.path, keep=lambda: False), outside:
+        yield
 
 
 class RunFolder:

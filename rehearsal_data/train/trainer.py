@@ -75,7 +75,7 @@ from rehearsal_data.train.metrics import RunMetrics
 from rehearsal_data.train.normalize import SharedNormalizer, policy_inputs
 from rehearsal_data.train.replay import MixedReplayBuffer
 from rehearsal_data.train.rollouts import RolloutCallback, Rollouts, RolloutStats
-from rehearsal_data.train.run import RunFolder, RunState, run_summary
+from rehearsal_data.train.run import RunFolder, RunState, run_summary, undo_new_run
 from rehearsal_data.train.schedules import Phase, PhaseFeedback, parse_schedule
 from rehearsal_data.train.simulator import Simulator
 
@@ -179,35 +179,19 @@ class Trainer:
                 cfg.env_name,
                 inferred=existing.spaces_inferred,
             )
-        # Everything is checked: only now does the run folder come to exist.
-        if checkpoint is None and not self.resume:
-            self.folder.create()
-            cfg.save(self.folder.config_path)
-        self.store = TransitionStore.open_or_create(dataset, *self.real_spaces, env_id=cfg.env_name)
-        self.normalizer = (
-            SharedNormalizer(
-                box_shape(self.real_spaces[0]),
-                float(cfg.hyperparams.get("gamma", 0.99)),
-                norm_reward=cfg.normalize_reward,
-            )
-            if cfg.normalize
-            else None
-        )
         if checkpoint is None:
-            self.state = RunState(
-                run_id=uuid.uuid4().hex[:12],
-                initial_artifact_id=self.sim.artifact_id if self.sim else None,
-                artifact_id=self.sim.artifact_id if self.sim else None,
-                artifact_path=str(self.sim.path) if self.sim else None,
-                dataset=str(dataset),
-                dataset_version=self.store.version,
-            )
-            self._fresh_model()
-            self.carry = 0
-            self.feedback: PhaseFeedback | None = None
-            kill_point("setup")
-            self._checkpoint()
+            # Everything is checked: only now does the run folder come to exist (a
+            # --resume that found no checkpoint starts afresh in the folder it has). Until
+            # the first checkpoint is written (the model built, the hyperparameters
+            # accepted), a failure takes back what this call made, so the same --out can
+            # be rerun; a folder that was there before is never touched.
+            with undo_new_run(self.folder, dataset):
+                if not self.resume:
+                    self.folder.create()
+                    cfg.save(self.folder.config_path)
+                self._start(dataset)
         else:
+            self._open_store(dataset)
             self.state, directory = checkpoint
             self._resume_model(directory)
             if self.sim is not None:  # --sim-start states: the last real phase's, as before
@@ -221,6 +205,36 @@ class Trainer:
         # again: resuming a finished run neither re-evaluates nor counts it twice.
         self.policy_changed = checkpoint is None or not self._evaluated_checkpoint()
         self._rollouts: Rollouts | None = None
+
+    def _open_store(self, dataset: Path) -> None:
+        cfg = self.config
+        self.store = TransitionStore.open_or_create(dataset, *self.real_spaces, env_id=cfg.env_name)
+        self.normalizer = (
+            SharedNormalizer(
+                box_shape(self.real_spaces[0]),
+                float(cfg.hyperparams.get("gamma", 0.99)),
+                norm_reward=cfg.normalize_reward,
+            )
+            if cfg.normalize
+            else None
+        )
+
+    def _start(self, dataset: Path) -> None:
+        """A new run: its store, first state, fresh model and first checkpoint."""
+        self._open_store(dataset)
+        self.state = RunState(
+            run_id=uuid.uuid4().hex[:12],
+            initial_artifact_id=self.sim.artifact_id if self.sim else None,
+            artifact_id=self.sim.artifact_id if self.sim else None,
+            artifact_path=str(self.sim.path) if self.sim else None,
+            dataset=str(dataset),
+            dataset_version=self.store.version,
+        )
+        self._fresh_model()
+        self.carry = 0
+        self.feedback: PhaseFeedback | None = None
+        kill_point("setup")
+        self._checkpoint()
 
     def _default_dataset(self) -> Path:
         if self.config.dataset:

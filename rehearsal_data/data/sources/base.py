@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable
+import shutil
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,6 +21,7 @@ import numpy as np
 from gymnasium import spaces
 
 from rehearsal_data.data.schema import validate_columns
+from rehearsal_data.killpoints import SimulatedKill
 
 __all__ = [
     "Advance",
@@ -29,6 +32,7 @@ __all__ = [
     "infer_spaces",
     "info_to_json",
     "no_progress",
+    "undo_new_dataset",
 ]
 
 #: ``advance(n)`` moves a progress bar by n steps; sources call it as they go.
@@ -225,6 +229,50 @@ def info_to_json(info: dict[str, Any]) -> str:
     return json.dumps(_jsonable(info), sort_keys=True)
 
 
+@contextmanager
+def undo_new_dataset(dataset: Path, keep: Callable[[], bool]) -> Iterator[None]:
+    """Remove the dataset this block creates at ``dataset`` if the block fails, unless
+    ``keep()`` says it holds something to keep (real transitions in its journal).
+
+    Only what the block made goes: a folder that was not there is removed, an empty one
+    that was is emptied again, one that held anything is not touched. So a refused or failed first ingest leaves no empty
+    version-0 dataset behind to block or confuse the next one. A dataset another process
+    committed to meanwhile (two first ingests into one new folder make one dataset, see
+    ``TransitionStore.open_or_create``) is theirs too and stays; a simulated kill
+    (:class:`~rehearsal_data.killpoints.SimulatedKill`) takes nothing back, as ``SIGKILL``
+    would not.
+    """
+    dataset = Path(dataset)
+    existed = dataset.exists() or dataset.is_symlink()
+    was_empty = dataset.is_dir() and not any(dataset.iterdir())
+    try:
+        yield
+    except SimulatedKill:
+        raise
+    except BaseException:
+        # A folder that held anything before is never touched (the create refused it).
+        if not keep() and (not existed or was_empty) and not _has_commits(dataset):
+            if not existed:
+                shutil.rmtree(dataset, ignore_errors=True)
+            elif dataset.is_dir():
+                for child in dataset.iterdir():
+                    if child.is_dir() and not child.is_symlink():
+                        shutil.rmtree(child, ignore_errors=True)
+                    else:
+                        child.unlink(missing_ok=True)
+        raise
+
+
+def _has_commits(dataset: Path) -> bool:
+    """Whether ``dataset`` is a dataset with a committed version beyond its creation."""
+    from rehearsal_data.data.store import TransitionStore
+
+    try:
+        return TransitionStore.exists(dataset) and TransitionStore.open(dataset).version > 0
+    except Exception:  # half created: nothing in it to keep
+        return False
+
+
 def commit_block(
     dataset: Path,
     block: Transitions,
@@ -251,19 +299,25 @@ def commit_block(
     columns = block.columns()
     if TransitionStore.exists(dataset):
         store = TransitionStore.open(dataset)
-        store.check_spaces(observation_space, action_space, what=where)
+        # The spaces are the env's when --env gave them, not the file's: say whose they are.
+        whose = f"env {env_id} (--env)" if source.get("spaces") == "env" else where
+        store.check_spaces(observation_space, action_space, what=whose)
+        version = store.append(columns, source=source)
     else:
         validate_columns(columns, observation_space, action_space, where=where)
-        # Another ingest may create it meanwhile: then this one appends to it.
-        store = TransitionStore.open_or_create(
-            dataset,
-            observation_space,
-            action_space,
-            env_id=env_id,
-            spaces_inferred=spaces_inferred,
-            what=where,
-        )
-    version = store.append(columns, source=source)
+        # The block is in memory and its files stay where they are: a first commit that
+        # fails (a full disk) takes the dataset it created with it. Another ingest may
+        # create it meanwhile: then this one appends to it.
+        with undo_new_dataset(dataset, keep=lambda: False):
+            store = TransitionStore.open_or_create(
+                dataset,
+                observation_space,
+                action_space,
+                env_id=env_id,
+                spaces_inferred=spaces_inferred,
+                what=where,
+            )
+            version = store.append(columns, source=source)
     transitions, episodes = store.count(version)
     return IngestResult(
         dataset=str(dataset),

@@ -25,14 +25,23 @@ normalizer is :mod:`rehearsal_data.data.policy`'s.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
+
+import gymnasium as gym
 
 from rehearsal_data.data.env_spec import resolve_env
 from rehearsal_data.data.policy import Policy, load_policy
-from rehearsal_data.data.sources.base import Advance, IngestOptions, IngestResult, no_progress
-from rehearsal_data.errors import InputError, RehearsalError
+from rehearsal_data.data.sources.base import (
+    Advance,
+    IngestOptions,
+    IngestResult,
+    no_progress,
+    undo_new_dataset,
+)
+from rehearsal_data.errors import InputError, RehearsalError, StorageError, os_fault
 
 if TYPE_CHECKING:
+    from rehearsal_data.data.journal import EpisodeWriter
     from rehearsal_data.data.recorder import Recorder
 
 __all__ = ["DEFAULT_STEPS", "collect"]
@@ -60,7 +69,6 @@ def collect(
             data its own spaces refuse (NaN, out of bounds).
         RehearsalError: the env or the policy raised; what was recorded before is kept.
     """
-    from rehearsal_data.data.recorder import Recorder
     from rehearsal_data.data.store import TransitionStore
 
     steps, episodes = options.steps, options.episodes
@@ -71,6 +79,8 @@ def collect(
     for flag, value in (("--steps", steps), ("--episodes", episodes)):
         if value is not None and value < 1:
             raise InputError(f"{flag} must be at least 1, got {value}")
+    if options.seed is not None and options.seed < 0:
+        raise InputError(f"--seed must be at least 0, got {options.seed}")
 
     env = resolve_env(env_id, flag="gym:").make()
     try:
@@ -82,10 +92,6 @@ def collect(
             options.seed,
             options.vecnormalize,
         )
-        # Under the dataset's lock: two first ingests into one new folder make one dataset.
-        store = TransitionStore.open_or_create(
-            dataset, env.observation_space, env.action_space, env_id=env_id, what=f"env {env_id}"
-        )
         source = {
             "kind": "gym",
             "env_id": env_id,
@@ -93,32 +99,74 @@ def collect(
             "seed": options.seed,
             **({"steps": steps} if steps is not None else {"episodes": episodes}),
         }
-        writer = store.writer(source=source, keep_info=options.keep_info)
-        try:
-            # The writer commits on the way out even when the rollout fails: every
-            # transition the env returned is real data, kept (see EpisodeWriter.close).
-            with writer:
-                recorder = Recorder(env, writer, keep_info=options.keep_info)
-                _run(recorder, act, steps, episodes, options.seed, advance)
-        except InputError as exc:  # the env returned data its own spaces refuse
-            raise InputError(f"gym:{env_id}: {exc}; {writer.describe_kept()}") from exc
-        except Exception as exc:
-            raise RehearsalError(
-                f"gym:{env_id}: the env or policy failed ({type(exc).__name__}: {exc}); "
-                f"{writer.describe_kept()}"
-            ) from exc
+        if TransitionStore.exists(dataset):
+            store = TransitionStore.open(dataset)
+            store.check_spaces(env.observation_space, env.action_space, what=f"env {env_id}")
+            return _record(env, store, source, options, act, advance)
+        made: list[EpisodeWriter] = []
+        # A new dataset goes again if the collection fails having recorded nothing. Under
+        # the dataset's lock: two first ingests into one new folder make one dataset.
+        with undo_new_dataset(dataset, keep=lambda: any(map(_recorded, made))):
+            store = TransitionStore.open_or_create(
+                dataset,
+                env.observation_space,
+                env.action_space,
+                env_id=env_id,
+                what=f"env {env_id}",
+            )
+            return _record(env, store, source, options, act, advance, made)
     finally:
         env.close()
+
+
+def _record(
+    env: gym.Env[Any, Any],
+    store: Any,
+    source: dict[str, Any],
+    options: IngestOptions,
+    act: Policy,
+    advance: Advance,
+    made: list[EpisodeWriter] | None = None,
+) -> IngestResult:
+    """Run the rollout into ``store`` as one version (see :func:`collect`)."""
+    from rehearsal_data.data.recorder import Recorder
+
+    env_id = source["env_id"]
+    writer = store.writer(source=source, keep_info=options.keep_info)
+    if made is not None:
+        made.append(writer)
+    try:
+        # The writer commits on the way out even when the rollout fails: every
+        # transition the env returned is real data, kept (see EpisodeWriter.close).
+        with writer:
+            recorder = Recorder(env, writer, keep_info=options.keep_info)
+            _run(recorder, act, source.get("steps"), source.get("episodes"), options.seed, advance)
+    except InputError as exc:  # the env returned data its own spaces refuse
+        raise InputError(f"gym:{env_id}: {exc}; {writer.describe_kept()}") from exc
+    except Exception as exc:
+        fault = os_fault(exc)
+        if fault is not None:  # the disk, not the env: a full disk, a read-only folder
+            raise StorageError(
+                f"{fault.message(str(store.path))}; {writer.describe_kept()}"
+            ) from exc
+        raise RehearsalError(
+            f"gym:{env_id}: the env or policy failed ({type(exc).__name__}: {exc}); {writer.describe_kept()}"
+        ) from exc
     # The writer's commit moved ``store`` to the new version: no need to reopen it.
     transitions, n_episodes = store.count()
     return IngestResult(
-        dataset=str(dataset),
+        dataset=str(store.path),
         version=store.version,
         added_transitions=writer.recorded_transitions,
         added_episodes=writer.recorded_episodes,
         transitions=transitions,
         episodes=n_episodes,
     )
+
+
+def _recorded(writer: EpisodeWriter) -> bool:
+    """Whether the writer committed or journaled any real transition."""
+    return bool(writer.committed_versions or writer.pending_transitions)
 
 
 def _run(
