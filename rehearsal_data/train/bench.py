@@ -293,7 +293,6 @@ def _env_spec(env_id: str, spec: Any, at: str) -> EnvSpec:
     plateau = spec.get("plateau")
     if plateau is not None and (isinstance(plateau, bool) or not isinstance(plateau, int | float)):
         raise InputError(f"{at}: 'plateau' must be a number, got {plateau!r}")
-    make_env(env_id, flag=f"{at}: env ").close()  # an unknown id is refused here, not in a run
     return EnvSpec(
         env_id=env_id,
         real_budget=budget,
@@ -303,12 +302,13 @@ def _env_spec(env_id: str, spec: Any, at: str) -> EnvSpec:
     )
 
 
-def _check_compile(flags: Any, where: str) -> dict[str, Any]:
-    """A ``[compile]`` table: ``rehearsal compile-sim`` flags (CompileConfig), checked."""
+def _check_compile(flags: Any, parent: str, where: str) -> dict[str, Any]:
+    """A ``compile`` table (of ``parent``, named ``where``): ``rehearsal compile-sim``
+    flags (CompileConfig), checked."""
     from rehearsal_data.sim.compiler import CompileConfig
 
     if not isinstance(flags, dict):
-        raise InputError(f"{where}: must be a table of `rehearsal compile-sim` flags")
+        raise InputError(f"{parent}: 'compile' must be a table of `rehearsal compile-sim` flags")
     _refuse_unknown(flags, [f.name for f in dataclasses.fields(CompileConfig)], where)
     try:
         CompileConfig.from_dict({"seed": 0, **flags})
@@ -371,7 +371,7 @@ def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
     envs = [
         _env_spec(env_id, spec, f"{where} [envs.{env_id!r}]") for env_id, spec in envs_table.items()
     ]
-    compile_flags = _check_compile(data.get("compile", {}), f"{where} [compile]")
+    compile_flags = _check_compile(data.get("compile", {}), where, f"{where} [compile]")
     configs = _require(data, "configs", dict, where)
     if not configs:
         raise InputError(f"{where}: [configs] names no config")
@@ -383,8 +383,9 @@ def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
             raise InputError(f"{at}: expected a table of `rehearsal train` flags")
         if "compile" in flags:
             own = flags.pop("compile")
-            config_compile[cname] = _check_compile(
+            _check_compile(
                 {**compile_flags, **own} if isinstance(own, dict) else own,
+                at,
                 f"{where} [configs.{cname}.compile]",
             )
             config_compile[cname] = dict(own)
@@ -411,6 +412,10 @@ def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
         budgets=tuple(budgets),
         source=text,
     )
+    from rehearsal_data.data.sources.gym import make_env
+
+    for env in grid.envs:  # an unknown id is refused here, not in a run
+        make_env(env.env_id, flag=f"{where} [envs.{env.env_id!r}]: env ").close()
     for cname in grid.configs:
         _check_config(grid, cname, f"{where} [configs.{cname}]")
     return grid
