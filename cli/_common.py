@@ -20,7 +20,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from rehearsal_data.errors import InputError, RehearsalError, StorageError, os_fault
+from rehearsal_data.errors import InputError, OsFault, RehearsalError, StorageError, os_fault
 from rehearsal_data.jsonable import dumps
 
 P = ParamSpec("P")
@@ -71,12 +71,27 @@ def handle_errors(fn: Callable[P, R]) -> Callable[P, R]:
         except Exception as exc:
             fault = os_fault(exc)
             if fault is not None:
-                raise fail(_one_line(fault.message(_named_path(kwargs))), 2) from None
+                raise fail(_one_line(_fault_line(fault, kwargs)), 2) from None
             if isinstance(exc, RehearsalError):
                 raise fail(_one_line(exc), 1) from None
             raise
 
     return wrapper
+
+
+def _fault_line(fault: OsFault, kwargs: dict[str, Any]) -> str:
+    """``PATH: reason``, naming the path option typed rather than a temporary file beside
+    it (``.out.parquet.1f2e.tmp``, written first and renamed into place)."""
+    if fault.path is not None:
+        faulty = Path(fault.path).absolute()
+        for name, flag in _PATH_OPTIONS:
+            value = kwargs.get(name)
+            if value is None:
+                continue
+            target = Path(value).absolute()
+            if faulty.parent == target.parent and faulty.name.startswith(f".{target.name}"):
+                return f"{flag} {value}: {fault.reason}"
+    return fault.message(_named_path(kwargs))
 
 
 def _named_path(kwargs: dict[str, Any]) -> str | None:

@@ -274,7 +274,6 @@ def _read_grid(path: Path) -> tuple[str, dict[str, Any]]:
 
 def _env_spec(env_id: str, spec: Any, at: str) -> EnvSpec:
     """One ``[envs.ID]`` table, checked: keys, values, the env id and the prior policy."""
-    from rehearsal_data.data.sources.gym import make_env
 
     if not isinstance(spec, dict):
         raise InputError(f"{at}: expected a table")
