@@ -230,8 +230,10 @@ def _refuse_unknown(table: dict[str, Any], known: Iterable[str], where: str) -> 
 def _config_keys() -> list[str]:
     """The keys a config may hold besides the ``sim_*``/``rollout_*`` options."""
     from rehearsal_data.train.config import TrainConfig
+    from rehearsal_data.train.presets import OPTION_PREFIXES
 
-    fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"sim_options", "rollouts"}
+    # The fields the prefixed keys fill (sim_options from sim_*) are not keys themselves.
+    fields = {f.name for f in dataclasses.fields(TrainConfig)} - set(OPTION_PREFIXES.values())
     return sorted((fields | {"preset", "hp", "compile", "seeds"}) - set(RESERVED_KEYS))
 
 

@@ -288,6 +288,12 @@ TRAIN = [
     _c(f"{_TS} --sim-k abc", "--sim-k"),
     _c(f"{_TS} --algo sac --schedule real:100,sim:100", "--schedule"),
     _c(f"{_TS} --algo sac --rollout-ratio abc", "--rollout-ratio"),
+    _c(f"{_TS} --schedule real:100,sim:200 --guard-mode bogus", "--guard-mode"),
+    _c(f"{_TS} --schedule real:100,sim:200 --guard-mode rollback --guard-shrink 2", "--guard"),
+    _c(
+        f"{_TS} --schedule real:100,sim:200 --guard-mode rollback --guard-min-episodes 0", "--guard"
+    ),
+    _c(f"{_TS} --schedule real:100,sim:200 --guard-margin abc", "--guard-margin"),
     _c(f"{_T} --normalize=3", "--normalize"),
     _c(f"{_T} --nope", "No such option: --nope"),
 ]
@@ -356,6 +362,10 @@ BENCH = [
     _grid("eval_episodes", 'schedule = "real-only"', 'schedule = "real-only"\neval_episodes = -1'),
     _grid("did you mean sim_horizon?", "sim_horizon = 10", "sim_horzion = 10"),
     _grid("sim_horizon", "sim_horizon = 10", "sim_horizon = -1"),
+    _grid(
+        "did you mean guard_mode?", "sim_horizon = 10", 'sim_horizon = 10\nguard_mde = "rollback"'
+    ),
+    _grid("guard_mode", "sim_horizon = 10", 'sim_horizon = 10\nguard_mode = "bogus"'),
     _grid("'seed'", "sim_horizon = 10", "sim_horizon = 10\nseed = 3"),
     _grid("'seeds'", "sim_horizon = 10", "sim_horizon = 10\nseeds = [9]"),
     _grid("configs", "[configs.real]", "[config.real]"),
