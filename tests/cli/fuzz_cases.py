@@ -115,6 +115,14 @@ INGEST = [
     _c("ingest bogus:thing -d new", "bogus:thing"),
     _c("ingest gym:Pendulum-v1 -d new --keep-info=yes", "--keep-info"),
     _c("ingest gym:Pendulum-v1 -d", "-d"),
+    _c("ingest {pq} -d new --done-means bogus", "--done-means"),
+    _c("ingest {pq} -d new --max-episode-steps 0", "--max-episode-steps"),
+    _c("ingest {pq} -d new --max-episode-steps abc", "--max-episode-steps 'abc'"),
+    _c("ingest {pq} -d new --next-obs bogus", "--next-obs"),
+    _c("ingest {pq} -d new --spaces nosuch.toml", "nosuch.toml"),
+    _c("ingest {pq} -d new --spaces {notes}", "notes.txt"),
+    _c("ingest {pq} -d new --spaces {rand}", "rand.toml"),
+    _c("ingest gym:Pendulum-v1 -d new --steps 5 --next-obs next-row", "--next-obs"),
 ]
 
 DATASETS = [
@@ -195,6 +203,12 @@ INSPECT = [
     _c("inspect {art} --per-cell ''", "--per-cell: an empty value"),
     _c("inspect {art} --json=1", "--json"),
     _c("inspect {art} {ds}", "unexpected extra argument"),
+    _c("inspect {art} --map x.jpg", "--map"),
+    _c("inspect {art} --map {png}", "cover.png"),
+    _c("inspect {art} --map {notes}/map.png", "notes.txt"),
+    _c("inspect {art} --run {empty}", "--run"),
+    _c("inspect {art} --map m.png --run {empty}", "--run"),
+    _c("inspect {art} --map m.png --run nosuch", "--run"),
 ]
 
 EVAL_SIM = [
