@@ -539,7 +539,8 @@ def test_rig_log_missing_fields_in_one_line(tmp_path: Path) -> None:
           "--spaces", "missing.toml"], "--spaces 'missing.toml': no such file"),
         (["--map", "finished=done", "--done-means", "terminated", "--next-obs", "next-row",
           "--spaces", "spaces.toml", "--env", "Pendulum-v1"], "--env and --spaces both give the spaces"),
-        (["--map", "finished=done", "--done-means", "sometimes"], "Invalid value for '--done-means'"),
+        (["--map", "finished=done", "--done-means", "sometimes"],
+         "--done-means 'sometimes': 'sometimes' is not one of 'terminated', 'truncated', 'auto'"),
     ],
 )  # fmt: skip
 def test_rig_log_bad_options(tmp_path: Path, monkeypatch, args: list[str], message: str) -> None:
@@ -548,10 +549,8 @@ def test_rig_log_bad_options(tmp_path: Path, monkeypatch, args: list[str], messa
     base = [a for a in RIG_ARGS if a != "finished=done"]
     base = [a for i, a in enumerate(base) if not (a == "--map" and i == len(base) - 1)]
     result = run("ingest", file, "--dataset", tmp_path / "ds", *base, *args)
-    if message.startswith("Invalid value"):  # typer's own check of a choice
-        assert result.exit_code == 2 and message in result.stderr
-    else:
-        assert_refused(result, message)
+    # typer's own check of a choice is one line too (cli/main.py OneLineErrors).
+    assert_refused(result, message)
     assert not (tmp_path / "ds").exists()
 
 
