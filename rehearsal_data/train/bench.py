@@ -413,10 +413,10 @@ def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
         budgets=tuple(budgets),
         source=text,
     )
-    from rehearsal_data.data.sources.gym import make_env
+    from rehearsal_data.data.env_spec import resolve_env
 
     for env in grid.envs:  # an unknown id is refused here, not in a run
-        make_env(env.env_id, flag=f"{where} [envs.{env.env_id!r}]: env ").close()
+        resolve_env(env.env_id, flag=f"{where} [envs.{env.env_id!r}]: env ").make().close()
     for cname in grid.configs:
         _check_config(grid, cname, f"{where} [configs.{cname}]")
     return grid
