@@ -113,6 +113,19 @@ def emit_json(obj: Any) -> None:
     sys.stdout.flush()
 
 
+def progress_bar() -> Progress:
+    """The commands' one progress display on stderr: description, bar, done/total, times."""
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=stderr,
+        transient=False,
+    )
+
+
 @contextmanager
 def progress(
     description: str, total: int | None, enabled: bool = True
@@ -125,15 +138,7 @@ def progress(
 
         yield skip
         return
-    bar = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=stderr,
-        transient=False,
-    )
+    bar = progress_bar()
     with bar:
         task = bar.add_task(description, total=total)
 

@@ -13,16 +13,11 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
     Progress,
     TaskID,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
 )
 
-from cli._common import stderr
+from cli._common import progress_bar, stderr
 
 __all__ = ["TrainProgress", "train_progress"]
 
@@ -77,14 +72,6 @@ def train_progress(real_budget: int, enabled: bool = True) -> Iterator[TrainProg
     if not enabled or not stderr.is_terminal:
         yield TrainProgress(real_budget)
         return
-    bar = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=stderr,
-        transient=False,
-    )
+    bar = progress_bar()
     with bar:
         yield TrainProgress(real_budget, bar)
