@@ -6,7 +6,7 @@ VENV ?= .venv
 PYTHON ?= python3
 BIN := $(VENV)/bin
 
-.PHONY: setup demo test lint checks clean-demo
+.PHONY: setup demo demo-hopper test lint checks clean-demo
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -18,6 +18,9 @@ setup: $(VENV)/.installed
 
 demo: $(VENV)/.installed
 	PATH="$(CURDIR)/$(BIN):$$PATH" bash scripts/demo.sh
+
+demo-hopper: $(VENV)/.installed
+	PATH="$(CURDIR)/$(BIN):$$PATH" bash scripts/demo-hopper.sh
 
 test: $(VENV)/.installed
 	$(BIN)/python -m pytest -n 2 --durations=15
@@ -34,4 +37,4 @@ checks: $(VENV)/.installed
 	$(BIN)/lint-imports
 
 clean-demo:
-	rm -rf demo
+	rm -rf demo demo.prev demo-hopper demo-hopper.prev
