@@ -16,17 +16,8 @@ BUDGET="${DEMO_BUDGET:-12288}"
 SEED="${DEMO_SEED:-0}"
 SHIPPED=datasets/hopper-v5-medium
 
-if ! command -v rehearsal >/dev/null; then
-    echo "demo: the rehearsal command is not on PATH; run 'make demo-hopper' (it installs into .venv)" >&2
-    exit 2
-fi
-if [ -e "$DEMO_DIR" ]; then
-    rm -rf "$DEMO_DIR.prev"
-    mv "$DEMO_DIR" "$DEMO_DIR.prev"
-    echo "demo: moved the previous $DEMO_DIR/ to $DEMO_DIR.prev/" >&2
-fi
-mkdir -p "$DEMO_DIR"
-step() { printf '\n\033[1m== %s\033[0m\n' "$*" >&2; }
+source scripts/demo-common.sh
+demo_prepare demo-hopper
 
 step "1/5 Start from the shipped dataset ($SHIPPED: 5000 real transitions of a policy that balances)"
 cp -r "$SHIPPED" "$DEMO_DIR/data"

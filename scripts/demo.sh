@@ -18,17 +18,8 @@ SEED="${DEMO_SEED:-0}"
 ENV_ID=Pendulum-v1
 EVAL=(--eval-episodes 5 --eval-every 2000 --eval-budget "$BUDGET")
 
-if ! command -v rehearsal >/dev/null; then
-    echo "demo: the rehearsal command is not on PATH; run 'make demo' (it installs into .venv)" >&2
-    exit 2
-fi
-if [ -e "$DEMO_DIR" ]; then
-    rm -rf "$DEMO_DIR.prev"
-    mv "$DEMO_DIR" "$DEMO_DIR.prev"
-    echo "demo: moved the previous $DEMO_DIR/ to $DEMO_DIR.prev/" >&2
-fi
-mkdir -p "$DEMO_DIR"
-step() { printf '\n\033[1m== %s\033[0m\n' "$*" >&2; }
+source scripts/demo-common.sh
+demo_prepare demo
 # Two runs share 2 cores: one torch thread each.
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 
