@@ -32,6 +32,7 @@ __all__ = [
     "ALGORITHMS",
     "KEEP_BEST",
     "NORMALIZER_UPDATES",
+    "NO_EVAL_LIMIT",
     "OFF_POLICY",
     "TrainConfig",
 ]
@@ -54,7 +55,7 @@ NORMALIZER_UPDATES = ("real", "both")
 #: written since records every option, so this changes nothing for it.
 _AS_WRITTEN_BEFORE = dataclasses.replace(SIM_PRESETS["paper"], halt_reward="min")
 #: The ``eval_budget`` of a config written before real evaluation had a budget: no limit.
-_NO_EVAL_LIMIT = 2**62
+NO_EVAL_LIMIT = 2**62
 
 
 @dataclass(frozen=True)
@@ -342,7 +343,7 @@ class TrainConfig:
 
         ``sim_options`` keys missing from an old config read as that run used them
         (:data:`_AS_WRITTEN_BEFORE`); so does a missing ``eval_budget``: real evaluation
-        had no budget before it, so such a run reads with :data:`_NO_EVAL_LIMIT`.
+        had no budget before it, so such a run reads with :data:`NO_EVAL_LIMIT`.
 
         Raises:
             InputError: a key that is not a field of this version's config.
@@ -354,7 +355,7 @@ class TrainConfig:
                 f"config.json: unknown fields {unknown} (written by another version of rehearsal?)"
             )
         if "eval_budget" not in data and data.get("eval_episodes"):
-            data = {**data, "eval_budget": _NO_EVAL_LIMIT}
+            data = {**data, "eval_budget": NO_EVAL_LIMIT}
         if "sim_options" in data:
             written = data["sim_options"] or {}
             data = {**data, "sim_options": _sim_options(written, base=_AS_WRITTEN_BEFORE)}

@@ -61,7 +61,7 @@ from rehearsal_data.train.algorithms import (
 )
 from rehearsal_data.train.bc import behaviour_clone
 from rehearsal_data.train.callbacks import PhaseBudget, PhaseStats, RealProgress
-from rehearsal_data.train.config import OFF_POLICY, TrainConfig
+from rehearsal_data.train.config import NO_EVAL_LIMIT, OFF_POLICY, TrainConfig
 from rehearsal_data.train.envs import (
     RealEnvs,
     SimEnvs,
@@ -764,10 +764,11 @@ class Trainer:
                 f", velocity {res.mean_velocity:.3f}" if res.mean_velocity is not None else ""
             )
             gap = f", in the sim {sim_res.mean_return:.1f}" if sim_res else ""
+            limit = "no limit" if cfg.real_eval_budget >= NO_EVAL_LIMIT else cfg.eval_budget
             self.log(
                 f"eval at {state.real_steps} real steps: return {res.mean_return:.1f} ± "
                 f"{res.std_return:.1f}{velocity}{gap} ({state.eval_steps} real evaluation "
-                f"steps of {cfg.eval_budget})"
+                f"steps of {limit})"
             )
         elif sim_res is not None:
             self.log(
