@@ -1,5 +1,5 @@
-"""``rehearsal datasets show|verify|export PATH[@VERSION]``: what a dataset holds, whether
-it is intact, taking it elsewhere."""
+"""``rehearsal datasets show|verify|export|files PATH[@VERSION]``: what a dataset holds,
+whether it is intact, taking it elsewhere, the files other tools read."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from rich.table import Table
 
 from cli._common import emit_json, handle_errors, progress, stdout
 from rehearsal_data.data.export import export_minari, export_parquet
+from rehearsal_data.data.readers import version_files
 from rehearsal_data.data.spaces import describe_space, space_from_dict
 from rehearsal_data.data.store import TransitionStore, parse_ref
 from rehearsal_data.data.summary import summarize
@@ -221,6 +222,34 @@ def export_command(
         f"{result.dataset}@{result.version}: {result.transitions} transitions, "
         f"{result.episodes} episodes -> {where}"
     )
+
+
+@datasets_app.command("files")
+@handle_errors
+def files_command(
+    ref: DatasetRef,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
+) -> None:
+    """List the Parquet files holding one version (absolute paths, one a line, in dataset
+    order), checked against their commits first: for DuckDB, Arrow or Spark."""
+    path, version = parse_ref(ref)
+    store = TransitionStore.open(path)
+    resolved = store.resolve(version)  # fixed now: a version landing meanwhile changes nothing
+    files = version_files(path, resolved)
+    if json_output:
+        emit_json(
+            {
+                "dataset": str(path),
+                "version": resolved,
+                "transitions": store.count(resolved)[0],
+                "files": files,
+            }
+        )
+        return
+    for file in files:
+        print(file)
 
 
 def register(app: typer.Typer) -> None:

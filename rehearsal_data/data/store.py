@@ -597,6 +597,19 @@ class TransitionStore:
         d_obs, d_act = obs_dim(self.observation_space), action_dim(self.action_space)
         return {"obs": d_obs, "next_obs": d_obs, "action": d_act}
 
+    def files(self, version: int | None = None) -> list[Path]:
+        """The absolute paths of the Parquet files holding ``version`` (default latest), in
+        dataset order: what another reader (DuckDB, Arrow, Spark) reads for that version.
+
+        Nothing is checked here; :func:`rehearsal_data.data.readers.version_files` checks
+        the files against their commits first.
+
+        Raises:
+            InputError: for a version that does not exist.
+        """
+        root = self.path.absolute()
+        return [root / name for name, _ in self._files(self.resolve(version))]
+
     def _files(self, version: int) -> list[tuple[str, int]]:
         """The version's Parquet files (name in the folder, size per the log), in dataset
         order (by episode id, then step). A version never changes: kept once read."""

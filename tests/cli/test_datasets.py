@@ -1,4 +1,5 @@
-"""``rehearsal datasets show``: the JSON contract, versions, return statistics, refusals."""
+"""``rehearsal datasets show|files|export|verify``: the JSON contract, versions, return
+statistics, refusals."""
 
 from __future__ import annotations
 
@@ -144,8 +145,9 @@ def test_readable_table(dataset: Path) -> None:
         ("{tmp}/nothing", "no dataset there"),
     ],
 )
-def test_refusals(dataset: Path, tmp_path: Path, ref: str, message: str) -> None:
-    result = run("datasets", "show", ref.format(ds=dataset, tmp=tmp_path), "--json")
+@pytest.mark.parametrize("command", ["show", "files"])
+def test_refusals(dataset: Path, tmp_path: Path, ref: str, message: str, command: str) -> None:
+    result = run("datasets", command, ref.format(ds=dataset, tmp=tmp_path), "--json")
     assert result.exit_code == 2
     assert result.stdout == "" and result.stderr.count("\n") == 1
     assert message in result.stderr
@@ -177,6 +179,21 @@ def test_a_recorder_piece_that_starts_mid_episode_is_not_a_complete_episode(tmp_
 
 
 # -- datasets export --------------------------------------------------------------------
+
+
+def test_files_lists_a_version_for_other_readers(dataset: Path) -> None:
+    out = json.loads(run("datasets", "files", f"{dataset}@1", "--json").stdout)
+    assert set(out) == {"dataset", "version", "transitions", "files"}
+    assert (out["dataset"], out["version"], out["transitions"]) == (str(dataset), 1, 9)
+    latest = json.loads(run("datasets", "files", dataset, "--json").stdout)
+    assert (latest["version"], latest["transitions"], len(latest["files"])) == (2, 18, 2)
+    assert latest["files"][:1] == out["files"] and Path(out["files"][0]).is_absolute()
+    assert sum(pq.read_metadata(f).num_rows for f in latest["files"]) == 18
+    text = run("datasets", "files", dataset)
+    assert text.exit_code == 0 and text.stdout.splitlines() == latest["files"]
+    empty = run("datasets", "files", f"{dataset}@0")
+    assert (empty.exit_code, empty.stdout) == (0, "")
+
 
 EXPORT_FIELDS = {"dataset", "version", "transitions", "episodes"}
 
@@ -313,7 +330,7 @@ def test_a_dataset_written_before_checksums_is_shown_unverified(dataset: Path) -
 
 
 @pytest.mark.parametrize("how", DAMAGES)
-@pytest.mark.parametrize("command", ["show", "export", "compile-sim", "verify"])
+@pytest.mark.parametrize("command", ["show", "export", "compile-sim", "verify", "files"])
 def test_damage_is_refused_with_one_line_and_nothing_written(
     dataset: Path, tmp_path: Path, how: str, command: str
 ) -> None:
@@ -325,6 +342,7 @@ def test_damage_is_refused_with_one_line_and_nothing_written(
         "export": ("datasets", "export", dataset, "--out", out),
         "compile-sim": ("compile-sim", dataset, "--out", out, "--cells", "2"),
         "verify": ("datasets", "verify", dataset),
+        "files": ("datasets", "files", dataset),
     }[command]
     result = run(*args)
     assert result.exit_code == 2, result.output
