@@ -31,6 +31,9 @@ DatasetRef = Annotated[
     ),
 ]
 
+#: The ``--json`` flag of every ``datasets`` command.
+JsonFlag = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
+
 datasets_app = typer.Typer(
     name="datasets",
     help="Look at datasets made by 'rehearsal ingest', or export them.",
@@ -113,9 +116,7 @@ def _print(summary: dict[str, Any]) -> None:
 @handle_errors
 def show_command(
     ref: DatasetRef,
-    json_output: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """Show a dataset's size, env, spaces, episode returns and version history."""
     summary = summarize(ref)
@@ -149,9 +150,7 @@ def _print_verify(report: dict[str, Any]) -> None:
 @handle_errors
 def verify_command(
     ref: DatasetRef,
-    json_output: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """Check every log entry and data file (or one version's) against the checksums
     recorded at commit; exit 2 if anything is missing, truncated or altered."""
@@ -189,9 +188,7 @@ def export_command(
             show_default=False,
         ),
     ] = None,
-    json_output: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """Export one version as a Parquet file or a Minari dataset; never overwrites."""
     if (out is None) == (minari_id is None):
@@ -228,9 +225,7 @@ def export_command(
 @handle_errors
 def files_command(
     ref: DatasetRef,
-    json_output: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """List the Parquet files holding one version (absolute paths, one a line, in dataset
     order), checked against their commits first: for DuckDB, Arrow or Spark."""
