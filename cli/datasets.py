@@ -1,5 +1,5 @@
-"""``rehearsal datasets show|verify|export PATH[@VERSION]``: what a dataset holds, whether
-it is intact, taking it elsewhere."""
+"""``rehearsal datasets show|verify|export|files PATH[@VERSION]``: what a dataset holds,
+whether it is intact, taking it elsewhere, the files other tools read."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from rich.table import Table
 
 from cli._common import emit_json, handle_errors, progress, stdout
 from rehearsal_data.data.export import export_minari, export_parquet
+from rehearsal_data.data.readers import version_files
 from rehearsal_data.data.spaces import describe_space, space_from_dict
 from rehearsal_data.data.store import TransitionStore, parse_ref
 from rehearsal_data.data.summary import summarize
@@ -29,6 +30,9 @@ DatasetRef = Annotated[
         show_default=False,
     ),
 ]
+
+#: The ``--json`` flag of every ``datasets`` command.
+JsonFlag = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 
 datasets_app = typer.Typer(
     name="datasets",
@@ -112,9 +116,7 @@ def _print(summary: dict[str, Any]) -> None:
 @handle_errors
 def show_command(
     ref: DatasetRef,
-    json_output: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """Show a dataset's size, env, spaces, episode returns and version history."""
     summary = summarize(ref)
@@ -148,9 +150,7 @@ def _print_verify(report: dict[str, Any]) -> None:
 @handle_errors
 def verify_command(
     ref: DatasetRef,
-    json_output: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """Check every log entry and data file (or one version's) against the checksums
     recorded at commit; exit 2 if anything is missing, truncated or altered."""
@@ -188,9 +188,7 @@ def export_command(
             show_default=False,
         ),
     ] = None,
-    json_output: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """Export one version as a Parquet file or a Minari dataset; never overwrites."""
     if (out is None) == (minari_id is None):
@@ -221,6 +219,32 @@ def export_command(
         f"{result.dataset}@{result.version}: {result.transitions} transitions, "
         f"{result.episodes} episodes -> {where}"
     )
+
+
+@datasets_app.command("files")
+@handle_errors
+def files_command(
+    ref: DatasetRef,
+    json_output: JsonFlag = False,
+) -> None:
+    """List the Parquet files holding one version (absolute paths, one a line, in dataset
+    order), checked against their commits first: for DuckDB, Arrow or Spark."""
+    path, version = parse_ref(ref)
+    store = TransitionStore.open(path)
+    resolved = store.resolve(version)  # fixed now: a version landing meanwhile changes nothing
+    files = version_files(path, resolved)
+    if json_output:
+        emit_json(
+            {
+                "dataset": str(path),
+                "version": resolved,
+                "transitions": store.count(resolved)[0],
+                "files": files,
+            }
+        )
+        return
+    for file in files:
+        print(file)
 
 
 def register(app: typer.Typer) -> None:
