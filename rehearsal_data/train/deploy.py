@@ -122,7 +122,7 @@ def run_policy(
         on_episode: called after each episode with its index, return and length.
 
     Raises:
-        InputError: ``episodes < 1``, an env spec that names no env, a policy that
+        InputError: ``episodes < 1``, a seed outside gymnasium's range, an env spec that names no env, a policy that
             cannot be loaded or was made for other spaces than the env's, a dataset whose
             spaces are not the env's; all found before the first step.
         RehearsalError: the env or the policy failed during the run (what was recorded
@@ -133,6 +133,10 @@ def run_policy(
 
     if episodes < 1:
         raise InputError(f"--episodes: expected an integer >= 1, got {episodes}")
+    if not 0 <= seed <= 2**32 - 1 - episodes:  # gymnasium's reset takes 0 .. 2**32 - 1
+        raise InputError(
+            f"--seed: expected an integer from 0 to {2**32 - 1 - episodes}, got {seed}"
+        )
     maker = resolve_env(env)
     if record is not None:
         path, version = parse_ref(str(record))

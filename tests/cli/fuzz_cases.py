@@ -397,4 +397,27 @@ BENCH = [
     _grid("not valid TOML", 'name = "fuzz"', 'name = "fuzz"\nname = "again"'),
 ]
 
-CASES: list[Case] = [*INGEST, *DATASETS, *COMPILE, *INSPECT, *EVAL_SIM, *TRAIN, *BENCH]
+RUN = [
+    _c("run nosuch --env Pendulum-v1", "nosuch"),
+    _c("run {notes} --env Pendulum-v1", "notes.txt"),
+    _c("run {empty} --env Pendulum-v1", "empty"),
+    _c("run {art} --env Pendulum-v1", "art"),
+    _c("run random --env NoSuch-v0", "NoSuch-v0"),
+    _c("run random --env nosuchmod:Env", "nosuchmod"),
+    _c("run random --env Pendulum-v1 --episodes 0", "--episodes"),
+    _c("run random --env Pendulum-v1 --episodes abc", "--episodes 'abc'"),
+    _c("run random --env Pendulum-v1 --seed -1", "--seed"),
+    _c("run random --env Pendulum-v1 --seed 4294967295", "--seed"),
+    _c("run random --env Pendulum-v1 --algo bogus", "--algo 'bogus'"),
+    _c("run random --env Pendulum-v1 --record {notes}", "notes.txt"),
+    _c("run random --env Pendulum-v1 --record {art}", "art"),
+    _c("run random --env Pendulum-v1 --record {ds}@1", "@VERSION"),
+    _c("run random --env CartPole-v1 --record {ds}", "observation space"),
+    _c("run {notes} --env Pendulum-v1 --algo ppo", "notes.txt"),
+    _c("run '' --env Pendulum-v1", "an empty argument"),
+    _c("run random", "--env: required"),
+    _c("run", "POLICY: required"),
+    _c("run random --env Pendulum-v1 --nope", "No such option: --nope"),
+]
+
+CASES: list[Case] = [*INGEST, *DATASETS, *COMPILE, *INSPECT, *EVAL_SIM, *TRAIN, *BENCH, *RUN]
