@@ -423,7 +423,16 @@ class TransitionStore:
             return dict(known)
         for entry in self._table.history(limit=max(1, self.version - version + 1)):
             if int(entry["version"]) == version:
-                return json.loads(entry.get(_META_KEY, "{}"))
+                if _META_KEY not in entry:
+                    # Committed by another Delta writer: its counts and episode ids are
+                    # unknown, so building on it would renumber episodes from 0 again.
+                    raise InputError(
+                        f"{self.path}: version {version} was not written by rehearsal (its "
+                        "commit has no rehearsal record); rehearsal neither counts nor "
+                        "appends to it: write with rehearsal only, and read the versions "
+                        "before it as PATH@VERSION"
+                    )
+                return json.loads(entry[_META_KEY])
         raise InputError(f"{self.path}: version {version} has no rehearsal record")
 
     def resolve(self, version: int | None) -> int:

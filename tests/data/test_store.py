@@ -287,3 +287,23 @@ def test_a_new_dataset_keeps_its_whole_log(tmp_path) -> None:
 
     config = DeltaTable(store.path).metadata().configuration
     assert config["delta.enableExpiredLogCleanup"] == "false"
+
+
+def test_a_version_committed_by_another_delta_writer_is_not_built_on(
+    store: TransitionStore,
+) -> None:
+    import pyarrow.parquet as pq
+    from deltalake import write_deltalake
+
+    store.append(episodes(3, 5, seed=1), source={"kind": "file", "path": "a.parquet"})
+    rows = pq.read_table(store.files(1)[0]).slice(0, 4)
+    write_deltalake(store.path, rows, mode="append")  # e.g. polars' write_delta
+    reopened = TransitionStore.open(store.path)
+    assert reopened.version == 2
+    with pytest.raises(InputError, match="version 2 was not written by rehearsal"):
+        reopened.append(episodes(1, 5, seed=2), source={"kind": "file", "path": "b.parquet"})
+    with pytest.raises(InputError, match="version 2 was not written by rehearsal"):
+        reopened.count()
+    assert TransitionStore.open(store.path).version == 2  # nothing was committed
+    assert reopened.count(1) == (15, 3)  # the versions before it read as they were
+    assert reopened.read_numpy(version=1)["obs"].shape == (15, 2)
