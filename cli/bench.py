@@ -9,6 +9,11 @@ import typer
 
 from cli._common import check_folder, emit_json, fail, handle_errors, progress, stderr
 
+#: Options whose value may be left out, and what they then take: ``--ray`` alone is
+#: ``--ray local`` (a local Ray for the sweep; Ray's own name for it). Filled in by
+#: :mod:`cli.main` before parsing, as typer has no options with an optional value.
+OPTIONAL_VALUES = {"--ray": "local"}
+
 
 def register(app: typer.Typer) -> None:
     """Add ``bench`` to the main app."""
@@ -24,7 +29,31 @@ def bench(
     out: Annotated[
         Path, typer.Option("--out", help="The sweep folder; an existing one is resumed.")
     ],
-    jobs: Annotated[int, typer.Option("--jobs", min=0, help="Runs at once (0: one per core).")] = 0,
+    jobs: Annotated[
+        int,
+        typer.Option(
+            "--jobs",
+            min=0,
+            help="Runs at once (0: one per core); with --ray, the local Ray's CPUs.",
+        ),
+    ] = 0,
+    ray: Annotated[
+        str | None,
+        typer.Option(
+            "--ray",
+            metavar="[ADDRESS]",
+            help="Run each run as a Ray task (needs the extra: pip install "
+            '"rehearsal[ray]"): alone, on a local Ray started for the sweep; with '
+            "ADDRESS (HOST:PORT or auto), on that cluster, whose nodes all mount --out "
+            "(an absolute path on a shared filesystem).",
+        ),
+    ] = None,
+    ray_cpus_per_run: Annotated[
+        float | None,
+        typer.Option(
+            "--ray-cpus-per-run", help="With --ray: the CPUs each run's task asks for (1)."
+        ),
+    ] = None,
     configs: Annotated[
         list[str] | None,
         typer.Option(
@@ -56,14 +85,30 @@ def bench(
     """Run every (env, config, seed) of GRID not finished yet, then write the report.
 
     Each run is one `rehearsal train` process; finished runs are skipped and killed
-    ones resumed, so the same command picks a sweep up where it stopped.
+    ones resumed, so the same command picks a sweep up where it stopped. With --ray
+    each run is a Ray task, with the same results.
     """
     from rehearsal_data.train.bench import load_grid, plan_jobs
     from rehearsal_data.train.report import write_report
     from rehearsal_data.train.results import collect_results, export_sweep, sweep_summary
-    from rehearsal_data.train.sweep import run_grid
+    from rehearsal_data.train.sweep import Backend, LocalPool, run_grid
 
     check_folder("--out", out)
+    backend: Backend = LocalPool(jobs or None)
+    if ray is not None:
+        from rehearsal_data.train.sweep_ray import RayBackend, shared_sweep
+
+        if report_only:
+            raise fail("--ray runs the grid's runs; --report-only runs none")
+        backend = RayBackend(
+            address=ray,
+            num_cpus=jobs or None,
+            cpus_per_run=1.0 if ray_cpus_per_run is None else ray_cpus_per_run,
+        )
+        shared_sweep(out, ray)
+        backend.check()
+    elif ray_cpus_per_run is not None:
+        raise fail("--ray-cpus-per-run: only with --ray")
     if export is not None:
         check_folder("--export", export)
         if export.resolve() == out.resolve():
@@ -88,9 +133,7 @@ def bench(
                     f"→ {row['final_return'] or '–'}"
                 )
 
-            rows = run_grid(
-                spec, out, jobs=jobs or None, on_done=done, configs=configs, seeds=seeds
-            )
+            rows = run_grid(spec, out, backend=backend, on_done=done, configs=configs, seeds=seeds)
     report = write_report(spec, out)
     if export is not None:
         report.update(export_sweep(spec, out, export))

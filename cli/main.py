@@ -51,6 +51,7 @@ class OneLineErrors(TyperGroup):
         argv = list(sys.argv[1:] if args is None else args)
         try:
             _refuse_empty_values(argv)
+            argv = _fill_optional_values(argv)
             code = super().main(argv, prog_name, complete_var, False, **extra)
         except typer.Exit as exc:  # raised outside a command (a callback)
             code = exc.exit_code
@@ -77,6 +78,20 @@ def _refuse_empty_values(argv: list[str]) -> None:
             raise _Refused("an empty argument; give a value")
         if flag is not None:
             raise _Refused(f"{flag}: an empty value; give one")
+
+
+def _fill_optional_values(argv: list[str]) -> list[str]:
+    """``--ray`` with no value (last, or before another option) becomes ``--ray local``:
+    typer has no options whose value may be left out (see ``bench.OPTIONAL_VALUES``)."""
+    filled: list[str] = []
+    for i, token in enumerate(argv):
+        if token == "--":
+            return filled + argv[i:]
+        filled.append(token)
+        after = argv[i + 1] if i + 1 < len(argv) else None
+        if token in bench.OPTIONAL_VALUES and (after is None or after.startswith("-")):
+            filled.append(bench.OPTIONAL_VALUES[token])
+    return filled
 
 
 class _Refused(Exception):

@@ -1,5 +1,11 @@
-"""Running a grid (see :mod:`.bench`): each run's steps in worker processes, up to
-``jobs`` runs at once, a finished run skipped and a killed one resumed."""
+"""Running a grid (see :mod:`.bench`): each run's steps in worker processes, a finished
+run skipped and a killed one resumed.
+
+Where the runs execute is a :class:`Backend`: :class:`LocalPool` (up to ``jobs`` runs at
+once on this machine, the default) or :class:`~.sweep_ray.RayBackend` (each run a Ray
+task, on a local Ray or a cluster). Both execute the same :func:`run_job`, so a sweep's
+folder, results and resume are the same whichever ran it.
+"""
 
 from __future__ import annotations
 
@@ -8,10 +14,12 @@ import os
 import shutil
 import subprocess
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from types import TracebackType
+from typing import Any, Protocol, Self
 
 from rehearsal_data.errors import InputError, RehearsalError
 from rehearsal_data.train import worker
@@ -27,10 +35,13 @@ from rehearsal_data.train.results import (
 __all__ = [
     "BENCH_EVAL_BUDGET_FACTOR",
     "BENCH_EVAL_EPISODES",
+    "Backend",
+    "LocalPool",
     "prepare_prior_data",
     "run_grid",
     "run_job",
     "run_keys",
+    "run_steps",
 ]
 
 
@@ -81,6 +92,8 @@ def _child_env() -> dict[str, str]:
     # One core per run: runs are the unit of parallelism.
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         env[var] = "1"
+    # The step dies with this process (see worker.follow_parent).
+    env[worker.PARENT_ENV] = str(os.getpid())
     return env
 
 
@@ -108,10 +121,24 @@ def prepare_prior_data(sweep: Path, env: EnvSpec, seed: int) -> Path:
 
 def run_job(job: Job, sweep: Path, grid: BenchGrid) -> dict[str, Any]:
     """Run (or resume, or skip) one job; returns its row for ``runs.csv``."""
+    status, summary = run_steps(job, sweep, grid)
+    return run_row(job, job.folder(sweep), status, summary)
+
+
+def run_steps(job: Job, sweep: Path, grid: BenchGrid) -> tuple[str, dict[str, Any]]:
+    """Run (or resume, or skip) one job's steps in its folder under ``sweep``.
+
+    Each step that is done already is skipped (the run's data copy, its first artifact,
+    its ``summary.json``), and a training with a ``config.json`` resumes from its last
+    checkpoint, so calling this again after a kill at any moment continues the run.
+
+    Returns:
+        ``("done", summary)`` or ``("failed", {})`` (the reason is in the run's log).
+    """
     folder = job.folder(sweep)
     summary_path = folder / "summary.json"
     if summary_path.is_file():
-        return run_row(job, folder, "done", json.loads(summary_path.read_text()))
+        return "done", json.loads(summary_path.read_text())
     folder.mkdir(parents=True, exist_ok=True)
     log = folder / "train.log"
     prior = sweep / "data" / _safe(job.env.env_id) / f"seed{job.seed}"
@@ -133,7 +160,7 @@ def run_job(job: Job, sweep: Path, grid: BenchGrid) -> dict[str, Any]:
                 "config": {"seed": job.seed, **job.compile},
             }
             if _run("compile", request, log) is None:
-                return run_row(job, folder, "failed", {})
+                return "failed", {}
         sim = str(sim0)
     train_request: dict[str, Any] = {"out": str(run)}
     if (run / "config.json").is_file():  # killed: resume from its last checkpoint
@@ -150,12 +177,52 @@ def run_job(job: Job, sweep: Path, grid: BenchGrid) -> dict[str, Any]:
     start = time.monotonic()
     summary = _run("train", train_request, log)
     if summary is None:
-        return run_row(job, folder, "failed", {})
+        return "failed", {}
     summary.setdefault("wall_seconds", round(time.monotonic() - start, 1))
     tmp = summary_path.with_suffix(".tmp")
     tmp.write_text(json.dumps(summary, indent=2))
     tmp.replace(summary_path)
-    return run_row(job, folder, "done", summary)
+    return "done", summary
+
+
+class Backend(Protocol):
+    """Where a sweep's runs execute: entered for the whole sweep (before its prior data
+    is collected, so that a backend that cannot start refuses before any work), then
+    asked to run the jobs."""
+
+    def __enter__(self) -> Self: ...
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None: ...
+
+    def run(self, jobs: Sequence[Job], sweep: Path, grid: BenchGrid) -> Iterator[dict[str, Any]]:
+        """Run each job's steps (:func:`run_steps`); yield its row (as :func:`run_job`
+        makes it, with ``sweep`` as given) as each run ends, in any order."""
+        ...
+
+
+@dataclass
+class LocalPool:
+    """Up to ``jobs`` runs at once on this machine (default: one per core), each step of a
+    run a worker process of its own."""
+
+    jobs: int | None = None
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def run(self, jobs: Sequence[Job], sweep: Path, grid: BenchGrid) -> Iterator[dict[str, Any]]:
+        with ThreadPoolExecutor(max_workers=self.jobs or os.cpu_count() or 1) as pool:
+            futures = [pool.submit(run_job, job, sweep, grid) for job in jobs]
+            for future in as_completed(futures):
+                yield future.result()
 
 
 def run_grid(
@@ -163,6 +230,7 @@ def run_grid(
     sweep: str | os.PathLike[str],
     *,
     jobs: int | None = None,
+    backend: Backend | None = None,
     on_done: Callable[[dict[str, Any]], None] | None = None,
     configs: Iterable[str] | None = None,
     seeds: Iterable[int] | None = None,
@@ -172,7 +240,11 @@ def run_grid(
     Args:
         grid: the parsed grid.
         sweep: the sweep folder (created; an existing one is resumed).
-        jobs: runs at once (default: the number of cores).
+        jobs: runs at once on this machine (default: the number of cores); the default
+            backend's, ``LocalPool(jobs)``.
+        backend: where the runs execute (default: :class:`LocalPool`); e.g.
+            :class:`~.sweep_ray.RayBackend`. The prior data is collected here, on the
+            driver, before the runs.
         on_done: called with each run's row as it finishes (for progress).
         configs, seeds: run only these of the grid's configs and seeds (default: all);
             ``runs.csv`` and ``results.csv`` still cover every finished run of the grid.
@@ -188,14 +260,12 @@ def run_grid(
             f"{sweep}: holds a sweep of another grid ({grid_file} differs); use a new --out"
         )
     planned = plan_jobs(grid, configs, seeds)
-    grid_file.write_text(grid.source)
-    for env, seed in dict.fromkeys((job.env, job.seed) for job in planned):
-        prepare_prior_data(sweep, env, seed)
     rows: list[dict[str, Any]] = []
-    with ThreadPoolExecutor(max_workers=jobs or os.cpu_count() or 1) as pool:
-        futures = [pool.submit(run_job, job, sweep, grid) for job in planned]
-        for future in as_completed(futures):
-            row = future.result()
+    with backend if backend is not None else LocalPool(jobs) as runner:
+        grid_file.write_text(grid.source)
+        for env, seed in dict.fromkeys((job.env, job.seed) for job in planned):
+            prepare_prior_data(sweep, env, seed)
+        for row in runner.run(planned, sweep, grid):
             rows.append(row)
             if on_done is not None:
                 on_done(row)

@@ -16,8 +16,11 @@ time it exits 1. Library logic only: the command line is not involved.
 
 from __future__ import annotations
 
+import ctypes
 import json
+import os
 import shlex
+import signal
 import sys
 import warnings
 from collections.abc import Callable, Sequence
@@ -27,10 +30,25 @@ from typing import Any
 from rehearsal_data.errors import InputError, RehearsalError
 from rehearsal_data.jsonable import dumps
 
-__all__ = ["MODULE", "TASKS", "command", "compile_first", "describe", "ingest", "main", "train"]
+__all__ = [
+    "MODULE",
+    "PARENT_ENV",
+    "TASKS",
+    "command",
+    "compile_first",
+    "describe",
+    "follow_parent",
+    "ingest",
+    "main",
+    "train",
+]
 
 #: The module a worker process runs (``python -m``).
 MODULE = "rehearsal_data.train.worker"
+
+#: The environment variable holding the pid of the process that started the worker
+#: (set by the sweep): the worker dies with it (:func:`follow_parent`).
+PARENT_ENV = "REHEARSAL_WORKER_PARENT"
 
 
 def _log(line: str) -> None:
@@ -130,8 +148,26 @@ def describe(cmd: Sequence[str]) -> str:
     return shlex.join(cmd)
 
 
+def follow_parent() -> None:
+    """Die with the process named by :data:`PARENT_ENV`, if set (Linux).
+
+    A sweep killed with ``kill -9``, or a Ray worker that died (its task retried by Ray),
+    must not leave a step running on in the run folder that the next attempt resumes:
+    two trainers would write one run. Linux's parent-death signal ends the step with its
+    parent; a parent already gone before it was set ends the step now.
+    """
+    parent = os.environ.pop(PARENT_ENV, None)  # for this process only, not its children
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    pr_set_pdeathsig = 1
+    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+    if str(os.getppid()) != parent:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one task; returns the exit code (0 done, 2 bad input, 1 failure)."""
+    follow_parent()
     args = list(sys.argv[1:] if argv is None else argv)
     if len(args) != 2 or args[0] not in TASKS:
         _log(f"usage: python -m {MODULE} {{{','.join(TASKS)}}} 'JSON REQUEST'")
