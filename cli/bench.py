@@ -43,7 +43,7 @@ def bench(
             "--ray",
             metavar="[ADDRESS]",
             help="Run each run as a Ray task (needs the extra: pip install "
-            '"rehearsal[ray]"): alone, on a local Ray started for the sweep; with '
+            '"rehearsal\\[ray]"): alone, on a local Ray started for the sweep; with '
             "ADDRESS (HOST:PORT or auto), on that cluster, whose nodes all mount --out "
             "(an absolute path on a shared filesystem).",
         ),

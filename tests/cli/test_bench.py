@@ -1,6 +1,9 @@
 from __future__ import annotations
 
+import importlib.util
 import json
+import socket
+import sys
 from pathlib import Path
 
 import pytest
@@ -139,3 +142,52 @@ def test_bench_refuses_an_unknown_config_or_seed(tmp_path: Path) -> None:
         assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
         assert "Traceback" not in result.output
     assert not (out / "grid.toml").exists()  # nothing was started
+
+
+def _refused(result, message: str) -> None:
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr
+
+
+def test_bench_ray_without_the_extra_says_which_to_install(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    grid = tmp_path / "g.toml"
+    grid.write_text(TINY)
+    monkeypatch.setitem(sys.modules, "ray", None)  # what `import ray` meets when not installed
+    result = CliRunner().invoke(app, ["bench", str(grid), "--out", str(tmp_path / "s"), "--ray"])
+    _refused(result, 'Ray is not installed; install the extra: pip install "rehearsal[ray]"')
+    assert not (tmp_path / "s").exists()  # refused before anything ran
+
+
+needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="needs ray")
+
+
+@needs_ray
+def test_bench_ray_refuses_a_bad_address_at_once(tmp_path: Path) -> None:
+    grid = tmp_path / "g.toml"
+    grid.write_text(TINY)
+    out = tmp_path / "s"
+    with socket.socket() as free:  # a loopback port nothing listens at
+        free.bind(("127.0.0.1", 0))
+        port = free.getsockname()[1]
+    for address, message in (
+        (f"127.0.0.1:{port}", f"--ray 127.0.0.1:{port}: no Ray cluster answers there"),
+        ("nohost", "--ray nohost: expected HOST:PORT"),
+    ):
+        result = CliRunner().invoke(app, ["bench", str(grid), "--out", str(out), "--ray", address])
+        _refused(result, message)
+    assert not out.exists()
+
+
+def test_bench_ray_on_a_cluster_takes_neither_jobs_nor_a_relative_out(tmp_path: Path) -> None:
+    grid = tmp_path / "g.toml"
+    grid.write_text(TINY)
+    out = tmp_path / "s"
+    args = ["bench", str(grid), "--ray", "127.0.0.1:1"]
+    result = CliRunner().invoke(app, [*args, "--out", str(out), "--jobs", "2"])
+    _refused(result, "--jobs: the cluster at --ray 127.0.0.1:1 has the CPUs it has")
+    result = CliRunner().invoke(app, [*args, "--out", "s"])
+    _refused(result, "--out s: with --ray ADDRESS, --out must be an absolute path on a shared")
+    assert not out.exists()
