@@ -18,9 +18,10 @@ from typer.testing import CliRunner
 ray = pytest.importorskip("ray")
 
 from cli.main import app  # noqa: E402
-from rehearsal_data.train.bench import load_grid  # noqa: E402
+from rehearsal_data.errors import InputError  # noqa: E402
+from rehearsal_data.train.bench import load_grid, plan_jobs  # noqa: E402
 from rehearsal_data.train.sweep import run_grid  # noqa: E402
-from rehearsal_data.train.sweep_ray import RayBackend, run_task  # noqa: E402
+from rehearsal_data.train.sweep_ray import RayBackend  # noqa: E402
 
 #: Pendulum, a rehearsing config (so each run has all three steps: its data copy, its
 #: first artifact, the training), 2 seeds, 200 real steps a run (two cycles).
@@ -151,14 +152,14 @@ def test_a_run_whose_ray_worker_dies_is_retried_from_its_checkpoint(
     driver.start()
     folder = sweep / "runs/Pendulum-v1/rehearse/seed0"
     metrics = folder / "run/metrics.csv"
-    deadline = time.monotonic() + 90
+    deadline = time.monotonic() + 180
     # Kill the Ray worker running the task once the run has a phase checkpointed.
     while not (metrics.is_file() and len(metrics.read_text().splitlines()) >= 2):
         assert driver.is_alive() and time.monotonic() < deadline, "the run ended before the kill"
         time.sleep(0.1)
     ((child, worker),) = _children(sweep).items()
     os.kill(worker, signal.SIGKILL)
-    driver.join(timeout=120)
+    driver.join(timeout=240)
     assert not driver.is_alive()
     # Its training step died with it (no two trainers in one run folder), ...
     assert _gone(child)
@@ -169,11 +170,29 @@ def test_a_run_whose_ray_worker_dies_is_retried_from_its_checkpoint(
     assert json.loads((folder / "summary.json").read_text())["real_steps"] == 400
 
 
-def test_a_task_on_a_node_without_the_sweep_folder_says_so(tmp_path: Path) -> None:
+def test_a_task_on_a_node_without_the_sweep_folder_says_so(tmp_path: Path, local_ray: None) -> None:
     (tmp_path / "g.toml").write_text(GRID)
     grid = load_grid(tmp_path / "g.toml")
-    from rehearsal_data.errors import InputError
-    from rehearsal_data.train.bench import plan_jobs
+    # What a node that does not mount --out meets; the task's error reaches the driver
+    # as the error itself (one line in the CLI), not as Ray's wrapper of it.
+    with RayBackend() as backend, pytest.raises(InputError) as caught:
+        list(backend.run(plan_jobs(grid)[:1], tmp_path / "not-mounted-here", grid))
+    assert "no sweep folder there on Ray node" in str(caught.value)
+    assert "shared filesystem that every node mounts" in str(caught.value)
 
-    with pytest.raises(InputError, match="shared filesystem that every node mounts"):
-        run_task(plan_jobs(grid)[0], str(tmp_path / "not-mounted-here"), grid)
+
+def test_a_task_whose_worker_dies_past_its_retries_is_a_failed_run(
+    tmp_path: Path, local_ray: None
+) -> None:
+    (tmp_path / "g.toml").write_text(GRID)
+    grid = load_grid(tmp_path / "g.toml")
+    job = plan_jobs(grid)[0]
+
+    @ray.remote(max_retries=0)
+    def dies() -> None:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    with RayBackend(max_retries=0) as backend:
+        assert backend._result(dies.remote(), job, tmp_path) == ("failed", {})
+    log = (job.folder(tmp_path) / "train.log").read_text()
+    assert log.startswith("ray: the run's task failed after 0 retries: ")

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -112,3 +115,14 @@ def test_command_runs_this_interpreter_on_the_worker_module() -> None:
     assert cmd[3] == "compile" and json.loads(cmd[4]) == {"dataset": "d", "out": "o", "config": {}}
     with pytest.raises(ValueError, match="unknown worker task 'fly'"):
         worker.command("fly", {})
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux's parent-death signal")
+def test_a_worker_started_for_a_parent_that_is_gone_dies_at_once() -> None:
+    # A usage error (exit 2) once the worker runs; killed before that if its parent is
+    # not the one the sweep named (it died before the worker could follow it).
+    cmd = [sys.executable, "-m", worker.MODULE, "nosuch", "{}"]
+    mine = {**os.environ, worker.PARENT_ENV: str(os.getpid())}
+    assert subprocess.run(cmd, env=mine, capture_output=True, check=False).returncode == 2
+    gone = {**os.environ, worker.PARENT_ENV: "1"}
+    assert subprocess.run(cmd, env=gone, capture_output=True, check=False).returncode == -9
