@@ -10,35 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-
-TINY = """
-name = "tiny"
-seeds = [0]
-budgets = [100]
-
-[envs."Pendulum-v1"]
-real_budget = 200
-initial_steps = 200
-
-[compile]
-cells = 10
-
-[configs.real]
-schedule = "real-only"
-hp = ["n_steps=100", "batch_size=50", "n_epochs=1"]
-eval_episodes = 1
-sim_eval_episodes = 0
-
-[configs.rehearse]
-schedule = "real:100,sim:200"
-hp = ["n_steps=100", "batch_size=50", "n_epochs=1"]
-sim_horizon = 10
-eval_episodes = 1
-sim_eval_episodes = 0
-
-[configs.rehearse.compile]
-cells = 4
-"""
+from tests.train.bench_helpers import TINY
 
 
 @pytest.mark.slow

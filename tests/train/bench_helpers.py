@@ -1,4 +1,5 @@
-"""A tiny grid (Pendulum, two configs, three seeds) and the file it is read from."""
+"""Tiny grids (Pendulum, two configs) and the file a grid is read from: :data:`GRID` to
+load and plan, :data:`TINY` to run (a run of it takes seconds)."""
 
 from __future__ import annotations
 
@@ -24,6 +25,37 @@ schedule = "real-only"
 schedule = "real:100,sim:400"
 sim_horizon = 20
 bc_init = true
+"""
+
+
+#: One seed, 200 real steps a run, small PPO batches, one real evaluation episode.
+TINY = """
+name = "tiny"
+seeds = [0]
+budgets = [100]
+
+[envs."Pendulum-v1"]
+real_budget = 200
+initial_steps = 200
+
+[compile]
+cells = 10
+
+[configs.real]
+schedule = "real-only"
+hp = ["n_steps=100", "batch_size=50", "n_epochs=1"]
+eval_episodes = 1
+sim_eval_episodes = 0
+
+[configs.rehearse]
+schedule = "real:100,sim:200"
+hp = ["n_steps=100", "batch_size=50", "n_epochs=1"]
+sim_horizon = 10
+eval_episodes = 1
+sim_eval_episodes = 0
+
+[configs.rehearse.compile]
+cells = 4
 """
 
 

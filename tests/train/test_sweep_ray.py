@@ -22,28 +22,12 @@ from rehearsal_data.errors import InputError  # noqa: E402
 from rehearsal_data.train.bench import load_grid, plan_jobs  # noqa: E402
 from rehearsal_data.train.sweep import run_grid  # noqa: E402
 from rehearsal_data.train.sweep_ray import RayBackend  # noqa: E402
+from tests.train.bench_helpers import TINY  # noqa: E402
 
-#: Pendulum, a rehearsing config (so each run has all three steps: its data copy, its
+#: Pendulum, the rehearsing config (so each run has all three steps: its data copy, its
 #: first artifact, the training), 2 seeds, 200 real steps a run (two cycles).
-GRID = """
-name = "tiny-ray"
-seeds = [0, 1]
-budgets = [200]
-
-[envs."Pendulum-v1"]
-real_budget = 200
-initial_steps = 200
-
-[compile]
-cells = 6
-
-[configs.rehearse]
-schedule = "real:100,sim:200"
-hp = ["n_steps=100", "batch_size=50", "n_epochs=1"]
-sim_horizon = 10
-eval_episodes = 1
-sim_eval_episodes = 0
-"""
+GRID = TINY.replace("seeds = [0]", "seeds = [0, 1]")
+CONFIG = "rehearse"
 
 
 @pytest.fixture(scope="module")
@@ -75,16 +59,15 @@ def test_a_ray_sweep_gives_the_local_pools_results_and_resumes(
 ) -> None:
     (tmp_path / "g.toml").write_text(GRID)
     grid = load_grid(tmp_path / "g.toml")
-    local = run_grid(grid, tmp_path / "local", jobs=2)
+    local = run_grid(grid, tmp_path / "local", jobs=2, configs=[CONFIG])
     assert [r["status"] for r in local] == ["done", "done"]
 
     # The same grid through the CLI's --ray (the Ray of the fixture, already initialized),
     # from the same prior data (collected on the driver whichever backend runs the runs).
     out = tmp_path / "ray"
     shutil.copytree(tmp_path / "local" / "data", out / "data")
-    result = CliRunner().invoke(
-        app, ["bench", str(tmp_path / "g.toml"), "--out", str(out), "--ray", "--json"]
-    )
+    args = ["bench", str(tmp_path / "g.toml"), "--out", str(out), "--ray", "--config", CONFIG]
+    result = CliRunner().invoke(app, [*args, "--json"])
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
     assert summary["runs"] == 2 and summary["failed"] == 0
@@ -100,12 +83,11 @@ def test_a_ray_sweep_gives_the_local_pools_results_and_resumes(
 
     # Again: every run is done, none is started (their logs are as they were).
     logs = {p: p.read_text() for p in out.glob("runs/*/*/*/train.log")}
-    again = CliRunner().invoke(
-        app, ["bench", str(tmp_path / "g.toml"), "--out", str(out), "--ray", "--json"]
-    )
+    again = CliRunner().invoke(app, [*args, "--json"])
     assert again.exit_code == 0, again.output
     assert json.loads(again.stdout)["table"] == summary["table"]
     assert {p: p.read_text() for p in logs} == logs
+    assert not (out / "runs/Pendulum-v1/real").exists()  # --config ran only its config
 
 
 def _children(sweep: Path) -> dict[int, int]:
@@ -147,7 +129,7 @@ def test_a_run_whose_ray_worker_dies_is_retried_from_its_checkpoint(
     sweep = (tmp_path / "sweep").resolve()
     rows: list = []
     driver = threading.Thread(
-        target=lambda: rows.extend(run_grid(grid, sweep, backend=RayBackend()))
+        target=lambda: rows.extend(run_grid(grid, sweep, backend=RayBackend(), configs=[CONFIG]))
     )
     driver.start()
     folder = sweep / "runs/Pendulum-v1/rehearse/seed0"
