@@ -43,7 +43,8 @@ A config's keys are named as the flags of ``rehearsal train`` (``sim_horizon`` f
 :func:`~rehearsal_data.train.presets.config_from_keys`, as the flags do, so a run in a
 sweep is what a user would run by hand. Each step of a run (the prior data, the first
 artifact, the training) is one library call in a worker process of its own
-(:mod:`.worker`); up to ``jobs`` runs go at once (one per core by default). The sweep
+(:mod:`.worker`); up to ``jobs`` runs go at once (one per core by default), or each run
+is a Ray task on a local Ray or a cluster (:mod:`.sweep_ray`). The sweep
 folder holds everything and makes the sweep resumable: a finished run (``summary.json``)
 is skipped, a killed one resumes from its last checkpoint::
 
