@@ -164,6 +164,7 @@ class SimDynamics:
                 config.lookup,
                 config.joint_obs_weight,
                 config.linear_ridge,
+                config.linear_bound,
             )
         )
         #: Whether each step consumes one uniform per episode.

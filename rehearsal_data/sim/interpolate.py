@@ -19,6 +19,9 @@ joint (scaled observation, scaled action) for ``lookup="joint"``, scaled action 
   (fewer than two neighbours, or a weighted Gram matrix ``Σ w_i x̃_i x̃_iᵀ + λI`` of the
   centred inputs whose condition number exceeds :data:`MAX_CONDITION`) the prediction is
   the weighted mean. A large ``λ`` shrinks the slope to 0, which is the weighted mean too.
+  With ``bound="neighbours"`` (the default) each predicted quantity is clipped to the
+  range of its neighbours' answers: the fit interpolates, it does not extrapolate (an
+  unbounded fit compounds along a long simulated episode).
 
 Both answer termination by a weighted vote (terminated when the terminating neighbours
 hold more than half of the weight), and both are meant for ``next_obs="delta"``: the next
@@ -104,6 +107,7 @@ class Interpolator:
         lookup: Literal["action", "joint"] = "joint",
         joint_obs_weight: float = 1.0,
         ridge: float = 0.01,
+        bound: Literal["neighbours", "none"] = "neighbours",
     ) -> None:
         self.tables = tables
         self.combine = combine
@@ -111,6 +115,7 @@ class Interpolator:
         self.lookup = lookup
         self.joint_obs_weight = float(joint_obs_weight)
         self.ridge = float(ridge)
+        self.bound = bound
         # What the neighbours answer: reward, then the change of each observation dimension.
         self._targets = np.column_stack([tables.reward, tables.next_obs - tables.obs])
         #: (n, act_dim [+ obs_dim]) the stored rows in the lookup's coordinates, [a, √w·o]:
@@ -176,7 +181,13 @@ class Interpolator:
         if self.combine == "linear":
             coef, fitted = self._linear_coefficients(x, weights, valid)
         # Both rules are linear in the neighbours' answers: Σ coef_i · (r_i, Δ_i).
-        mean = np.matmul(coef[:, None, :], self._targets[rows])[:, 0]
+        targets = self._targets[rows]
+        mean = np.matmul(coef[:, None, :], targets)[:, 0]
+        if self.combine == "linear" and self.bound == "neighbours":
+            # The weighted mean lies within the neighbours' answers; a fit may leave them.
+            lo = np.where(valid[:, :, None], targets, np.inf).min(axis=1)
+            hi = np.where(valid[:, :, None], targets, -np.inf).max(axis=1)
+            mean = np.clip(mean, lo, hi)
         votes = np.matmul(weights[:, None, :], t.terminated[rows, None].astype(np.float64))
         return Prediction(
             rows=rows[:, 0].astype(np.int64),

@@ -43,6 +43,7 @@ from rehearsal_data.options import OptionError, check_choices, option
 __all__ = [
     "COMBINES",
     "HALT_REWARDS",
+    "LINEAR_BOUNDS",
     "LOOKUPS",
     "NEXT_OBS",
     "PESSIMISMS",
@@ -54,11 +55,13 @@ __all__ = [
 
 Lookup = Literal["action", "joint"]
 Combine = Literal["draw", "weighted", "linear"]
+LinearBound = Literal["neighbours", "none"]
 NextObs = Literal["stored", "delta"]
 Start = Literal["episode_starts", "any", "recent", "states"]
 Pessimism = Literal["none", "penalty", "halt"]
 LOOKUPS: tuple[str, ...] = typing.get_args(Lookup)
 COMBINES: tuple[str, ...] = typing.get_args(Combine)
+LINEAR_BOUNDS: tuple[str, ...] = typing.get_args(LinearBound)
 NEXT_OBS: tuple[str, ...] = typing.get_args(NextObs)
 STARTS: tuple[str, ...] = typing.get_args(Start)
 PESSIMISMS: tuple[str, ...] = typing.get_args(Pessimism)
@@ -163,6 +166,13 @@ class SimEnvConfig:
         linear_ridge: ``λ`` of ``combine="linear"``, against the weighted variance of the
             neighbours' scaled offsets (~0.1–1 a dimension in a cell); larger shrinks the
             fit towards the weighted mean.
+        linear_bound: what keeps ``combine="linear"``'s answer near the data.
+            ``"neighbours"`` (default): each predicted quantity (the reward, each
+            dimension of the change) is clipped to the range its ``k`` neighbours
+            answered, so the fit interpolates between what was seen and never
+            extrapolates past it; the action still moves the answer within that range.
+            ``"none"``: the fit's value as it is, however far outside (on Hopper-v5 a
+            1000-step simulated episode then compounded to returns of ~1e16).
         joint_obs_weight: weight of the observation part in the ``"joint"`` distance:
             ``d² = w·|obs - obs_i|² + |a - a_i|²`` (scaled units).
         start: where episodes start. ``"episode_starts"`` (the paper's): the first
@@ -222,6 +232,11 @@ class SimEnvConfig:
     )
     linear_ridge: float = option(
         0.01, help="Ridge of combine=linear's fit (larger: nearer the weighted mean)."
+    )
+    linear_bound: LinearBound = option(
+        "neighbours",
+        help="What bounds combine=linear's answer: neighbours (clipped to the range the k "
+        "neighbours answered) or none (the fit as it is, extrapolating).",
     )
     joint_obs_weight: float = option(
         1.0, help="Weight of the observation part in the joint lookup's distance."

@@ -52,8 +52,11 @@ NORMALIZER_UPDATES = ("real", "both")
 #: How a run's recorded simulator options read where config.json lacks a key: a config
 #: written before the trainer had its own defaults (``SIM_PRESETS["default"]``) ran on the
 #: sim env's (``"paper"``), and before HALT's ``"worst"`` reward on ``"min"``. A config
-#: written since records every option, so this changes nothing for it.
-_AS_WRITTEN_BEFORE = dataclasses.replace(SIM_PRESETS["paper"], halt_reward="min")
+#: written since records every option, so this changes nothing for it. A local linear fit
+#: was unbounded before ``linear_bound``.
+_AS_WRITTEN_BEFORE = dataclasses.replace(
+    SIM_PRESETS["paper"], halt_reward="min", linear_bound="none"
+)
 #: The ``eval_budget`` of a config written before real evaluation had a budget: no limit.
 NO_EVAL_LIMIT = 2**62
 

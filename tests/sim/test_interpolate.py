@@ -60,8 +60,8 @@ def test_weighted_exact_match_takes_all_the_weight() -> None:
 
 def test_linear_fit_recovers_linear_data_and_moves_with_the_action() -> None:
     # Three points, three parameters (intercept, slope in a, slope in o): exact at λ = 0,
-    # also outside the stored actions (0.8 and 0.9 extrapolate beyond B's 0.5).
-    model = Interpolator(tables(), "linear", k=3, lookup="joint", ridge=0.0)
+    # also outside the stored actions when unbounded (0.8 and 0.9 extrapolate beyond B's 0.5).
+    model = Interpolator(tables(), "linear", k=3, lookup="joint", ridge=0.0, bound="none")
     for action in (0.2, 0.8, 0.9):
         p = ask(model, 1.0, action)
         assert p.fitted[0]
@@ -72,24 +72,45 @@ def test_linear_fit_recovers_linear_data_and_moves_with_the_action() -> None:
     assert ask(weighted, 1.0, 0.8).reward[0] == ask(weighted, 1.0, 0.9).reward[0] == 2.0
 
 
+def test_linear_fit_is_bounded_by_its_neighbours_answers() -> None:
+    # The same fit, bounded (the default): within the neighbours' rewards [0, 2] and
+    # changes [-0.5, 0.5] it is the fit itself, and it still moves with the action;
+    # past B's action 0.5 it stays at the most any neighbour answered.
+    model = Interpolator(tables(), "linear", k=3, lookup="joint", ridge=0.0)
+    inside = [ask(model, 1.0, a) for a in (-0.2, 0.2, 0.4)]
+    assert [p.reward[0] for p in inside] == pytest.approx([0.6, 1.4, 1.8])
+    assert [p.change[0, 0] for p in inside] == pytest.approx([-0.2, 0.2, 0.4])
+    for action in (0.8, 0.9, 5.0):
+        p = ask(model, 1.0, action)
+        assert p.fitted[0]
+        assert p.reward[0] == pytest.approx(2.0) and p.change[0, 0] == pytest.approx(0.5)
+    low = ask(model, 1.0, -3.0)
+    assert low.reward[0] == pytest.approx(0.0) and low.change[0, 0] == pytest.approx(-0.5)
+
+
 def test_linear_ridge_shrinks_the_slope_by_hand() -> None:
     # k = 2 by action alone: B (0.3 away) and A (0.8), weights 64/73 and 9/73. Offsets
     # from a = 0.8: x_B = -0.3, x_A = -0.8, weighted mean x̄ = -26.4/73; centred Gram
     # 144/73², and the cross term with the reward 288/73². Slope 288 / (144 + 73²·λ), the
     # value at the query ȳ - x̄·slope = 137/73 + 26.4/73 · slope. Both rows start at
     # o = 1.0 = the query's, so the observation input is 0 and adds λ on its own axis only.
+    # Unbounded: the fit's own value (2.6 lies above both neighbours' rewards).
     t = tables()
-    exact = ask(Interpolator(t, "linear", k=2, lookup="action", ridge=0.0), 1.0, 0.8)
+    exact = ask(Interpolator(t, "linear", k=2, lookup="action", ridge=0.0, bound="none"), 1.0, 0.8)
     assert not exact.fitted[0]  # the observation axis is degenerate without a ridge
     assert exact.reward[0] == pytest.approx(137 / 73)  # so: the weighted mean
-    action_only = Interpolator(t, "linear", k=2, lookup="action", joint_obs_weight=0.0, ridge=0.0)
+    action_only = Interpolator(
+        t, "linear", k=2, lookup="action", joint_obs_weight=0.0, ridge=0.0, bound="none"
+    )
     p = ask(action_only, 1.0, 0.8)
     assert p.fitted[0] and p.reward[0] == pytest.approx(137 / 73 + 26.4 / 73 * 2)  # 2.6
-    p = ask(Interpolator(t, "linear", k=2, lookup="action", ridge=144 / 73**2), 1.0, 0.8)
+    p = ask(
+        Interpolator(t, "linear", k=2, lookup="action", ridge=144 / 73**2, bound="none"), 1.0, 0.8
+    )
     assert p.fitted[0] and p.reward[0] == pytest.approx(137 / 73 + 26.4 / 73 * 1)
     assert p.change[0, 0] == pytest.approx(32 / 73 + 26.4 / 73 * 0.5)  # Δ's slope 1 → 0.5
     # A huge ridge leaves the weighted mean.
-    p = ask(Interpolator(t, "linear", k=2, lookup="action", ridge=1e12), 1.0, 0.8)
+    p = ask(Interpolator(t, "linear", k=2, lookup="action", ridge=1e12, bound="none"), 1.0, 0.8)
     assert p.reward[0] == pytest.approx(137 / 73)
 
 
@@ -134,7 +155,8 @@ LINEAR = {"combine": "linear", "k": 3, "linear_ridge": 0.0, "next_obs": "delta",
 
 def test_the_env_steps_by_the_fit_and_responds_to_the_action() -> None:
     t = env_tables()
-    env = RehearsalEnv(t, start="states", start_states=np.array([[1.0]]), **LINEAR)
+    start = {"start": "states", "start_states": np.array([[1.0]])}
+    env = RehearsalEnv(t, **start, **LINEAR, linear_bound="none")
     env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(np.array([0.8]))
     assert reward == pytest.approx(2.6) and obs.tolist() == [pytest.approx(1.8)]
@@ -142,6 +164,15 @@ def test_the_env_steps_by_the_fit_and_responds_to_the_action() -> None:
     assert info["next_cell"] == 2 and not terminated and not truncated
     env.reset(seed=0)
     assert env.step(np.array([0.6]))[1] == pytest.approx(2.2)
+    # Bounded (the default): within the neighbours' answers it responds as the fit does,
+    # past them it stays at the most they answered (B's reward 2 and change 0.5).
+    bounded = RehearsalEnv(t, **start, **LINEAR)
+    answers = []
+    for action in (0.2, 0.4, 0.8):
+        bounded.reset(seed=0)
+        obs, reward, *_ = bounded.step(np.array([action]))
+        answers.append((reward, float(obs[0])))
+    assert answers == [pytest.approx(a) for a in [(1.4, 1.2), (1.8, 1.4), (2.0, 1.5)]]
     # The nearest-neighbour lookup answers both actions with B's reward.
     copy = RehearsalEnv(t, start="states", start_states=np.array([[1.0]]), lookup="joint")
     rewards = []
@@ -167,23 +198,34 @@ def test_combining_draws_nothing(combine, same_for_every_seed) -> None:
 
 def test_eval_sim_scores_the_prediction() -> None:
     t = env_tables()
-    held = {
-        "obs": np.array([[1.0]]),
-        "action": np.array([[0.8]]),
-        "reward": np.array([2.6]),
-        "next_obs": np.array([[1.8]]),
-        "terminated": np.array([False]),
-        "episode_id": np.array([0]),
-        "step": np.array([0]),
-    }
-    one = evaluate_fidelity(t, held, horizon=1, config=SimEnvConfig(**LINEAR))["one_step"]
+
+    def held(action: float) -> dict[str, np.ndarray]:  # a real step on the linear world
+        return {
+            "obs": np.array([[1.0]]),
+            "action": np.array([[action]]),
+            "reward": np.array([1 + 2 * action]),
+            "next_obs": np.array([[1.0 + action]]),
+            "terminated": np.array([False]),
+            "episode_id": np.array([0]),
+            "step": np.array([0]),
+        }
+
+    report = evaluate_fidelity(t, held(0.4), horizon=1, config=SimEnvConfig(**LINEAR))
+    one = report["one_step"]
+    assert report["options"]["linear_bound"] == "neighbours"
     assert one["reward_mae"]["sim"] == pytest.approx(0.0, abs=1e-12)
     assert one["next_obs_error"]["sim"] == pytest.approx(0.0, abs=1e-12)
-    assert one["action_distance"]["sim"] == pytest.approx(0.3)
+    assert one["action_distance"]["sim"] == pytest.approx(0.1)
     nearest = SimEnvConfig(lookup="joint", next_obs="delta")
-    one = evaluate_fidelity(t, held, horizon=1, config=nearest)["one_step"]
-    assert one["reward_mae"]["sim"] == pytest.approx(0.6)  # B's 2 for 2.6
-    assert one["next_obs_error"]["sim"] == pytest.approx(0.3)  # B's change 0.5 for 0.8
+    one = evaluate_fidelity(t, held(0.4), horizon=1, config=nearest)["one_step"]
+    assert one["reward_mae"]["sim"] == pytest.approx(0.2)  # B's 2 for 1.8
+    assert one["next_obs_error"]["sim"] == pytest.approx(0.1)  # B's change 0.5 for 0.4
+    # Past the neighbours (0.8 > B's 0.5) only the unbounded fit is exact.
+    unbounded = SimEnvConfig(**LINEAR, linear_bound="none")
+    one = evaluate_fidelity(t, held(0.8), horizon=1, config=unbounded)["one_step"]
+    assert one["reward_mae"]["sim"] == pytest.approx(0.0, abs=1e-12)
+    one = evaluate_fidelity(t, held(0.8), horizon=1, config=SimEnvConfig(**LINEAR))["one_step"]
+    assert one["reward_mae"]["sim"] == pytest.approx(0.6)  # bounded at B's 2 for 2.6
 
 
 @pytest.mark.parametrize(

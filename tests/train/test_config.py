@@ -77,9 +77,12 @@ def _write_old_config(folder: Path, sim_options: object) -> Path:
     ("written", "meant"),
     [
         # Before the trainer had defaults of its own: the options given, the rest the sim env's.
-        ({"start": "episode_starts"}, SimEnvConfig(start="episode_starts", halt_reward="min")),
-        (None, SimEnvConfig(halt_reward="min")),
-        ({}, SimEnvConfig(halt_reward="min")),
+        (
+            {"start": "episode_starts"},
+            SimEnvConfig(start="episode_starts", halt_reward="min", linear_bound="none"),
+        ),
+        (None, SimEnvConfig(halt_reward="min", linear_bound="none")),
+        ({}, SimEnvConfig(halt_reward="min", linear_bound="none")),
         # With the trainer's defaults written out, but before HALT's "worst" reward.
         (
             {
@@ -99,10 +102,24 @@ def _write_old_config(folder: Path, sim_options: object) -> Path:
                 pessimism="halt",
                 halt_threshold=0.7,
                 halt_reward="min",
+                linear_bound="none",
             ),
         ),
         # A full-length run: horizon written as null.
-        ({"horizon": None, "halt_reward": "worst"}, SimEnvConfig(halt_reward="worst")),
+        (
+            {"horizon": None, "halt_reward": "worst"},
+            SimEnvConfig(halt_reward="worst", linear_bound="none"),
+        ),
+        # Before the local linear fit was bounded by its neighbours' answers.
+        (
+            {"next_obs": "delta", "combine": "linear", "k": 32, "halt_reward": "worst"},
+            SimEnvConfig(next_obs="delta", combine="linear", k=32, linear_bound="none"),
+        ),
+        # Since: as written.
+        (
+            {"next_obs": "delta", "combine": "linear", "k": 32, "linear_bound": "neighbours"},
+            SimEnvConfig(next_obs="delta", combine="linear", k=32, halt_reward="min"),
+        ),
     ],
 )
 def test_an_old_config_json_loads_with_the_meaning_it_had(tmp_path: Path, written, meant) -> None:
