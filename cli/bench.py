@@ -128,9 +128,10 @@ def bench(
 
             def done(row: dict) -> None:
                 advance(1)
+                final = row["final_return"]
+                shown = f"{final:.1f}" if isinstance(final, int | float) else "–"
                 stderr.print(
-                    f"{row['status']}: {row['env']} {row['config']} seed {row['seed']} "
-                    f"→ {row['final_return'] or '–'}"
+                    f"{row['status']}: {row['env']} {row['config']} seed {row['seed']} → {shown}"
                 )
 
             rows = run_grid(spec, out, backend=backend, on_done=done, configs=configs, seeds=seeds)
