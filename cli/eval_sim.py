@@ -200,6 +200,13 @@ def _print_fidelity(report: dict[str, Any]) -> None:
             fig = one[key]
             table.add_row(label, _num(fig["sim"]), _num(fig["baseline"]), fig["baseline_name"])
     stdout.print(table)
+    ends = one.get("terminations")
+    if ends and ends["real"]:
+        stdout.print(
+            f"terminations: the simulator ended {_num(100 * ends['caught'])}% of the "
+            f"{ends['real']} held-out steps that ended their episode, and "
+            f"{_num(100 * ends['false_alarms'])}% of the others"
+        )
     if "uncertainty" in one:
         unc = one["uncertainty"]
         ranks = Table(

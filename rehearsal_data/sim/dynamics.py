@@ -34,6 +34,7 @@ from rehearsal_data.errors import InputError
 from rehearsal_data.sim.interpolate import Interpolator
 from rehearsal_data.sim.options import SimEnvConfig
 from rehearsal_data.sim.tables import SimTables
+from rehearsal_data.sim.termination import TerminationTree
 from rehearsal_data.sim.uncertainty import Uncertainty
 
 __all__ = ["END_REASONS", "SimDynamics", "StepBatch"]
@@ -166,6 +167,12 @@ class SimDynamics:
                 config.linear_ridge,
                 config.linear_bound,
             )
+        )
+        #: A learned termination rule (terminate="tree"), asked at the next observation.
+        self.termination = (
+            TerminationTree.fit(tables.next_obs, tables.terminated)
+            if config.terminate == "tree"
+            else None
         )
         #: Whether each step consumes one uniform per episode.
         self.random_steps = self.discrete or (config.k > 1 and self.interpolator is None)
@@ -420,6 +427,8 @@ class SimDynamics:
             (u > cfg.halt_threshold) if cfg.pessimism == "halt" else np.zeros(len(rows), dtype=bool)
         )
         next_obs, next_cells, dead_end = self.next_states(obs, rows, change)
+        if self.termination is not None:
+            stored_terminal = self.termination(next_obs)
         new_steps = steps + 1
 
         # First reason wins: HALT distrusts the stored row altogether, a stored

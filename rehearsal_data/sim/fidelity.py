@@ -151,6 +151,7 @@ def evaluate_fidelity(
         combine=base.combine,
         linear_ridge=base.linear_ridge,
         linear_bound=base.linear_bound,
+        terminate=base.terminate,
         joint_obs_weight=base.joint_obs_weight,
         uncertainty_weights=base.uncertainty_weights,
         time_limit=None,
@@ -173,6 +174,7 @@ def evaluate_fidelity(
             "combine": cfg.combine,
             "linear_ridge": cfg.linear_ridge,
             "linear_bound": cfg.linear_bound,
+            "terminate": cfg.terminate,
             "uncertainty_weights": list(cfg.uncertainty_weights),
         },
         "holdout": {"transitions": int(n), "episodes": int(episodes)},
@@ -252,6 +254,12 @@ def _one_step(
         (term == majority).astype(np.float64),
         "majority",
     )
+    # Terminations are rare: agreement is near 1 for a sim that never ends an episode.
+    out["terminations"] = {
+        "real": int(term.sum()),
+        "caught": float(sim_terminal[term].mean()) if term.any() else None,
+        "false_alarms": float(sim_terminal[~term].mean()) if (~term).any() else None,
+    }
     out["action_distance"] = _pair(
         distance,
         _mean_cell_distance(tables, cells[idx], tables.scale_action(action[idx])),

@@ -49,6 +49,7 @@ __all__ = [
     "PESSIMISMS",
     "SIM_PRESETS",
     "STARTS",
+    "TERMINATES",
     "SimEnvConfig",
     "config_from_options",
 ]
@@ -56,12 +57,14 @@ __all__ = [
 Lookup = Literal["action", "joint"]
 Combine = Literal["draw", "weighted", "linear"]
 LinearBound = Literal["neighbours", "none"]
+Terminate = Literal["stored", "tree"]
 NextObs = Literal["stored", "delta"]
 Start = Literal["episode_starts", "any", "recent", "states"]
 Pessimism = Literal["none", "penalty", "halt"]
 LOOKUPS: tuple[str, ...] = typing.get_args(Lookup)
 COMBINES: tuple[str, ...] = typing.get_args(Combine)
 LINEAR_BOUNDS: tuple[str, ...] = typing.get_args(LinearBound)
+TERMINATES: tuple[str, ...] = typing.get_args(Terminate)
 NEXT_OBS: tuple[str, ...] = typing.get_args(NextObs)
 STARTS: tuple[str, ...] = typing.get_args(Start)
 PESSIMISMS: tuple[str, ...] = typing.get_args(Pessimism)
@@ -173,6 +176,12 @@ class SimEnvConfig:
             extrapolates past it; the action still moves the answer within that range.
             ``"none"``: the fit's value as it is, however far outside (on Hopper-v5 a
             1000-step simulated episode then compounded to returns of ~1e16).
+        terminate: when a step ends the episode as terminated
+            (:mod:`rehearsal_data.sim.termination`). ``"stored"`` (default): when the
+            stored transition it takes did (``k > 1`` combines: the neighbours' weighted
+            vote). ``"tree"``: when a decision tree fitted on the stored next observations
+            and their flags says the simulated next observation ends it (a learned
+            termination rule, as MBPO's hand-written ones).
         joint_obs_weight: weight of the observation part in the ``"joint"`` distance:
             ``d² = w·|obs - obs_i|² + |a - a_i|²`` (scaled units).
         start: where episodes start. ``"episode_starts"`` (the paper's): the first
@@ -237,6 +246,12 @@ class SimEnvConfig:
         "neighbours",
         help="What bounds combine=linear's answer: neighbours (clipped to the range the k "
         "neighbours answered) or none (the fit as it is, extrapolating).",
+    )
+    terminate: Terminate = option(
+        "stored",
+        help="When a step ends the episode: stored (the stored transition's flag; k > 1 "
+        "combines: the neighbours' vote) or tree (a decision tree fitted on the stored "
+        "next observations, asked at the simulated one).",
     )
     joint_obs_weight: float = option(
         1.0, help="Weight of the observation part in the joint lookup's distance."
