@@ -154,10 +154,21 @@ class ActionIndex:
         faiss.write_index(self.index, str(path))
 
     @classmethod
-    def load(cls, path: str | Path) -> ActionIndex:
-        """Read an index written by :meth:`save`."""
+    def load(cls, path: str | Path, *, mmap: bool = False) -> ActionIndex:
+        """Read an index written by :meth:`save`.
+
+        Args:
+            path: the ``index.faiss`` file.
+            mmap: map the inverted lists (the stored actions and their row ids) from the
+                file instead of reading them into memory, so processes share them
+                (FAISS's ``IO_FLAG_MMAP_IFC``, or ``IO_FLAG_MMAP`` on a FAISS without it;
+                both serve ``IndexIVFFlat``, with the same search results).
+        """
+        flags = 0
+        if mmap:
+            flags = getattr(faiss, "IO_FLAG_MMAP_IFC", faiss.IO_FLAG_MMAP)
         try:
-            index = faiss.read_index(str(path))
+            index = faiss.read_index(str(path), flags)
         except RuntimeError as exc:
             raise InputError(
                 f"{path}: not a FAISS index ({' '.join(str(exc).split())[:200]})"

@@ -20,6 +20,16 @@ content, without that field: :func:`manifest_digest`), that the id is the one it
 give, and every file's sha256, so no byte of an artifact changes unseen. An artifact of
 format version 1, made before manifests carried a digest, still loads, marked
 ``manifest_verified = False`` (its files are checked; recompile it to cover the manifest).
+
+Loading memory-maps the transition arrays (``np.load(..., mmap_mode="r")``) and the
+action index (FAISS's mmap flag), after each file's sha256 has been computed by streaming
+it from disk (:func:`~rehearsal_data.data.integrity.sha256_file`, file reads, no array in
+memory). So opening an artifact costs the checksums, not a private copy of the table, and
+N processes stepping one artifact share its pages through the page cache. The mapped
+arrays are read-only: an artifact is never changed in place. The checks cover the files as
+they were at load; an artifact directory is never rewritten (the compiler writes a new
+one and renames it into place), which is what makes mapping it safe.
+``SimArtifact.load(path, mmap=False)`` reads everything into private memory instead.
 """
 
 from __future__ import annotations
@@ -137,7 +147,7 @@ class SimArtifact:
         coverage: dict of per-cell arrays, see :data:`COVERAGE_FIELDS`.
     """
 
-    def __init__(self, path: Path, manifest: dict[str, Any]) -> None:
+    def __init__(self, path: Path, manifest: dict[str, Any], *, mmap: bool = True) -> None:
         self.path = path
         self.manifest = manifest
         self.artifact_id: str = manifest["artifact_id"]
@@ -150,12 +160,14 @@ class SimArtifact:
         self.action_space: spaces.Space[Any] = space_from_dict(manifest["spaces"]["action"])
         #: False for an artifact of format version 1 (no digest of the manifest to check).
         self.manifest_verified: bool = DIGEST_FIELD in manifest
+        #: Whether the arrays and the index are memory-mapped (read-only) or private copies.
+        self.mmap = mmap
         for name in TRANSITION_COLUMNS:
-            setattr(self, name, _load_npy(path / "transitions" / f"{name}.npy"))
-        self.cell_offsets: np.ndarray = _load_npy(path / "cell_offsets.npy")
+            setattr(self, name, _load_npy(path / "transitions" / f"{name}.npy", mmap))
+        self.cell_offsets: np.ndarray = _load_npy(path / "cell_offsets.npy", mmap)
         self.scaler = Scaler.from_dict(_load_json(path / "scaling.json"))
         self.discretizer = Discretizer.load(path, "discretizer")
-        self.action_index = ActionIndex.load(path / "index.faiss")
+        self.action_index = ActionIndex.load(path / "index.faiss", mmap=mmap)
         self.coverage: dict[str, np.ndarray] = read_npz(path / "coverage.npz")
         self._check_consistent()
 
@@ -172,9 +184,14 @@ class SimArtifact:
     next_cell: np.ndarray
 
     @classmethod
-    def load(cls, path: str | Path) -> SimArtifact:
+    def load(cls, path: str | Path, *, mmap: bool = True) -> SimArtifact:
         """Open an artifact directory, verifying its format, its manifest's digest and id,
         and every file's sha256.
+
+        Args:
+            path: the artifact directory.
+            mmap: memory-map the transition arrays and the action index (read-only,
+                shared between processes); False reads them into private memory.
 
         Raises:
             InputError: not an artifact, a foreign or newer format (both versions named),
@@ -191,7 +208,7 @@ class SimArtifact:
                     f"artifact {path}: {name} is corrupt (sha256 differs from manifest.json); "
                     "recompile with rehearsal compile-sim"
                 )
-        return cls(path, manifest)
+        return cls(path, manifest, mmap=mmap)
 
     @property
     def n_cells(self) -> int:
@@ -455,8 +472,8 @@ def _load_json(path: Path) -> dict[str, Any]:
     return data
 
 
-def _load_npy(path: Path) -> np.ndarray:
+def _load_npy(path: Path, mmap: bool = False) -> np.ndarray:
     try:
-        return np.load(path, allow_pickle=False)
+        return np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
     except (OSError, ValueError) as exc:
         raise InputError(f"{path}: not a readable .npy array ({exc})") from None

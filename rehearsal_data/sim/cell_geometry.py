@@ -177,7 +177,7 @@ def action_gap(tables: SimTables, n_probes: int = PROBE_ACTIONS) -> np.ndarray |
         query_cells = np.repeat(cells, n_probes)
         queries = np.tile(probes, (len(cells), 1))
         rows, _ = tables.search(query_cells, queries.astype(np.float32), 1)
-        dist = np.linalg.norm(queries - tables.scaled_action[rows[:, 0]], axis=1)
+        dist = np.linalg.norm(queries - tables.rows("scaled_action", rows[:, 0]), axis=1)
         gap[cells] = dist.reshape(len(cells), n_probes).mean(axis=1)
     tables._action_gap = gap  # type: ignore[attr-defined]
     return gap

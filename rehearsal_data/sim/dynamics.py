@@ -213,7 +213,7 @@ class SimDynamics:
         else:  # "recent": the latest episodes' rows, dataset order = (episode_id, step)
             order = np.lexsort((t.step, t.episode_id))
             rows = np.sort(order[-cfg.recent_n :])
-        return rows, t.obs[rows], t.cell[rows]
+        return rows, t.rows("obs", rows), t.cell[rows]
 
     @property
     def n_starts(self) -> int:
@@ -281,7 +281,7 @@ class SimDynamics:
                 rows = found[np.arange(len(cells)), pick].astype(np.int64)
         else:
             rows, fallback = self._bounded_discrete_lookup(cells, query, uniforms)
-        distance = np.linalg.norm(t.scaled_action[rows] - scaled, axis=1)
+        distance = np.linalg.norm(t.rows("scaled_action", rows) - scaled, axis=1)
         return rows, distance, fallback
 
     def _bounded_discrete_lookup(
@@ -307,7 +307,7 @@ class SimDynamics:
         (a single sub-env's usual case; same answer, tie for tie)."""
         t = self.tables
         lo = int(t.cell_offsets[cell])
-        d2 = (t.action[lo : lo + int(t.counts[cell]), 0] - query[0, 0]) ** 2
+        d2 = (t.rows("action", slice(lo, lo + int(t.counts[cell])))[:, 0] - query[0, 0]) ** 2
         best = d2.min()
         tied = np.flatnonzero(d2 == best)
         pick = min(int(uniform * len(tied)), len(tied) - 1)
@@ -326,7 +326,7 @@ class SimDynamics:
         """
         t = self.tables
         _, seg_start, seg, flat = cell_segments(t, cells)
-        d2 = (t.action[flat, 0] - query[seg, 0]) ** 2
+        d2 = (t.rows("action", flat)[:, 0] - query[seg, 0]) ** 2
         best = np.minimum.reduceat(d2, seg_start)
         is_best = d2 == best[seg]
         ties = np.add.reduceat(is_best.astype(np.int64), seg_start)
@@ -361,9 +361,9 @@ class SimDynamics:
         """
         t = self.tables
         if self.config.next_obs == "stored":
-            return t.next_obs[rows], t.next_cell[rows], t.dead_end[rows]
+            return t.rows("next_obs", rows), t.next_cell[rows], t.dead_end[rows]
         if change is None:
-            change = t.next_obs[rows] - t.obs[rows]
+            change = t.rows("next_obs", rows) - t.rows("obs", rows)
         moved = np.asarray(obs, dtype=np.float64) + change
         np.clip(moved, self._obs_low, self._obs_high, out=moved)
         cells = t.assign_cells(moved)
@@ -410,7 +410,7 @@ class SimDynamics:
             p = self.interpolator.predict(cells, scaled_obs, t.scale_action(query))
             rows, distance, fallback = p.rows, p.action_distance, np.zeros(len(cells), dtype=bool)
             reward, stored_terminal, change = p.reward, p.terminated, p.change
-        stitch = np.linalg.norm(scaled_obs - t.scaled_obs[rows], axis=1)
+        stitch = np.linalg.norm(scaled_obs - t.rows("scaled_obs", rows), axis=1)
         u = self.uncertainty(cells, distance, stitch)
         penalty = np.zeros_like(reward)
         if cfg.pessimism == "penalty":

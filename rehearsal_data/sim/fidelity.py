@@ -258,7 +258,7 @@ def _one_step(
         "mean over the cell's actions",
     )
     out["discrete_fallbacks"] = int(fallback.sum())
-    stitch = np.linalg.norm(scaled_now - tables.scaled_obs[rows], axis=1)
+    stitch = np.linalg.norm(scaled_now - tables.rows("scaled_obs", rows), axis=1)
     out["uncertainty"] = _uncertainty_ranks(
         dyn, cells[idx], distance, stitch, sim_err, np.abs(sim_reward - reward)
     )
@@ -307,7 +307,7 @@ def _mean_cell_distance(tables: SimTables, cells: np.ndarray, scaled: np.ndarray
     for part in bounded_slices(tables.counts[cells], dynamics.MAX_SEGMENT_ROWS):
         c, q = cells[part], scaled[part]
         lens, _, seg, flat = cell_segments(tables, c)
-        d = np.linalg.norm(tables.scaled_action[flat] - q[seg], axis=1)
+        d = np.linalg.norm(tables.rows("scaled_action", flat) - q[seg], axis=1)
         out[part] = np.bincount(seg, weights=d, minlength=len(c)) / lens
     return out
 

@@ -4,12 +4,20 @@
 (``docs/architecture.md``, "sim → env: the artifact"); the env, the vector env, coverage
 and fidelity read only this. Rows are the artifact's transitions sorted by the cell of
 ``obs``: rows of cell ``c`` are ``cell_offsets[c]:cell_offsets[c + 1]``.
+
+The tables keep the artifact's own arrays (memory-mapped when the artifact is: shared
+between processes, never written) and convert only the rows a step reads
+(:meth:`SimTables.rows`). The whole-table float64 views (``obs``, ``scaled_obs``, ...)
+are built on first use, for the callers that need every row (coverage, the cell
+geometry, the interpolating and joint lookups): a float64 copy of a 10M-row table is
+gigabytes of private memory a process stepping the paper's lookup never needs.
 """
 
 from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +27,10 @@ from gymnasium import spaces
 from rehearsal_data.data.spaces import check_supported
 from rehearsal_data.errors import InputError
 
-__all__ = ["SimTables", "load_tables", "tables_of"]
+__all__ = ["TABLE_NAMES", "SimTables", "load_tables", "tables_of"]
+
+#: The per-row float64 tables :meth:`SimTables.rows` reads.
+TABLE_NAMES = ("obs", "action", "next_obs", "scaled_obs", "scaled_action")
 
 SearchFn = Callable[[np.ndarray, np.ndarray, int], tuple[np.ndarray, np.ndarray]]
 ArrayFn = Callable[[np.ndarray], np.ndarray]
@@ -78,10 +89,11 @@ class SimTables:
         n = len(reward)
         if n == 0:
             raise InputError("simulator: the artifact holds no transitions")
-        self.obs = np.asarray(obs, dtype=np.float64).reshape(n, -1)
-        self.action = np.asarray(action, dtype=np.float64).reshape(n, -1)
+        # float32 or float64 arrays are kept as they are (an artifact's mapped pages);
+        # the float64 values a caller sees are the same either way.
+        self._obs, self._action = _as_float(obs, n), _as_float(action, n)
+        self._next_obs = _as_float(next_obs, n)
         self.reward = np.asarray(reward, dtype=np.float64)
-        self.next_obs = np.asarray(next_obs, dtype=np.float64).reshape(n, -1)
         self.terminated = np.asarray(terminated, dtype=bool)
         self.episode_id = np.asarray(episode_id, dtype=np.int64)
         self.step = np.asarray(step, dtype=np.int64)
@@ -98,8 +110,8 @@ class SimTables:
 
         self.n_rows = n
         self.n_cells = len(self.cell_offsets) - 1
-        self.obs_dim = self.obs.shape[1]
-        self.act_dim = self.action.shape[1]
+        self.obs_dim = self._obs.shape[1]
+        self.act_dim = self._action.shape[1]
         self.discrete = isinstance(action_space, spaces.Discrete)
         #: (n_cells,) int64 stored transitions per cell.
         self.counts = np.diff(self.cell_offsets)
@@ -112,10 +124,58 @@ class SimTables:
         self.dead_end = ~valid_next | (
             self.counts[np.clip(self.next_cell, 0, self.n_cells - 1)] == 0
         )
-        #: (n, act_dim) float64 and (n, obs_dim) float64 scaled actions and observations.
-        self.scaled_action = self.scale_action(self.action)
-        self.scaled_obs = self.scale_obs(self.obs)
         self._joint_indexes: dict[float, Any] = {}
+
+    @cached_property
+    def obs(self) -> np.ndarray:
+        """(n, obs_dim) float64 observations (built on first use)."""
+        return np.asarray(self._obs, dtype=np.float64)
+
+    @cached_property
+    def action(self) -> np.ndarray:
+        """(n, act_dim) float64 actions (built on first use)."""
+        return np.asarray(self._action, dtype=np.float64)
+
+    @cached_property
+    def next_obs(self) -> np.ndarray:
+        """(n, obs_dim) float64 next observations (built on first use)."""
+        return np.asarray(self._next_obs, dtype=np.float64)
+
+    @cached_property
+    def scaled_obs(self) -> np.ndarray:
+        """(n, obs_dim) float64 scaled observations (built on first use)."""
+        return self.scale_obs(self._obs)
+
+    @cached_property
+    def scaled_action(self) -> np.ndarray:
+        """(n, act_dim) float64 scaled actions (built on first use)."""
+        return self.scale_action(self._action)
+
+    def rows(self, name: str, rows: np.ndarray | slice) -> np.ndarray:
+        """Some rows of one of :data:`TABLE_NAMES`, as float64, without building the table.
+
+        Equal to ``getattr(self, name)[rows]`` (scaling is per row), and read from that
+        table when it has been built.
+
+        Args:
+            name: ``"obs"``, ``"action"``, ``"next_obs"``, ``"scaled_obs"`` or
+                ``"scaled_action"``.
+            rows: (m,) int row indices, or a slice.
+
+        Returns:
+            (m, dim) float64.
+        """
+        built = self.__dict__.get(name)
+        if built is not None:
+            return built[rows]
+        if name == "scaled_obs":
+            return self.scale_obs(self._obs[rows])
+        if name == "scaled_action":
+            return self.scale_action(self._action[rows])
+        if name not in TABLE_NAMES:
+            raise KeyError(f"SimTables.rows: unknown table {name!r}; expected one of {TABLE_NAMES}")
+        raw: np.ndarray = getattr(self, f"_{name}")
+        return np.asarray(raw[rows], dtype=np.float64)
 
     def scale_obs(self, obs: np.ndarray) -> np.ndarray:
         """(m, obs_dim) raw → (m, obs_dim) float64 scaled observations."""
@@ -204,6 +264,14 @@ def tables_of(artifact: Any) -> SimTables:
     with contextlib.suppress(AttributeError):  # a slotted artifact: no cache, still correct
         artifact._rehearsal_sim_tables = tables
     return tables
+
+
+def _as_float(values: Any, n: int) -> np.ndarray:
+    """``values`` as an (n, dim) float array, not copied when already float32 or float64."""
+    arr = np.asarray(values)
+    if arr.dtype not in (np.float32, np.float64):
+        arr = arr.astype(np.float64)
+    return arr.reshape(n, -1)
 
 
 def _artifact_arrays(artifact: Any) -> dict[str, Any]:
