@@ -20,6 +20,7 @@ Example:
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -77,33 +78,64 @@ class ActionIndex:
             the index; row ids are positions in ``scaled_actions``.
         """
         x = np.ascontiguousarray(scaled_actions, dtype=np.float32)
+        if x.ndim != 2:
+            raise InputError(f"action index: expected (n, dim) actions, got {x.shape}")
+        return cls.build_from([x], cell_offsets, x.shape[1])
+
+    @classmethod
+    def build_from(
+        cls, chunks: Iterable[np.ndarray], cell_offsets: np.ndarray, dim: int
+    ) -> ActionIndex:
+        """Index actions sorted by cell, given as consecutive blocks of rows that each end
+        on a cell boundary (a compile that does not hold all the rows at once); the same
+        index as :meth:`build` on the blocks laid end to end.
+
+        Args:
+            chunks: (m_i, dim) float32 blocks, in row order, each ending where a cell ends.
+            cell_offsets: (n_cells + 1,) int64 offsets of the whole table.
+            dim: the width of a scaled action.
+        """
         offsets = np.asarray(cell_offsets, dtype=np.int64)
-        if x.ndim != 2 or offsets.ndim != 1 or len(offsets) < 2 or offsets[-1] != len(x):
-            raise InputError(
-                f"action index: expected (n, dim) actions and (n_cells + 1,) offsets ending at n, "
-                f"got {x.shape} and {offsets.shape}"
-            )
+        if offsets.ndim != 1 or len(offsets) < 2:
+            raise InputError(f"action index: expected (n_cells + 1,) offsets, got {offsets.shape}")
         counts = np.diff(offsets)
         if np.any(counts < 0):
             raise InputError("action index: cell_offsets must be non-decreasing")
-        n_cells, dim = len(counts), x.shape[1]
-        cells = np.repeat(np.arange(n_cells, dtype=np.int64), counts)
-        centroids = np.zeros((n_cells, dim), dtype=np.float32)
-        occupied = counts > 0
-        if occupied.any():  # rows are sorted by cell: one contiguous run per occupied cell
-            sums = np.add.reduceat(x.astype(np.float64), offsets[:-1][occupied], axis=0)
-            centroids[occupied] = sums / counts[occupied][:, None]
+        n_cells = len(counts)
         quantizer = faiss.IndexFlatL2(dim)
-        quantizer.add(centroids)
         index = faiss.IndexIVFFlat(quantizer, dim, n_cells, faiss.METRIC_L2)
         index.is_trained = True
         index.own_fields = True
         # The IVF index owns (and frees) its quantizer now; `this` is SWIG's proxy handle,
         # which faiss's stubs do not declare.
         quantizer.this.disown()  # type: ignore[attr-defined]
-        if len(x):
-            ids = np.arange(len(x), dtype=np.int64)
+        centroids = np.zeros((n_cells, dim), dtype=np.float32)
+        start = 0
+        for chunk in chunks:
+            x = np.ascontiguousarray(chunk, dtype=np.float32)
+            stop = start + len(x)
+            lo = int(np.searchsorted(offsets, start, side="right")) - 1
+            hi = int(np.searchsorted(offsets, stop, side="left"))
+            if x.ndim != 2 or x.shape[1] != dim or stop > offsets[-1] or offsets[hi] != stop:
+                raise InputError(
+                    f"action index: a block of shape {x.shape} at row {start} does not end on a "
+                    f"cell boundary of {offsets[-1]} rows of width {dim}"
+                )
+            if not len(x):
+                continue
+            # Each occupied cell's mean action (one contiguous run of rows per cell).
+            occupied = lo + np.flatnonzero(counts[lo:hi] > 0)
+            sums = np.add.reduceat(x.astype(np.float64), offsets[occupied] - start, axis=0)
+            centroids[occupied] = sums / counts[occupied][:, None]
+            cells = np.repeat(np.arange(lo, hi, dtype=np.int64), counts[lo:hi])
+            ids = np.arange(start, stop, dtype=np.int64)
             index.add_core(len(x), faiss.swig_ptr(x), faiss.swig_ptr(ids), faiss.swig_ptr(cells))
+            start = stop
+        if start != offsets[-1]:
+            raise InputError(
+                f"action index: {start} rows given, cell_offsets end at {int(offsets[-1])}"
+            )
+        quantizer.add(centroids)
         return cls(index)
 
     def search(

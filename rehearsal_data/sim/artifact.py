@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Iterator, Mapping
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, Protocol
@@ -58,6 +59,7 @@ __all__ = [
     "SimArtifact",
     "artifact_id_for",
     "cell_coverage",
+    "cell_slices",
     "manifest_digest",
     "read_manifest",
     "sha256_file",
@@ -283,68 +285,107 @@ class ObsScaler(Protocol):
 
 
 def cell_coverage(
-    columns: dict[str, np.ndarray],
+    columns: Mapping[str, Any],
     cell_offsets: np.ndarray,
     scaler: ObsScaler,
     batch: int = 65_536,
 ) -> dict[str, np.ndarray]:
     """The per-cell coverage arrays (:data:`COVERAGE_FIELDS`) of rows sorted by cell.
 
+    Reads the columns only in slices of about ``batch`` rows (the cells' centres in
+    slices of exactly ``batch`` rows, everything else in slices of whole cells), so a
+    column may be an array on disk read slice by slice; the figures do not depend on
+    how the rows are held.
+
     Args:
         columns: ``obs`` (n, obs_dim), ``action`` (n, act_dim), ``reward``, ``terminated``,
-            ``truncated``, ``cell``, ``next_cell`` (n,), rows sorted by ``cell``.
+            ``truncated``, ``cell``, ``next_cell`` (n,), rows sorted by ``cell``: arrays, or
+            anything sliced like one (``columns["obs"][a:b]`` gives an array).
         cell_offsets: (n_cells + 1,) int64.
         scaler: scales ``obs`` for the radius.
 
     Returns:
         dict of (n_cells,) arrays.
     """
-    cell, next_cell = columns["cell"], columns["next_cell"]
-    n_cells = len(cell_offsets) - 1
-    counts = np.diff(cell_offsets).astype(np.int64)
-    leads_nowhere = (counts[next_cell] == 0) & ~columns["terminated"]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean_reward = np.bincount(cell, weights=columns["reward"], minlength=n_cells) / counts
-    # Radius: the largest distance of a cell's scaled observations from their mean.
-    obs = columns["obs"]
+    offsets = np.asarray(cell_offsets, dtype=np.int64)
+    n, n_cells = int(offsets[-1]), len(offsets) - 1
+    counts = np.diff(offsets).astype(np.int64)
+    obs, cell = columns["obs"], columns["cell"]
+    # Centres of each cell's scaled observations (summed in fixed slices of rows).
     sums = np.zeros((n_cells, obs.shape[1]))
-    for start in range(0, len(cell), batch):
+    for start in range(0, n, batch):
         scaled = scaler.transform_obs(obs[start : start + batch]).astype(np.float64)
-        c = cell[start : start + batch]
+        c = np.asarray(cell[start : start + batch])
         for j in range(scaled.shape[1]):
             sums[:, j] += np.bincount(c, weights=scaled[:, j], minlength=n_cells)
     centers = sums / np.maximum(counts, 1)[:, None]
-    dist = np.empty(len(cell))
-    for start in range(0, len(cell), batch):
-        scaled = scaler.transform_obs(obs[start : start + batch]).astype(np.float64)
-        dist[start : start + batch] = np.linalg.norm(
-            scaled - centers[cell[start : start + batch]], axis=1
-        )
+    reward_sum = np.zeros(n_cells)
+    figures = {name: np.zeros(n_cells, dtype=np.int64) for name in _COUNTED}
     radius = np.full(n_cells, np.nan)
-    occupied = counts > 0
-    if occupied.any():
-        # Rows are sorted by cell, so each occupied cell is one contiguous run.
-        radius[occupied] = np.maximum.reduceat(dist, cell_offsets[:-1][occupied])
+    # Everything else over slices of whole cells: a cell's rows are one contiguous run,
+    # summed in row order as one pass over all the rows would.
+    for lo, hi in cell_slices(offsets, batch):
+        a, b = int(offsets[lo]), int(offsets[hi])
+        if a == b:
+            continue
+        c = np.asarray(cell[a:b])
+        local = c - lo
+        terminated = np.asarray(columns["terminated"][a:b])
+        leads_nowhere = (counts[np.asarray(columns["next_cell"][a:b])] == 0) & ~terminated
+        k = hi - lo
+        reward_sum[lo:hi] = np.bincount(local, weights=columns["reward"][a:b], minlength=k)
+        for name, flags in (
+            ("terminals", terminated),
+            ("truncations", np.asarray(columns["truncated"][a:b])),
+            ("dead_ends", leads_nowhere),
+        ):
+            figures[name][lo:hi] = np.bincount(local, weights=flags, minlength=k).astype(np.int64)
+        figures["distinct_actions"][lo:hi] = distinct_per_cell(
+            c, np.asarray(columns["action"][a:b]), n_cells
+        )[lo:hi]
+        scaled = scaler.transform_obs(obs[a:b]).astype(np.float64)
+        dist = np.linalg.norm(scaled - centers[c], axis=1)
+        occupied = np.flatnonzero(counts[lo:hi] > 0)
+        radius[lo + occupied] = np.maximum.reduceat(dist, offsets[lo + occupied] - a)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_reward = reward_sum / counts
     return {
         "transitions": counts,
-        "distinct_actions": distinct_per_cell(cell, columns["action"], n_cells),
-        "terminals": np.bincount(cell, weights=columns["terminated"], minlength=n_cells).astype(
-            np.int64
-        ),
-        "truncations": np.bincount(cell, weights=columns["truncated"], minlength=n_cells).astype(
-            np.int64
-        ),
-        "dead_ends": np.bincount(cell, weights=leads_nowhere, minlength=n_cells).astype(np.int64),
+        "distinct_actions": figures["distinct_actions"],
+        "terminals": figures["terminals"],
+        "truncations": figures["truncations"],
+        "dead_ends": figures["dead_ends"],
         "mean_reward": mean_reward,
         "radius": radius,
     }
+
+
+#: The integer per-cell figures :func:`cell_coverage` counts slice by slice.
+_COUNTED = ("distinct_actions", "terminals", "truncations", "dead_ends")
+
+
+def cell_slices(cell_offsets: np.ndarray, rows: int) -> Iterator[tuple[int, int]]:
+    """Consecutive ranges of whole cells ``[lo, hi)`` of about ``rows`` rows each (one
+    cell larger than ``rows`` is a range of its own), covering every cell.
+
+    Args:
+        cell_offsets: (n_cells + 1,) int64 non-decreasing row offsets.
+        rows: the rows wanted per range.
+    """
+    offsets = np.asarray(cell_offsets, dtype=np.int64)
+    n_cells, lo = len(offsets) - 1, 0
+    while lo < n_cells:
+        hi = int(np.searchsorted(offsets, offsets[lo] + rows, side="right")) - 1
+        hi = min(max(hi, lo + 1), n_cells)
+        yield lo, hi
+        lo = hi
 
 
 def write_artifact(
     directory: Path,
     *,
     manifest: dict[str, Any],
-    columns: dict[str, np.ndarray],
+    columns: Mapping[str, np.ndarray] | None,
     cell_offsets: np.ndarray,
     scaler: Scaler,
     discretizer: Discretizer,
@@ -358,14 +399,19 @@ def write_artifact(
             and renames it, so a crash never leaves a half artifact under the final name).
         manifest: the manifest's fields except ``format``, ``format_version``,
             ``package_version`` and ``files``, which are filled in here.
-        columns: every :data:`TRANSITION_COLUMNS` array, rows sorted by cell.
+        columns: every :data:`TRANSITION_COLUMNS` array, rows sorted by cell; or None
+            when ``transitions/<name>.npy`` are already in ``directory`` (a streamed
+            compile writes them in place).
         cell_offsets, scaler, discretizer, action_index, coverage: the other parts.
     """
-    (directory / "transitions").mkdir()
+    (directory / "transitions").mkdir(exist_ok=columns is None)
     written: list[Path] = []
     for name, dtype in TRANSITION_COLUMNS.items():
         file = directory / "transitions" / f"{name}.npy"
-        np.save(file, np.ascontiguousarray(columns[name], dtype=dtype), allow_pickle=False)
+        if columns is not None:
+            np.save(file, np.ascontiguousarray(columns[name], dtype=dtype), allow_pickle=False)
+        elif not file.is_file():
+            raise FileNotFoundError(f"write_artifact: {file} was not written")
         written.append(file)
     np.save(
         directory / "cell_offsets.npy", np.asarray(cell_offsets, dtype=np.int64), allow_pickle=False

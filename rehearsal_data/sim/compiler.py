@@ -13,6 +13,13 @@ The steps (each seeded, so the same inputs give the same artifact):
 4. sort the rows by cell (stable, so rows keep dataset order within a cell);
 5. build the action index and the per-cell coverage arrays, and write the artifact.
 
+That compile holds every transition in memory (about 1.7× the artifact's size at its
+peak). A *streamed* compile (:mod:`rehearsal_data.sim.compile_streamed`) does the same
+steps over rows spilled to disk, with a two-pass counting sort by cell instead of the
+in-memory sort, and writes the very same artifact (same files, same id) in a fraction
+of the memory. ``streamed=None`` (the default) picks it when the in-memory compile's
+estimated peak (:func:`in_memory_estimate`) exceeds half the memory available.
+
 Example::
 
     from rehearsal_data.data.store import TransitionStore
@@ -57,14 +64,21 @@ from rehearsal_data.sim.artifact import (
     read_manifest,
     write_artifact,
 )
+from rehearsal_data.sim.compile_streamed import (
+    BATCH_ROWS,
+    Built,
+    build_streamed,
+    fit_sample_rows,
+)
 from rehearsal_data.sim.discretizers import DISCRETIZERS, AutoDiscretizer, make_discretizer
 from rehearsal_data.sim.scaling import SCALING_METHODS, Scaler
 
-__all__ = ["CompileConfig", "compile_arrays", "compile_sim"]
+__all__ = ["CompileConfig", "compile_arrays", "compile_sim", "in_memory_estimate"]
 
-#: Rows per batch when streaming, scaling and assigning cells.
-BATCH_ROWS = 65_536
 Progress = Callable[[int], None]
+#: The in-memory compile's peak over the artifact's size (measured at 10M Hopper-sized
+#: transitions: 1.4× with k-means cells, 1.6× with the 1M-cell grid; rounded up).
+IN_MEMORY_PEAK_RATIO = 1.75
 
 
 @dataclass(frozen=True)
@@ -159,6 +173,7 @@ def compile_sim(
     refit: bool = False,
     batch_size: int = BATCH_ROWS,
     progress: Progress | None = None,
+    streamed: bool | None = None,
 ) -> SimArtifact:
     """Compile a version of a :class:`~rehearsal_data.data.store.TransitionStore`.
 
@@ -175,6 +190,9 @@ def compile_sim(
             still recorded. For a dataset that has outgrown the parent's cells.
         batch_size: rows per streamed batch.
         progress: called with the number of rows read, batch by batch.
+        streamed: True: compile from rows spilled to disk, in bounded memory; False: in
+            memory; None: streamed when :func:`in_memory_estimate` exceeds half the
+            memory available now. The artifact is the same either way.
 
     Returns:
         the loaded artifact.
@@ -201,7 +219,9 @@ def compile_sim(
         fingerprint=store.fingerprint(resolved),
         dataset={"path": str(Path(store.path).resolve()), "version": int(resolved)},
     )
-    return _compile(source, Path(out_dir), config or CompileConfig(), parent, progress, refit)
+    return _compile(
+        source, Path(out_dir), config or CompileConfig(), parent, progress, refit, streamed
+    )
 
 
 def compile_arrays(
@@ -214,6 +234,7 @@ def compile_arrays(
     env_id: str | None = None,
     dataset: Mapping[str, Any] | None = None,
     parent: SimArtifact | str | Path | None = None,
+    streamed: bool | None = None,
 ) -> SimArtifact:
     """Compile transitions given as numpy arrays (no store needed; for tests and notebooks).
 
@@ -221,7 +242,7 @@ def compile_arrays(
         columns: ``obs`` (n, obs_dim), ``action`` (n, act_dim) (or (n,) for Discrete),
             ``reward`` (n,), ``next_obs`` (n, obs_dim), ``terminated`` (n,), and optionally
             ``truncated`` (n,), ``episode_id`` (n,), ``step`` (n,).
-        out_dir, config, parent: as for :func:`compile_sim`.
+        out_dir, config, parent, streamed: as for :func:`compile_sim`.
         observation_space, action_space: the spaces of the data.
         env_id: the source env's id, if any.
         dataset: provenance to record (``path``, ``version``); default ``{"path": None,
@@ -251,7 +272,7 @@ def compile_arrays(
         fingerprint=f"arrays:{digest.hexdigest()}",
         dataset=dict(dataset) if dataset is not None else {"path": None, "version": None},
     )
-    return _compile(source, Path(out_dir), config or CompileConfig(), parent, None)
+    return _compile(source, Path(out_dir), config or CompileConfig(), parent, None, False, streamed)
 
 
 def _compile(
@@ -261,6 +282,7 @@ def _compile(
     parent: SimArtifact | str | Path | None,
     progress: Progress | None,
     refit: bool = False,
+    streamed: bool | None = None,
 ) -> SimArtifact:
     check_supported(source.observation_space, source.action_space)
     if isinstance(parent, str | Path):
@@ -290,15 +312,102 @@ def _compile(
     if existing is not None:
         return existing
 
+    fitted = None
+    if parent is not None and not refit:
+        fit_transitions = int(
+            parent.manifest.get("fit_transitions", parent.manifest["transitions"])
+        )
+        fitted = (parent.scaler, parent.discretizer, fit_transitions)
+    od, ad = obs_dim(source.observation_space), action_dim(source.action_space)
+    if streamed is None:
+        streamed = in_memory_estimate(source.n, od, ad) > _available_memory() / 2
+    with _atomic_directory(out_dir) as tmp:
+        if streamed:
+            built = build_streamed(
+                source.batches,
+                source.n,
+                source.observation_space,
+                source.action_space,
+                config,
+                fitted,
+                tmp,
+                progress,
+            )
+        else:
+            built = _build_in_memory(source, config, fitted, progress)
+        n_cells = int(built.discretizer.n_cells_)
+        empty = int(np.sum(built.coverage["transitions"] == 0))
+        if empty:
+            warnings.warn(
+                f"{empty} of {n_cells} cells hold no transitions (entering one ends an episode "
+                "as a dead end); consider fewer cells",
+                stacklevel=2,
+            )
+        manifest = {
+            "artifact_id": artifact_id,
+            "dataset": source.dataset,
+            "dataset_fingerprint": source.fingerprint,
+            "config": config.to_dict(),
+            "discretizer": built.discretizer.kind,
+            "spaces": {
+                "observation": space_to_dict(source.observation_space),
+                "action": space_to_dict(source.action_space),
+            },
+            "env_id": source.env_id,
+            "max_episode_steps": episode_limit(source.env_id),
+            "parent": parent.artifact_id if parent else None,
+            "refit": refit,
+            "fit_transitions": built.fit_transitions,
+            "cells": n_cells,
+            "transitions": source.n,
+            "empty_cells": empty,
+        }
+        write_artifact(
+            tmp,
+            manifest=manifest,
+            columns=built.columns,
+            cell_offsets=built.cell_offsets,
+            scaler=built.scaler,
+            discretizer=built.discretizer,
+            action_index=built.action_index,
+            coverage=built.coverage,
+        )
+    del built
+    return SimArtifact.load(out_dir)
+
+
+def in_memory_estimate(n: int, obs_width: int, action_width: int) -> int:
+    """Bytes the in-memory compile of ``n`` transitions is expected to peak at (about
+    :data:`IN_MEMORY_PEAK_RATIO` times the artifact's transition table)."""
+    row = 4 * (2 * obs_width + action_width) + 8 * 5 + 2  # the artifact's bytes a row
+    return int(IN_MEMORY_PEAK_RATIO * row * n)
+
+
+def _available_memory() -> int:
+    """``MemAvailable`` from ``/proc/meminfo`` in bytes (Linux); unbounded elsewhere."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 2**62
+
+
+def _build_in_memory(
+    source: _Source,
+    config: CompileConfig,
+    fitted: tuple[Scaler, Any, int] | None,
+    progress: Progress | None,
+) -> Built:
+    """Steps 1-5 of the module doc with every row in memory."""
     # 1. stream the rows into float32 arrays.
     cols = _read_all(source, progress)
     discrete = isinstance(source.action_space, spaces.Discrete)
     # 2. scaling and discretizer: fitted here, or the parent's.
-    if parent is not None and not refit:
-        scaler, discretizer = parent.scaler, parent.discretizer
-        fit_transitions = int(
-            parent.manifest.get("fit_transitions", parent.manifest["transitions"])
-        )
+    if fitted is not None:
+        scaler, discretizer, fit_transitions = fitted
     else:
         fit_transitions = source.n
         scaler = Scaler(method=config.scaling, discrete_actions=discrete)
@@ -323,15 +432,8 @@ def _compile(
     n_cells = int(discretizer.n_cells_)
     counts = np.bincount(cols["cell"], minlength=n_cells)
     cell_offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    empty = int(np.sum(counts == 0))
-    if empty:
-        warnings.warn(
-            f"{empty} of {n_cells} cells hold no transitions (entering one ends an episode as a "
-            "dead end); consider fewer cells",
-            stacklevel=2,
-        )
-    # 5. coverage, action index, files. Coverage first: its temporaries and the index's
-    # copy of the actions never coexist.
+    # 5. coverage, action index. Coverage first: its temporaries and the index's copy of
+    # the actions never coexist.
     coverage = cell_coverage(cols, cell_offsets, scaler)
     scaled_action = np.empty(cols["action"].shape, dtype=np.float32)
     for start in range(0, source.n, BATCH_ROWS):
@@ -339,38 +441,7 @@ def _compile(
         scaled_action[start:stop] = scaler.transform_action(cols["action"][start:stop])
     index = ActionIndex.build(scaled_action, cell_offsets)
     del scaled_action
-    manifest = {
-        "artifact_id": artifact_id,
-        "dataset": source.dataset,
-        "dataset_fingerprint": source.fingerprint,
-        "config": config.to_dict(),
-        "discretizer": discretizer.kind,
-        "spaces": {
-            "observation": space_to_dict(source.observation_space),
-            "action": space_to_dict(source.action_space),
-        },
-        "env_id": source.env_id,
-        "max_episode_steps": episode_limit(source.env_id),
-        "parent": parent.artifact_id if parent else None,
-        "refit": refit,
-        "fit_transitions": fit_transitions,
-        "cells": n_cells,
-        "transitions": source.n,
-        "empty_cells": empty,
-    }
-    with _atomic_directory(out_dir) as tmp:
-        write_artifact(
-            tmp,
-            manifest=manifest,
-            columns=cols,
-            cell_offsets=cell_offsets,
-            scaler=scaler,
-            discretizer=discretizer,
-            action_index=index,
-            coverage=coverage,
-        )
-    del cols, index
-    return SimArtifact.load(out_dir)
+    return Built(cols, cell_offsets, scaler, discretizer, index, coverage, fit_transitions)
 
 
 def _fit_discretizer(
@@ -390,12 +461,7 @@ def _fit_discretizer(
         max_cells=config.max_cells,
         seed=config.seed,
     )
-    if n > config.fit_sample:
-        rng = np.random.default_rng(config.seed)
-        rows = np.sort(rng.choice(n, size=config.fit_sample, replace=False))
-        weight = np.full(len(rows), n / len(rows))
-    else:
-        rows, weight = np.arange(n), None
+    rows, weight = fit_sample_rows(n, config.fit_sample, config.seed)
     x = scaler.transform_obs(cols["obs"][rows])
     if not isinstance(discretizer, AutoDiscretizer):
         return discretizer.fit(x, sample_weight=weight), None

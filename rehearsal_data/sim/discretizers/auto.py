@@ -35,7 +35,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable
 from numbers import Integral, Real
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from sklearn.utils._param_validation import Interval, StrOptions
@@ -44,7 +44,14 @@ from rehearsal_data.sim.discretizers.base import Discretizer
 from rehearsal_data.sim.discretizers.grid import GridDiscretizer
 from rehearsal_data.sim.discretizers.kmeans import KMeansDiscretizer
 
-__all__ = ["KMEANS_MAX_CELLS", "AutoDiscretizer", "distinct_per_cell"]
+__all__ = [
+    "KMEANS_MAX_CELLS",
+    "AutoDiscretizer",
+    "CellScorer",
+    "action_keys",
+    "count_distinct",
+    "distinct_per_cell",
+]
 
 #: The cap on k-means cells when ``max_cells`` is None: fitting and assigning cost
 #: grows as samples × cells, so a k-means base stops here (the grid has no such cost).
@@ -70,13 +77,26 @@ def distinct_per_cell(cells: np.ndarray, actions: np.ndarray, n_cells: int) -> n
     Returns:
         (n_cells,) int64.
     """
+    key, cell_bits = action_keys(cells, actions, n_cells)
+    key.sort()
+    return count_distinct(key, cell_bits, n_cells)
+
+
+def action_keys(cells: np.ndarray, actions: np.ndarray, n_cells: int) -> tuple[np.ndarray, int]:
+    """The 64-bit keys :func:`distinct_per_cell` sorts, one per row (a row's key depends
+    on that row alone, so keys of blocks of rows laid end to end are the keys of all).
+
+    Returns:
+        (n,) uint64 keys (unsorted), and the number of top bits holding the cell.
+    """
     cells = np.asarray(cells, dtype=np.int64)
     actions = np.asarray(actions)
     # Keep float32 as is (the artifact's dtype; no float64 copy of a 10M-row table).
     dtype = actions.dtype if actions.dtype in (np.float32, np.float64) else np.dtype(np.float64)
     actions = np.ascontiguousarray(actions, dtype=dtype).reshape(len(cells), -1) + dtype.type(0)
+    cell_bits = max(1, int(n_cells - 1).bit_length())
     if len(cells) == 0:
-        return np.zeros(n_cells, dtype=np.int64)
+        return np.zeros(0, dtype=np.uint64), cell_bits
     words = actions.view(np.uint32 if dtype == np.float32 else np.uint64)
     key = np.full(len(cells), 0xCBF29CE484222325, dtype=np.uint64)  # FNV-1a over the words
     for j in range(words.shape[1]):
@@ -87,14 +107,29 @@ def distinct_per_cell(cells: np.ndarray, actions: np.ndarray, n_cells: int) -> n
         key ^= key >> np.uint64(shift)
         key *= np.uint64(mult)
     key ^= key >> np.uint64(31)
-    cell_bits = np.uint64(max(1, int(n_cells - 1).bit_length()))
-    key >>= cell_bits
-    key |= cells.astype(np.uint64) << (np.uint64(64) - cell_bits)
-    key.sort()
-    first = np.ones(len(key), dtype=bool)
-    np.not_equal(key[1:], key[:-1], out=first[1:])
-    owner = (key[first] >> (np.uint64(64) - cell_bits)).astype(np.int64)
+    key >>= np.uint64(cell_bits)
+    key |= cells.astype(np.uint64) << (np.uint64(64) - np.uint64(cell_bits))
+    return key, cell_bits
+
+
+def count_distinct(sorted_keys: np.ndarray, cell_bits: int, n_cells: int) -> np.ndarray:
+    """(n_cells,) int64 distinct keys per cell, from :func:`action_keys`' keys, sorted."""
+    if len(sorted_keys) == 0:
+        return np.zeros(n_cells, dtype=np.int64)
+    first = np.ones(len(sorted_keys), dtype=bool)
+    np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=first[1:])
+    owner = (sorted_keys[first] >> (np.uint64(64) - np.uint64(cell_bits))).astype(np.int64)
     return np.bincount(owner, minlength=n_cells).astype(np.int64)
+
+
+class CellScorer(Protocol):
+    """Scores a candidate on transitions held elsewhere (e.g. on disk): ``total`` is how
+    many, and a call returns the (n_cells,) int64 transitions and distinct actions of
+    each of the candidate's cells over all of them."""
+
+    total: int
+
+    def __call__(self, candidate: Discretizer) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 class AutoDiscretizer(Discretizer):
@@ -159,6 +194,7 @@ class AutoDiscretizer(Discretizer):
         *,
         score_cells: Callable[[Discretizer], np.ndarray] | None = None,
         score_y: Any = None,
+        scorer: CellScorer | None = None,
     ) -> AutoDiscretizer:
         """Try the candidates and keep the chosen one.
 
@@ -173,6 +209,9 @@ class AutoDiscretizer(Discretizer):
                 assigned in batches). Given with ``score_y``, candidates are scored on
                 those N transitions instead of on ``X``, and sized as ``N // per_cell``.
             score_y: (N,) or (N, act_dim) the actions of those N transitions.
+            scorer: instead of ``score_cells`` and ``score_y``, the per-cell counts of
+                the N transitions scored, computed by the caller (the same share,
+                without holding the N cells and actions in memory).
 
         Returns:
             self.
@@ -185,11 +224,14 @@ class AutoDiscretizer(Discretizer):
         X, weights = self._validate_fit_input(X, sample_weight)
         if (score_cells is None) != (score_y is None):
             raise ValueError("score_cells and score_y go together: give both or neither")
+        if scorer is not None and score_cells is not None:
+            raise ValueError("give scorer or score_cells and score_y, not both")
         actions: np.ndarray | None
-        if score_y is not None:
-            actions = np.asarray(score_y)
-            actions = actions.reshape(len(actions), -1)
-            total = float(len(actions))
+        if score_cells is not None:
+            scorer = _ArrayScorer(score_cells, np.asarray(score_y))
+        if scorer is not None:
+            actions = None
+            total = float(scorer.total)
         else:
             actions = None if y is None else np.asarray(y).reshape(len(X), -1)
             total = float(weights.sum())
@@ -209,8 +251,12 @@ class AutoDiscretizer(Discretizer):
                 continue  # the cap or the data size made this candidate a repeat
             chosen = self._make_base(n_cells).fit(X, sample_weight=weights)
             share = None
-            if actions is not None:
-                share = self._share(chosen, X, weights, actions, score_cells)
+            if scorer is not None:
+                rows, distinct = scorer(chosen)
+                usable = int(rows[distinct >= self.min_distinct].sum())
+                share = usable / scorer.total if scorer.total else 0.0
+            elif actions is not None:
+                share = self._share(chosen, X, weights, actions)
             self.search_.append(
                 {
                     "cells": chosen.n_cells_,
@@ -242,25 +288,13 @@ class AutoDiscretizer(Discretizer):
         X: np.ndarray,
         weights: np.ndarray,
         actions: np.ndarray,
-        score_cells: Callable[[Discretizer], np.ndarray] | None,
     ) -> float:
-        """Share of the scored transitions lying in cells with ``min_distinct`` actions."""
-        if score_cells is None:
-            cells = candidate.transform(X)
-            row_weight: np.ndarray | None = weights
-        else:
-            cells = np.asarray(score_cells(candidate))
-            if cells.shape != (len(actions),):
-                raise ValueError(
-                    f"score_cells returned shape {cells.shape}; expected ({len(actions)},)"
-                )
-            row_weight = None
+        """Share of the (weighted) rows of ``X`` lying in cells with ``min_distinct`` actions."""
+        cells = candidate.transform(X)
         distinct = distinct_per_cell(cells, actions, candidate.n_cells_)
         usable = distinct[cells] >= self.min_distinct
-        if row_weight is None:
-            return float(np.count_nonzero(usable) / len(usable)) if len(usable) else 0.0
-        total = float(row_weight.sum())
-        return float(row_weight[usable].sum() / total) if total > 0 else 0.0
+        total = float(weights.sum())
+        return float(weights[usable].sum() / total) if total > 0 else 0.0
 
     def _make_base(self, n_cells: int) -> Discretizer:
         if self.base == "kmeans":
@@ -274,3 +308,20 @@ class AutoDiscretizer(Discretizer):
 
     def _assign_fast(self, X: np.ndarray) -> np.ndarray:
         return self.discretizer_._assign_fast(X)
+
+
+class _ArrayScorer:
+    """A :class:`CellScorer` over cells returned by ``score_cells`` and actions in memory."""
+
+    def __init__(self, score_cells: Callable[[Discretizer], np.ndarray], actions: np.ndarray):
+        self.score_cells = score_cells
+        self.actions = actions.reshape(len(actions), -1)
+        self.total = len(self.actions)
+
+    def __call__(self, candidate: Discretizer) -> tuple[np.ndarray, np.ndarray]:
+        cells = np.asarray(self.score_cells(candidate))
+        if cells.shape != (self.total,):
+            raise ValueError(f"score_cells returned shape {cells.shape}; expected ({self.total},)")
+        n_cells = candidate.n_cells_
+        distinct = distinct_per_cell(cells, self.actions, n_cells)
+        return np.bincount(cells, minlength=n_cells), distinct
