@@ -63,6 +63,16 @@ def compile_command(
     parent: Annotated[
         Path | None, typer.Option(help="Warm start: reuse this artifact's scaling and discretizer.")
     ] = None,
+    streamed: Annotated[
+        bool | None,
+        typer.Option(
+            "--streamed/--in-memory",
+            help="Compile from rows spilled to disk in bounded memory, or all in memory; the "
+            "artifact is the same [default: streamed when the in-memory compile would need "
+            "more than half the available memory].",
+            show_default=False,
+        ),
+    ] = None,
     json_output: Annotated[
         bool, typer.Option("--json", help="Print one JSON object on stdout.")
     ] = False,
@@ -94,7 +104,9 @@ def compile_command(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         with progress("compiling", total=total) as advance:
-            artifact = compile_sim(store, version, out, config, parent=parent, progress=advance)
+            artifact = compile_sim(
+                store, version, out, config, parent=parent, progress=advance, streamed=streamed
+            )
     for warning in caught:
         print(f"warning: {' '.join(str(warning.message).split())}", file=sys.stderr)
     result = artifact.summary()

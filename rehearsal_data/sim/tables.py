@@ -165,6 +165,8 @@ class SimTables:
         Returns:
             (m, dim) float64.
         """
+        if name not in TABLE_NAMES:
+            raise KeyError(f"SimTables.rows: unknown table {name!r}; expected one of {TABLE_NAMES}")
         built = self.__dict__.get(name)
         if built is not None:
             return built[rows]
@@ -172,8 +174,6 @@ class SimTables:
             return self.scale_obs(self._obs[rows])
         if name == "scaled_action":
             return self.scale_action(self._action[rows])
-        if name not in TABLE_NAMES:
-            raise KeyError(f"SimTables.rows: unknown table {name!r}; expected one of {TABLE_NAMES}")
         raw: np.ndarray = getattr(self, f"_{name}")
         return np.asarray(raw[rows], dtype=np.float64)
 

@@ -38,7 +38,9 @@ __all__ = ["Uncertainty"]
 
 
 def _spread(x: np.ndarray) -> float:
-    spread = float(np.sqrt(((x - x.mean(axis=0)) ** 2).sum(axis=1).mean()))
+    deviation = x - x.mean(axis=0)
+    np.square(deviation, out=deviation)  # in place: one temporary the size of x, not two
+    spread = float(np.sqrt(deviation.sum(axis=1).mean()))
     return spread if spread > 0 else 1.0
 
 
@@ -66,8 +68,10 @@ class Uncertainty:
         total = w_a + w_r + w_n + w_s
         cov = cell_coverage(tables)
         self.weights = (w_a, w_r, w_n, w_s)
-        self.action_scale = _spread(tables.scaled_action)
-        self.obs_scale = _spread(tables.scaled_obs)
+        # Over the whole scaled tables, built for the moment and dropped (the tables keep
+        # only the artifact's own arrays, which several processes may share).
+        self.action_scale = _spread(tables.rows("scaled_action", slice(None)))
+        self.obs_scale = _spread(tables.rows("scaled_obs", slice(None)))
         with np.errstate(divide="ignore", invalid="ignore"):
             few = np.where(
                 cov.distinct_actions > 0, 1.0 / np.maximum(cov.distinct_actions, 1), np.nan

@@ -146,3 +146,17 @@ def test_human_output_is_one_line(tmp_path: Path) -> None:
     code, out, err = run("compile-sim", str(data), "--out", str(tmp_path / "sim"), "--cells", "3")
     assert code == 0, err
     assert out.count("\n") == 1 and "3 cells, 600 transitions" in out
+
+
+def test_streamed_and_in_memory_compiles_give_the_same_artifact(tmp_path: Path) -> None:
+    data = make_dataset(tmp_path / "data")
+    results = {}
+    for flag in ("--streamed", "--in-memory"):
+        out = tmp_path / flag.strip("-")
+        code, stdout, err = run("compile-sim", str(data), "--out", str(out), flag, "--json")
+        assert code == 0, err
+        results[flag] = json.loads(stdout)
+        del results[flag]["path"]
+    assert results["--streamed"] == results["--in-memory"]
+    manifests = [(tmp_path / d / "manifest.json").read_text() for d in ("streamed", "in-memory")]
+    assert manifests[0] == manifests[1]

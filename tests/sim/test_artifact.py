@@ -106,9 +106,18 @@ def test_load_gives_the_documented_arrays(artifact_dir: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    "name", ["transitions/reward.npy", "index.faiss", "discretizer.npz", "scaling.json"]
+    "name",
+    [
+        "transitions/reward.npy",
+        "transitions/obs.npy",
+        "cell_offsets.npy",
+        "index.faiss",
+        "discretizer.npz",
+        "scaling.json",
+    ],
 )
-def test_a_corrupt_file_is_refused_by_name(artifact_dir: Path, name: str) -> None:
+@pytest.mark.parametrize("mmap", [True, False])
+def test_a_corrupt_file_is_refused_by_name(artifact_dir: Path, name: str, mmap: bool) -> None:
     file = artifact_dir / name
     data = bytearray(file.read_bytes())
     data[-1] ^= 0xFF
@@ -116,7 +125,26 @@ def test_a_corrupt_file_is_refused_by_name(artifact_dir: Path, name: str) -> Non
     with pytest.raises(
         InputError, match=f"{name} is corrupt \\(sha256 differs from manifest.json\\)"
     ):
-        SimArtifact.load(artifact_dir)
+        SimArtifact.load(artifact_dir, mmap=mmap)
+
+
+def test_arrays_are_read_only_maps_of_the_artifact_files(artifact_dir: Path) -> None:
+    mapped, eager = SimArtifact.load(artifact_dir), SimArtifact.load(artifact_dir, mmap=False)
+    for name in ("obs", "action", "reward", "next_obs", "cell", "next_cell", "cell_offsets"):
+        arr = getattr(mapped, name)
+        # A view of the file's pages (shared by every process mapping it), not a copy.
+        assert isinstance(arr, np.memmap) and not arr.flags.writeable, name
+        file = "cell_offsets.npy" if name == "cell_offsets" else f"transitions/{name}.npy"
+        assert Path(str(arr.filename)).samefile(artifact_dir / file)
+        np.testing.assert_array_equal(arr, getattr(eager, name))
+        assert not isinstance(getattr(eager, name), np.memmap) and getattr(eager, name).flags.writeable
+    with pytest.raises(ValueError, match="read-only"):
+        mapped.reward[0] = 1.0
+    # The action index maps its inverted lists too, and answers as the one read whole.
+    cells = np.arange(mapped.n_cells)
+    query = np.zeros((mapped.n_cells, 1), dtype=np.float32)
+    for got, want in zip(mapped.search(cells, query, 3), eager.search(cells, query, 3), strict=True):
+        np.testing.assert_array_equal(got, want)
 
 
 def test_a_missing_file_is_refused_by_name(artifact_dir: Path) -> None:
@@ -221,3 +249,34 @@ def test_an_artifact_of_format_1_loads_with_its_manifest_unverified(artifact_dir
     (artifact_dir / "manifest.json").write_text(json.dumps({**manifest, "format_version": 2}))
     with pytest.raises(InputError, match=re.escape("missing field(s) manifest_sha256")):
         SimArtifact.load(artifact_dir)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"next_obs": "delta", "k": 3, "start": "any"}, {"lookup": "joint", "start": "recent"}],
+)
+def test_a_mapped_artifact_steps_exactly_as_one_read_whole(
+    artifact_dir: Path, options: dict[str, object]
+) -> None:
+    import gymnasium as gym
+
+    import rehearsal_data  # noqa: F401  (registers rehearsal/Sim-v0)
+
+    def trajectory(mmap: bool) -> list[np.ndarray]:
+        env = gym.make_vec(
+            "rehearsal/Sim-v0",
+            num_envs=8,
+            vectorization_mode="vector_entry_point",
+            artifact=SimArtifact.load(artifact_dir, mmap=mmap),
+            **options,
+        )
+        obs, _ = env.reset(seed=3)
+        actions = np.random.default_rng(0).uniform(-1, 1, (40, 8, 1))
+        out = [obs]
+        for a in actions:
+            obs, reward, terminated, truncated, _ = env.step(a)
+            out += [obs, reward, terminated, truncated]
+        return out
+
+    for got, want in zip(trajectory(True), trajectory(False), strict=True):
+        np.testing.assert_array_equal(got, want)
