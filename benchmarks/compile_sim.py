@@ -14,6 +14,11 @@ In the parent: FAISS ``search_preassigned`` queries/s against a numpy per-query
 baseline, and (``--kmeans-baseline``) FAISS k-means against scikit-learn's
 ``MiniBatchKMeans`` on the same 1M×11 sample.
 
+Each size and config is compiled in memory and streamed (``--modes``, both by default),
+in separate children, side by side: the streamed compile spills the rows to disk and
+sorts them by cell in two passes (``compile_sim(..., streamed=True)``); the two give the
+same artifact, and the table's last column is the in-memory peak RSS over the streamed.
+
 Each row also reports what ``--cells auto`` chose: the cells, the median transitions a
 cell, the share of transitions in cells with at least 2 distinct actions (the auto
 rule's criterion, from the artifact's coverage, i.e. on the full data), and every
@@ -26,11 +31,15 @@ Usage::
     python benchmarks/compile_sim.py --sizes 100000 1000000 10000000 --kmeans-baseline
     python benchmarks/compile_sim.py --sizes 1000000 --profile --skip-search   # cProfile, stderr
     python benchmarks/compile_sim.py --json figures.json   # the compile rows as JSON too
+    python benchmarks/compile_sim.py --sizes 10000000 --configs kmeans-2048 grid-auto --skip-search
+    python benchmarks/compile_sim.py --sizes 100000000 --configs kmeans-2048 --modes streamed \
+        --skip-search --workdir DIR   # on a disk with ~2x the artifact free (30 GB at 100M)
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import sys
@@ -114,7 +123,13 @@ def _vectors(x: np.ndarray) -> pa.FixedSizeListArray:
 
 
 def child(
-    n: int, discretizer: str, cells: str, warm: bool, profile: bool = False
+    n: int,
+    discretizer: str,
+    cells: str,
+    warm: bool,
+    profile: bool = False,
+    streamed: bool = False,
+    workdir: str | None = None,
 ) -> dict[str, Any]:
     """One compile in this process; returns its figures (``profile``: cProfile to stderr)."""
     import cProfile
@@ -129,13 +144,13 @@ def child(
     rows = sum(batch.num_rows for batch in store.scan())
     scan_s = time.perf_counter() - t
     cfg = CompileConfig(discretizer=discretizer, cells=int(cells) if cells.isdigit() else cells)
-    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+    with tempfile.TemporaryDirectory(dir=workdir) as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         profiler = cProfile.Profile() if profile else None
         t, cpu = time.perf_counter(), time.process_time()
         if profiler is not None:
             profiler.enable()
-        art = compile_sim(store, None, Path(tmp) / "sim", cfg)
+        art = compile_sim(store, None, Path(tmp) / "sim", cfg, streamed=streamed)
         if profiler is not None:
             profiler.disable()
         compile_s = time.perf_counter() - t
@@ -151,6 +166,12 @@ def child(
         search = getattr(art.discretizer, "search_", None)
         out = {
             "n": rows,
+            "mode": "streamed" if streamed else "in-memory",
+            "artifact_id": art.artifact_id,
+            # The sha256 of every file of the artifact, in one digest: equal for both modes.
+            "files_digest": hashlib.sha256(
+                json.dumps(art.manifest["files"], sort_keys=True).encode()
+            ).hexdigest(),
             "discretizer": discretizer,
             "cells_option": cells,
             "cells": art.n_cells,
@@ -181,7 +202,14 @@ def child(
         if warm:
             parent = art
             t = time.perf_counter()
-            compile_sim(GeneratedStore(n, seed=1), None, Path(tmp) / "warm", cfg, parent=parent)
+            compile_sim(
+                GeneratedStore(n, seed=1),
+                None,
+                Path(tmp) / "warm",
+                cfg,
+                parent=parent,
+                streamed=streamed,
+            )
             out["warm_start_s"] = round(time.perf_counter() - t, 2)
     return out
 
@@ -276,49 +304,74 @@ def main() -> None:
         "--profile", action="store_true", help="cProfile each compile (slower; stats on stderr)"
     )
     parser.add_argument(
+        "--modes",
+        nargs="+",
+        choices=["in-memory", "streamed"],
+        default=["in-memory", "streamed"],
+        help="compile in memory, streamed from disk, or both (side by side)",
+    )
+    parser.add_argument(
+        "--workdir", help="where the artifacts (and the streamed compile's spill) go; default /tmp"
+    )
+    parser.add_argument(
         "--child",
-        nargs=5,
-        metavar=("N", "DISCRETIZER", "CELLS", "WARM", "PROFILE"),
+        nargs=6,
+        metavar=("N", "DISCRETIZER", "CELLS", "WARM", "PROFILE", "STREAMED"),
         help=argparse.SUPPRESS,
     )
     args = parser.parse_args()
     if args.child:
-        n, disc, cells, warm, profile = args.child
-        print(json.dumps(child(int(n), disc, cells, warm == "1", profile == "1")))
+        n, disc, cells, warm, profile, streamed = args.child
+        figures = child(
+            int(n), disc, cells, warm == "1", profile == "1", streamed == "1", args.workdir
+        )
+        print(json.dumps(figures))
         return
     configs = [c for c in CONFIGS if c[0] in args.configs]
     print(
-        "| transitions | config | cells | empty | median rows/cell | rows in cells with ≥2 actions "
+        "| transitions | config | mode | cells | empty | median rows/cell | rows in cells with ≥2 actions "
         "| scan s | compile s | compile CPU s | compile / scan | peak RSS MB | artifact MB | warm start s "
-        "| load avg |"
+        "| load avg | in-memory / streamed peak |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- " * 16 + "|")
     results = []
-    for n in args.sizes:
-        for name, disc, cells in configs:
-            warm = "1" if n <= 1_000_000 else "0"
-            proc = run_python(
-                [__file__, "--child", str(n), disc, cells, warm, "1" if args.profile else "0"],
-                check=False,
-            )
-            load = os.getloadavg()[0]
-            if args.profile:
-                print(f"--- profile {n:,} {name} ---\n{proc.stderr}", file=sys.stderr, flush=True)
-            if proc.returncode != 0:
-                last = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
-                print(f"| {n:,} | {name} | failed: {last} ||||||||||||")
-                continue
-            r = last_json(proc.stdout)
-            r.update(config=name, load_avg=round(load, 1))
-            results.append(r)
-            print(
-                f"| {n:,} | {name} | {r['cells']:,} | {r['empty_cells']:,} | {r['median_per_cell']:g} | "
-                f"{r['share_in_cells_2plus_actions']:.1%} | {r['scan_s']} | {r['compile_s']} | "
-                f"{r['compile_cpu_s']} | "
-                f"{r['ratio_to_scan']}× | {r['peak_rss_mb']:,} (base {r['base_rss_mb']}) | "
-                f"{r['artifact_mb']:,} | {r.get('warm_start_s', '—')} | {r['load_avg']} |",
-                flush=True,
-            )
+    in_memory_peak: dict[tuple[int, str], float] = {}
+    for n, (name, disc, cells), mode in (
+        (n, c, m) for n in args.sizes for c in configs for m in args.modes
+    ):
+        warm = "1" if n <= 1_000_000 else "0"
+        streamed = "1" if mode == "streamed" else "0"
+        extra = ["--workdir", args.workdir] if args.workdir else []
+        proc = run_python(
+            [__file__, "--child", str(n), disc, cells, warm, "1" if args.profile else "0"]
+            + [streamed, *extra],
+            check=False,
+        )
+        load = os.getloadavg()[0]
+        if args.profile:
+            print(f"--- profile {n:,} {name} ---\n{proc.stderr}", file=sys.stderr, flush=True)
+        if proc.returncode != 0:
+            last = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
+            print(f"| {n:,} | {name} | {mode} | failed: {last} |||||||||||||")
+            continue
+        r = last_json(proc.stdout)
+        r.update(config=name, load_avg=round(load, 1))
+        results.append(r)
+        if mode == "in-memory":
+            in_memory_peak[(n, name)] = r["peak_rss_mb"]
+            ratio = "—"
+        else:
+            peak = in_memory_peak.get((n, name))
+            ratio = f"{peak / r['peak_rss_mb']:.2f}×" if peak else "—"
+        print(
+            f"| {n:,} | {name} | {mode} | {r['cells']:,} | {r['empty_cells']:,} | "
+            f"{r['median_per_cell']:g} | "
+            f"{r['share_in_cells_2plus_actions']:.1%} | {r['scan_s']} | {r['compile_s']} | "
+            f"{r['compile_cpu_s']} | "
+            f"{r['ratio_to_scan']}× | {r['peak_rss_mb']:,} (base {r['base_rss_mb']}) | "
+            f"{r['artifact_mb']:,} | {r.get('warm_start_s', '—')} | {r['load_avg']} | {ratio} |",
+            flush=True,
+        )
     for r in results:
         if r["auto_search"]:
             tried = ", ".join(
@@ -326,7 +379,13 @@ def main() -> None:
                 + (f" → {s['share']:.1%}" if s["share"] is not None else "")
                 for s in r["auto_search"]
             )
-            print(f"auto search, {r['n']:,} {r['config']}: {tried}")
+            print(f"auto search, {r['n']:,} {r['config']} ({r['mode']}): {tried}")
+    digests: dict[tuple[int, str], set[tuple[str, str]]] = {}
+    for r in results:
+        digests.setdefault((r["n"], r["config"]), set()).add((r["artifact_id"], r["files_digest"]))
+    for (n, name), found in digests.items():
+        same = "the same artifact (id and every file)" if len(found) == 1 else "DIFFERENT artifacts"
+        print(f"{n:,} {name}: {len(args.modes)} mode(s) gave {same}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     if args.skip_search:

@@ -42,7 +42,15 @@ from rehearsal_data.sim.discretizers import AutoDiscretizer, Discretizer, make_d
 from rehearsal_data.sim.discretizers.auto import action_keys, count_distinct
 from rehearsal_data.sim.scaling import Scaler
 
-__all__ = ["BATCH_ROWS", "WRITE_ROWS", "Built", "NpyRows", "build_streamed", "fit_sample_rows"]
+__all__ = [
+    "BATCH_ROWS",
+    "WRITE_ROWS",
+    "Built",
+    "NpyRows",
+    "build_streamed",
+    "fit_sample_rows",
+    "new_discretizer",
+]
 
 #: Rows per block when fitting, scaling and assigning cells (both compiles: the scaling's
 #: sums and the cells are computed over the same blocks, so they come out the same).
@@ -51,7 +59,9 @@ BATCH_ROWS = 65_536
 #: output, so this bounds the pages one write maps (about 4 KiB a row at worst).
 WRITE_ROWS = 16_384
 #: The columns the compiler reads from its source, with their dtypes.
-SOURCE_COLUMNS = {name: TRANSITION_COLUMNS[name] for name in TRANSITION_COLUMNS if "cell" not in name}
+SOURCE_COLUMNS = {
+    name: TRANSITION_COLUMNS[name] for name in TRANSITION_COLUMNS if "cell" not in name
+}
 Progress = Callable[[int], None]
 
 
@@ -69,6 +79,17 @@ class Built:
     action_index: ActionIndex
     coverage: dict[str, np.ndarray]
     fit_transitions: int
+
+
+def new_discretizer(config: Any) -> Any:
+    """The unfitted discretizer a :class:`~rehearsal_data.sim.compiler.CompileConfig` asks for."""
+    return make_discretizer(
+        config.discretizer,
+        config.cells,
+        min_transitions=config.min_transitions,
+        max_cells=config.max_cells,
+        seed=config.seed,
+    )
 
 
 def fit_sample_rows(n: int, fit_sample: int, seed: int) -> tuple[np.ndarray, np.ndarray | None]:
@@ -145,7 +166,9 @@ def build_streamed(
     """
     widths = {"obs": obs_dim(observation_space), "next_obs": obs_dim(observation_space)}
     widths["action"] = action_dim(action_space)
-    scratch = Path(tempfile.mkdtemp(prefix=f"{directory.name}.", suffix=".spill", dir=directory.parent))
+    scratch = Path(
+        tempfile.mkdtemp(prefix=f"{directory.name}.", suffix=".spill", dir=directory.parent)
+    )
     try:
         spill = _spill(batches, n, widths, scratch, progress)
         if fitted is not None:
@@ -232,13 +255,7 @@ def _fit(
     for start, stop in _blocks(n):
         scaler.partial_fit(obs[start:stop], action[start:stop])
     scaler.finish()
-    discretizer = make_discretizer(
-        config.discretizer,
-        config.cells,
-        min_transitions=config.min_transitions,
-        max_cells=config.max_cells,
-        seed=config.seed,
-    )
+    discretizer = new_discretizer(config)
     rows, weight = fit_sample_rows(n, config.fit_sample, config.seed)
     picked = []
     for start, stop in _blocks(n):
@@ -322,7 +339,9 @@ def _counting_sort(
     """Pass 2: write every row to its place in the cell-sorted ``out/<column>.npy``."""
     for name, dtype in TRANSITION_COLUMNS.items():
         shape = (n, widths[name]) if name in widths else (n,)
-        created = np.lib.format.open_memmap(out / f"{name}.npy", mode="w+", dtype=dtype, shape=shape)
+        created = np.lib.format.open_memmap(
+            out / f"{name}.npy", mode="w+", dtype=dtype, shape=shape
+        )
         del created  # the file exists at its full size; blocks are written below
     cursor = offsets[:-1].copy()
     for start, stop in _blocks(n, WRITE_ROWS):

@@ -69,8 +69,9 @@ from rehearsal_data.sim.compile_streamed import (
     Built,
     build_streamed,
     fit_sample_rows,
+    new_discretizer,
 )
-from rehearsal_data.sim.discretizers import DISCRETIZERS, AutoDiscretizer, make_discretizer
+from rehearsal_data.sim.discretizers import DISCRETIZERS, AutoDiscretizer
 from rehearsal_data.sim.scaling import SCALING_METHODS, Scaler
 
 __all__ = ["CompileConfig", "compile_arrays", "compile_sim", "in_memory_estimate"]
@@ -454,13 +455,7 @@ def _fit_discretizer(
     counts distinct actions on the full data, not on the sample; the chosen candidate's
     cells are returned for reuse.
     """
-    discretizer = make_discretizer(
-        config.discretizer,
-        config.cells,
-        min_transitions=config.min_transitions,
-        max_cells=config.max_cells,
-        seed=config.seed,
-    )
+    discretizer = new_discretizer(config)
     rows, weight = fit_sample_rows(n, config.fit_sample, config.seed)
     x = scaler.transform_obs(cols["obs"][rows])
     if not isinstance(discretizer, AutoDiscretizer):

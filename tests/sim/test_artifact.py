@@ -137,13 +137,17 @@ def test_arrays_are_read_only_maps_of_the_artifact_files(artifact_dir: Path) -> 
         file = "cell_offsets.npy" if name == "cell_offsets" else f"transitions/{name}.npy"
         assert Path(str(arr.filename)).samefile(artifact_dir / file)
         np.testing.assert_array_equal(arr, getattr(eager, name))
-        assert not isinstance(getattr(eager, name), np.memmap) and getattr(eager, name).flags.writeable
+        assert (
+            not isinstance(getattr(eager, name), np.memmap) and getattr(eager, name).flags.writeable
+        )
     with pytest.raises(ValueError, match="read-only"):
         mapped.reward[0] = 1.0
     # The action index maps its inverted lists too, and answers as the one read whole.
     cells = np.arange(mapped.n_cells)
     query = np.zeros((mapped.n_cells, 1), dtype=np.float32)
-    for got, want in zip(mapped.search(cells, query, 3), eager.search(cells, query, 3), strict=True):
+    for got, want in zip(
+        mapped.search(cells, query, 3), eager.search(cells, query, 3), strict=True
+    ):
         np.testing.assert_array_equal(got, want)
 
 

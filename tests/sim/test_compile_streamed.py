@@ -45,7 +45,9 @@ def make_store(path: Path, discrete: bool = False, n: int = 3_000) -> Transition
     return store
 
 
-def both(store: TransitionStore, tmp_path: Path, config: CompileConfig, **kw: Any) -> tuple[Any, Any]:
+def both(
+    store: TransitionStore, tmp_path: Path, config: CompileConfig, **kw: Any
+) -> tuple[Any, Any]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # empty cells on the grid: not what is tested here
         kw.setdefault("batch_size", 700)  # store batches unaligned with the compile's blocks
@@ -58,7 +60,9 @@ def assert_same(memory: SimArtifact, streamed: SimArtifact) -> None:
     assert streamed.artifact_id == memory.artifact_id
     # Every file's sha256 (transitions, offsets, scaling, discretizer, index, coverage).
     assert streamed.manifest == memory.manifest
-    assert (streamed.path / "manifest.json").read_bytes() == (memory.path / "manifest.json").read_bytes()
+    assert (streamed.path / "manifest.json").read_bytes() == (
+        memory.path / "manifest.json"
+    ).read_bytes()
 
 
 @pytest.mark.parametrize(
@@ -102,8 +106,13 @@ def test_streamed_warm_start_equals_in_memory_warm_start(tmp_path: Path) -> None
 def test_compile_arrays_streamed_leaves_no_scratch_behind(tmp_path: Path) -> None:
     rng = np.random.default_rng(2)
     obs = rng.standard_normal((500, 2))
-    cols = {"obs": obs, "action": rng.uniform(-1, 1, (500, 1)), "reward": obs[:, 0],
-            "next_obs": obs * 0.9, "terminated": np.zeros(500, bool)}
+    cols = {
+        "obs": obs,
+        "action": rng.uniform(-1, 1, (500, 1)),
+        "reward": obs[:, 0],
+        "next_obs": obs * 0.9,
+        "terminated": np.zeros(500, bool),
+    }
     kw: dict[str, Any] = {
         "observation_space": spaces.Box(-np.inf, np.inf, (2,)),
         "action_space": spaces.Box(-1.0, 1.0, (1,)),

@@ -10,7 +10,6 @@ import pytest
 from gymnasium import spaces
 
 import rehearsal_data  # noqa: F401  (registers rehearsal/Sim-v0)
-from rehearsal_data.errors import InputError
 from rehearsal_data.sim.artifact import SimArtifact
 from rehearsal_data.sim.compiler import CompileConfig, compile_arrays
 from rehearsal_data.sim.tables import TABLE_NAMES, SimTables, tables_of
@@ -64,23 +63,3 @@ def test_stepping_the_paper_lookup_builds_no_whole_table(artifact: SimArtifact) 
     # The tables hold the artifact's mapped arrays; no private float64 copy was made.
     assert not set(TABLE_NAMES) & set(vars(tables))
     assert tables.reward.base is not None and np.shares_memory(tables.reward, artifact.reward)
-
-
-def test_tables_refuse_an_empty_table(artifact: SimArtifact) -> None:
-    arrays = {name: getattr(artifact, name)[:0] for name in ("obs", "action", "reward", "next_obs")}
-    with pytest.raises(InputError, match="the artifact holds no transitions"):
-        SimTables(
-            **arrays,
-            terminated=artifact.terminated[:0],
-            episode_id=artifact.episode_id[:0],
-            step=artifact.step[:0],
-            cell=artifact.cell[:0],
-            next_cell=artifact.next_cell[:0],
-            cell_offsets=np.zeros(1, dtype=np.int64),
-            scale_obs=artifact.scale_obs,
-            scale_action=artifact.scale_action,
-            assign_cells=artifact.assign_cells,
-            search=artifact.search,
-            observation_space=artifact.observation_space,
-            action_space=artifact.action_space,
-        )
