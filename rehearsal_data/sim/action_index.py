@@ -78,9 +78,13 @@ class ActionIndex:
             the index; row ids are positions in ``scaled_actions``.
         """
         x = np.ascontiguousarray(scaled_actions, dtype=np.float32)
-        if x.ndim != 2:
-            raise InputError(f"action index: expected (n, dim) actions, got {x.shape}")
-        return cls.build_from([x], cell_offsets, x.shape[1])
+        offsets = np.asarray(cell_offsets, dtype=np.int64)
+        if x.ndim != 2 or offsets.ndim != 1 or len(offsets) < 2 or offsets[-1] != len(x):
+            raise InputError(
+                f"action index: expected (n, dim) actions and (n_cells + 1,) offsets ending at n, "
+                f"got {x.shape} and {offsets.shape}"
+            )
+        return cls.build_from([x], offsets, x.shape[1])
 
     @classmethod
     def build_from(
