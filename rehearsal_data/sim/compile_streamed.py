@@ -361,9 +361,10 @@ def _counting_sort(
         for name in SOURCE_COLUMNS:
             block[name] = spill[name][start:stop][order]
         for name, values in block.items():
-            # A short-lived map per block: its pages go back to the page cache when
-            # it closes, so they never add up in this process's memory.
+            # A short-lived map per block: its pages go back to the page cache when it
+            # closes (a shared map's dirty pages are written back by the kernel; no
+            # msync per block, which would wait for the disk), so they never add up in
+            # this process's memory.
             target = np.lib.format.open_memmap(out / f"{name}.npy", mode="r+")
             target[dest] = values
-            target.flush()
             del target
