@@ -37,6 +37,15 @@ from rehearsal_data.sim.tables import SimTables
 __all__ = ["Uncertainty"]
 
 
+def _whole(tables: SimTables, name: str, dim: int, block: int = 65_536) -> np.ndarray:
+    """One whole (n, dim) float64 table, filled block by block (the values are per row, so
+    the same as the table built at once, without its float64 temporaries)."""
+    out = np.empty((tables.n_rows, dim))
+    for start in range(0, tables.n_rows, block):
+        out[start : start + block] = tables.rows(name, slice(start, start + block))
+    return out
+
+
 def _spread(x: np.ndarray) -> float:
     deviation = x - x.mean(axis=0)
     np.square(deviation, out=deviation)  # in place: one temporary the size of x, not two
@@ -70,8 +79,8 @@ class Uncertainty:
         self.weights = (w_a, w_r, w_n, w_s)
         # Over the whole scaled tables, built for the moment and dropped (the tables keep
         # only the artifact's own arrays, which several processes may share).
-        self.action_scale = _spread(tables.rows("scaled_action", slice(None)))
-        self.obs_scale = _spread(tables.rows("scaled_obs", slice(None)))
+        self.action_scale = _spread(_whole(tables, "scaled_action", tables.act_dim))
+        self.obs_scale = _spread(_whole(tables, "scaled_obs", tables.obs_dim))
         with np.errstate(divide="ignore", invalid="ignore"):
             few = np.where(
                 cov.distinct_actions > 0, 1.0 / np.maximum(cov.distinct_actions, 1), np.nan
