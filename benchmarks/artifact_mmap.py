@@ -34,6 +34,7 @@ Usage::
     python benchmarks/artifact_mmap.py --size 1000000 --procs 1 2
     python benchmarks/artifact_mmap.py --size 10000000 --procs 1 2 --workdir DIR --json out.json
     python benchmarks/artifact_mmap.py --artifact ARTIFACT --procs 1 2 4 --modes mmap
+    python benchmarks/artifact_mmap.py --artifact ARTIFACT --procs 1 2 --lookup joint
 """
 
 from __future__ import annotations
@@ -75,7 +76,7 @@ def mem_available_mb() -> float:
     raise RuntimeError("no MemAvailable in /proc/meminfo")
 
 
-def child(mode: str, artifact: str, steps: int, envs: int, seed: int) -> None:
+def child(mode: str, artifact: str, steps: int, envs: int, seed: int, lookup: str) -> None:
     """Open, make the env, step; report "ready", then the memory when told (stdin)."""
     import gc
 
@@ -102,7 +103,11 @@ def child(mode: str, artifact: str, steps: int, envs: int, seed: int) -> None:
         for name in TABLE_NAMES:
             getattr(tables, name)
     env = gym.make_vec(
-        "rehearsal/Sim-v0", num_envs=envs, vectorization_mode="vector_entry_point", artifact=art
+        "rehearsal/Sim-v0",
+        num_envs=envs,
+        vectorization_mode="vector_entry_point",
+        artifact=art,
+        lookup=lookup,
     )
     env.reset(seed=seed)
     env_s = time.perf_counter() - t
@@ -119,7 +124,9 @@ def child(mode: str, artifact: str, steps: int, envs: int, seed: int) -> None:
     sys.stdin.readline()
 
 
-def run_group(mode: str, procs: int, artifact: Path, steps: int, envs: int) -> dict[str, Any]:
+def run_group(
+    mode: str, procs: int, artifact: Path, steps: int, envs: int, lookup: str
+) -> dict[str, Any]:
     """``procs`` children of one mode, alive together when they measure."""
     before = mem_available_mb()
     children = [
@@ -133,6 +140,7 @@ def run_group(mode: str, procs: int, artifact: Path, steps: int, envs: int) -> d
                 str(steps),
                 str(envs),
                 str(i),
+                lookup,
             ],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
@@ -193,12 +201,19 @@ def main() -> None:
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     parser.add_argument("--steps", type=int, default=1000, help="vector steps per process")
     parser.add_argument("--envs", type=int, default=64, help="sub-envs per process")
+    parser.add_argument(
+        "--lookup",
+        choices=["action", "joint"],
+        default="action",
+        help="the env's lookup: the paper's (default) or the joint one (the trainer's preset), "
+        "which builds its own index of the whole scaled tables in each process",
+    )
     parser.add_argument("--json", help="also write the rows to this JSON file")
-    parser.add_argument("--child", nargs=5, help=argparse.SUPPRESS)
+    parser.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        mode, artifact, steps, envs, seed = args.child
-        child(mode, artifact, int(steps), int(envs), int(seed))
+        mode, artifact, steps, envs, seed, lookup = args.child
+        child(mode, artifact, int(steps), int(envs), int(seed), lookup)
         return
     if args.artifact:
         artifact = Path(args.artifact)
@@ -218,7 +233,7 @@ def main() -> None:
     rows = []
     for mode in args.modes:
         for procs in args.procs:
-            r = run_group(mode, procs, artifact, args.steps, args.envs)
+            r = run_group(mode, procs, artifact, args.steps, args.envs, args.lookup)
             rows.append(r)
             print(
                 f"| {mode} | {procs} | {r['open_s']} | {r['read_s']} | {r['env_s']} | {r['step_s']} | "
