@@ -223,7 +223,8 @@ def main() -> None:
         print(f"artifact {artifact.name} ready in {time.perf_counter() - t:.0f} s", flush=True)
     size_mb = sum(f.stat().st_size for f in artifact.rglob("*") if f.is_file()) / 2**20
     print(
-        f"artifact: {size_mb:,.0f} MB on disk; {args.steps} steps × {args.envs} sub-envs a process"
+        f"artifact: {size_mb:,.0f} MB on disk; {args.steps} steps × {args.envs} sub-envs a "
+        f"process, lookup={args.lookup}"
     )
     print(
         "\n| mode | processes | open s | read s | env s | step s | VmRSS MB | RssAnon MB "
