@@ -170,9 +170,7 @@ class SimDynamics:
         )
         #: A learned termination rule (terminate="tree"), asked at the next observation.
         self.termination = (
-            TerminationTree.fit(tables.next_obs, tables.terminated)
-            if config.terminate == "tree"
-            else None
+            TerminationTree.from_tables(tables) if config.terminate == "tree" else None
         )
         #: Whether each step consumes one uniform per episode.
         self.random_steps = self.discrete or (config.k > 1 and self.interpolator is None)

@@ -18,12 +18,13 @@ on 17k transitions. See docs/simulator.md, "When an episode ends".
 
 Example::
 
-    model = TerminationTree.fit(tables.next_obs, tables.terminated)
-    ended = model(next_obs)          # (n,) bool
+    model = TerminationTree.from_tables(tables)   # or .fit(next_obs, terminated)
+    ended = model(next_obs)                       # (n,) bool
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -58,12 +59,24 @@ class TerminationTree:
         tree's tie-breaking). With no terminal transition (or only terminal ones) there is
         nothing to learn: the tree answers that constant.
         """
+        return cls._fit(lambda rows: np.asarray(next_obs)[rows], terminated, seed)
+
+    @classmethod
+    def from_tables(cls, tables: Any, seed: int = 0) -> TerminationTree:
+        """Fit on a simulator's tables (:class:`~rehearsal_data.sim.tables.SimTables`),
+        reading only the rows it fits on (the tables may be an artifact's mapped pages)."""
+        return cls._fit(lambda rows: tables.rows("next_obs", rows), tables.terminated, seed)
+
+    @classmethod
+    def _fit(
+        cls, read: Callable[[np.ndarray], np.ndarray], terminated: np.ndarray, seed: int
+    ) -> TerminationTree:
         from sklearn.tree import DecisionTreeClassifier
 
         flags = np.asarray(terminated, dtype=bool)
         if flags.all() or not flags.any():
             return cls(None, bool(flags.any()))
-        x = np.asarray(next_obs, dtype=np.float32)
+        keep = np.arange(len(flags))
         weight = None
         if len(flags) > MAX_FIT_ROWS:
             # Every end if they fill at most half the rows, the rest from the others; each
@@ -72,19 +85,20 @@ class TerminationTree:
             ends, others = np.flatnonzero(flags), np.flatnonzero(~flags)
             n_ends = min(len(ends), MAX_FIT_ROWS // 2)
             n_others = min(len(others), MAX_FIT_ROWS - n_ends)
-            parts = [
-                np.sort(rng.choice(rows, size=n, replace=False))
-                for rows, n in ((ends, n_ends), (others, n_others))
-            ]
+            keep = np.concatenate(
+                [
+                    np.sort(rng.choice(rows, size=n, replace=False))
+                    for rows, n in ((ends, n_ends), (others, n_others))
+                ]
+            )
             weight = np.concatenate(
                 [np.full(n, len(rows) / n) for rows, n in ((ends, n_ends), (others, n_others))]
             )
-            keep = np.concatenate(parts)
-            x, flags = x[keep], flags[keep]
+        x = np.asarray(read(keep), dtype=np.float32)
         tree = DecisionTreeClassifier(
             max_depth=MAX_DEPTH, min_samples_leaf=MIN_LEAF, random_state=seed
         )
-        tree.fit(x, flags, sample_weight=weight)
+        tree.fit(x, flags[keep], sample_weight=weight)
         return cls(tree, False)
 
     def __call__(self, next_obs: np.ndarray) -> np.ndarray:

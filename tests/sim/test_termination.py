@@ -112,3 +112,12 @@ def test_a_cli_flag_and_a_grid_key(tmp_path: Path) -> None:
 
     cfg = config_from_keys({"sim_terminate": "tree"}, env_id="CartPole-v1", out=str(tmp_path))
     assert cfg.sim_options.terminate == "tree"
+
+
+def test_fitted_on_the_tables_as_on_their_arrays(cartpole, monkeypatch) -> None:
+    tables, held = cartpole
+    monkeypatch.setattr(termination, "MAX_FIT_ROWS", 1000)  # the sampled path too
+    for seed in (0, 1):
+        from_tables = TerminationTree.from_tables(tables, seed=seed)
+        from_arrays = TerminationTree.fit(tables.next_obs, tables.terminated, seed=seed)
+        np.testing.assert_array_equal(from_tables(held["next_obs"]), from_arrays(held["next_obs"]))
