@@ -7,7 +7,7 @@ import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, ParamSpec, TypeVar
+from typing import Annotated, Any, ParamSpec, TypeVar
 
 import typer
 from rich.console import Console
@@ -30,6 +30,9 @@ R = TypeVar("R")
 stdout = Console()
 stderr = Console(stderr=True)
 
+
+#: Every command's ``--json`` flag (one JSON object on stdout, :func:`emit_json`).
+JsonFlag = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 
 #: What an ``--env`` (and ``ingest gym:``) takes, for the commands' help.
 ENV_FORMS = (

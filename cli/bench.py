@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from cli._common import check_folder, emit_json, fail, handle_errors, progress, stderr
+from cli._common import JsonFlag, check_folder, emit_json, fail, handle_errors, progress, stderr
 
 #: Options whose value may be left out, and what they then take: ``--ray`` alone is
 #: ``--ray local`` (a local Ray for the sweep; Ray's own name for it). Filled in by
@@ -78,9 +78,7 @@ def bench(
             "run's summary, config and metrics) to this folder; a copy of it resumes.",
         ),
     ] = None,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_out: JsonFlag = False,
 ) -> None:
     """Run every (env, config, seed) of GRID not finished yet, then write the report.
 

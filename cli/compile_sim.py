@@ -10,7 +10,7 @@ from typing import Annotated
 
 import typer
 
-from cli._common import emit_json, handle_errors, progress
+from cli._common import JsonFlag, emit_json, handle_errors, progress
 from rehearsal_data.errors import InputError
 
 __all__ = ["compile_command", "register"]
@@ -73,9 +73,7 @@ def compile_command(
             show_default=False,
         ),
     ] = None,
-    json_output: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """Compile a dataset version into a simulator artifact (discretizer + action index)."""
     from rehearsal_data.data.store import TransitionStore, parse_ref

@@ -10,7 +10,7 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from cli._common import emit_json, handle_errors, progress, stdout
+from cli._common import JsonFlag, emit_json, handle_errors, progress, stdout
 from rehearsal_data.data.export import export_minari, export_parquet
 from rehearsal_data.data.readers import version_files
 from rehearsal_data.data.spaces import describe_space, space_from_dict
@@ -32,8 +32,6 @@ DatasetRef = Annotated[
 ]
 
 #: The ``--json`` flag of every ``datasets`` command.
-JsonFlag = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
-
 datasets_app = typer.Typer(
     name="datasets",
     help="Look at datasets made by 'rehearsal ingest', or export them.",

@@ -9,7 +9,7 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from cli._common import ENV_FORMS, check_artifact, emit_json, handle_errors, stdout
+from cli._common import ENV_FORMS, JsonFlag, check_artifact, emit_json, handle_errors, stdout
 from cli._options import Given, with_options
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim.eval_sim import UNTRAINED
@@ -97,9 +97,7 @@ def eval_sim_command(
             "(unpickled: only a file you trust).",
         ),
     ] = None,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_out: JsonFlag = False,
     horizon: Annotated[
         int, typer.Option("--horizon", help="--holdout: longest open-loop horizon, in steps.")
     ] = 100,

@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from cli._common import ENV_FORMS, emit_json, handle_errors, progress
+from cli._common import ENV_FORMS, JsonFlag, emit_json, handle_errors, progress
 from rehearsal_data.data.sources import IngestOptions, ingest
 from rehearsal_data.data.sources.files import parse_mapping
 from rehearsal_data.data.sources.gym import DEFAULT_STEPS
@@ -172,9 +172,7 @@ def ingest_command(
         bool,
         typer.Option("--keep-info", help="gym, minari, files: keep each step's info as JSON."),
     ] = False,
-    json_output: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """Ingest a source into a versioned dataset: one new version, or nothing on bad input."""
     pairs, constants = parse_mapping(mapping or [])

@@ -8,7 +8,7 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from cli._common import check_artifact, emit_json, handle_errors, stdout
+from cli._common import JsonFlag, check_artifact, emit_json, handle_errors, stdout
 from rehearsal_data.errors import InputError
 
 __all__ = ["inspect_command", "register"]
@@ -19,9 +19,7 @@ def inspect_command(
     artifact: Annotated[
         Path, typer.Argument(help="An artifact directory made by 'rehearsal compile-sim'.")
     ],
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_out: JsonFlag = False,
     per_cell: Annotated[
         Path | None,
         typer.Option("--per-cell", help="Write one CSV row per cell to this new file."),

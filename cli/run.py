@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from cli._common import ENV_FORMS, emit_json, handle_errors, progress, stdout
+from cli._common import ENV_FORMS, JsonFlag, emit_json, handle_errors, progress, stdout
 from cli.ingest import Algo
 from rehearsal_data.errors import InputError
 
@@ -66,9 +66,7 @@ def run_command(
             show_default=False,
         ),
     ] = None,
-    json_output: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """Run a trained policy on the system for N episodes and show what each returned."""
     from rehearsal_data.train.deploy import run_policy

@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from cli._common import ENV_FORMS, emit_json, handle_errors
+from cli._common import ENV_FORMS, JsonFlag, emit_json, handle_errors
 from cli._options import Given, with_options
 from cli._progress import train_progress
 from rehearsal_data.errors import InputError
@@ -225,9 +225,7 @@ def train_command(
         float | None, typer.Option(help="BC on the best-returning fraction of episodes.")
     ] = None,
     bc_epochs: Annotated[int | None, typer.Option(help="BC passes over the data [10].")] = None,
-    json_output: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_output: JsonFlag = False,
 ) -> None:
     """Train a policy on --env, rehearsing in --sim between real phases; every real step is recorded."""
     from rehearsal_data.train.config import TrainConfig
