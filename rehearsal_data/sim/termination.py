@@ -69,14 +69,14 @@ class TerminationTree:
 
     @classmethod
     def _fit(
-        cls, read: Callable[[np.ndarray], np.ndarray], terminated: np.ndarray, seed: int
+        cls, read: Callable[[np.ndarray | slice], np.ndarray], terminated: np.ndarray, seed: int
     ) -> TerminationTree:
         from sklearn.tree import DecisionTreeClassifier
 
         flags = np.asarray(terminated, dtype=bool)
         if flags.all() or not flags.any():
             return cls(None, bool(flags.any()))
-        keep = np.arange(len(flags))
+        keep: np.ndarray | slice = slice(None)  # every row, read without an index copy
         weight = None
         if len(flags) > MAX_FIT_ROWS:
             # Every end if they fill at most half the rows, the rest from the others; each
