@@ -4,37 +4,23 @@ spend the same real steps, every one recorded, and the comparison is printed and
 from __future__ import annotations
 
 import json
-import os
 import re
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from rehearsal_data.data.store import TransitionStore
+from tests.examples.shims import ROOT, script_env
 
-ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "demo.sh"
 BUDGET = 2048
 
 
 @pytest.mark.slow
 def test_the_demo_trains_real_only_and_rehearsing_side_by_side(tmp_path: Path) -> None:
-    bin_dir = tmp_path / "bin"  # `rehearsal` and `python` as the script types them
-    bin_dir.mkdir()
-    for name, command in (("rehearsal", "-m cli.main "), ("python", "")):
-        shim = bin_dir / name
-        shim.write_text(f'#!/bin/sh\nexec "{sys.executable}" {command}"$@"\n')
-        shim.chmod(0o755)
     demo = tmp_path / "demo"
-    env = {
-        **os.environ,
-        "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
-        "PYTHONPATH": str(ROOT),
-        "DEMO_DIR": str(demo),
-        "DEMO_BUDGET": str(BUDGET),
-    }
+    env = script_env(tmp_path, DEMO_DIR=str(demo), DEMO_BUDGET=str(BUDGET))
     done = subprocess.run(
         ["bash", str(SCRIPT)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900
     )

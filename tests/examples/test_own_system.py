@@ -6,10 +6,8 @@ script with a small real budget and checks what each step left behind.
 
 from __future__ import annotations
 
-import os
 import re
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,8 +16,8 @@ from gymnasium.utils.env_checker import check_env
 
 from examples.own_system.rig_env import EPISODE_TICKS, RigEnv, make_rig
 from rehearsal_data.data.store import TransitionStore
+from tests.examples.shims import ROOT, script_env
 
-ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "examples" / "own_system" / "walkthrough.sh"
 GUIDE = ROOT / "docs" / "own-system.md"
 
@@ -55,19 +53,7 @@ ENV_SHOWN = "examples.own_system.rig_env:RigEnv"
 @pytest.mark.slow
 def test_the_walkthrough_from_logs_to_a_deployed_policy(tmp_path: Path) -> None:
     # `rehearsal` and `python` as the guide types them, running the code under test.
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    for name, command in (("rehearsal", "-m cli.main "), ("python", "")):
-        shim = bin_dir / name
-        shim.write_text(f'#!/bin/sh\nexec "{sys.executable}" {command}"$@"\n')
-        shim.chmod(0o755)
-    env = {
-        **os.environ,
-        "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
-        "PYTHONPATH": str(ROOT),
-        "RIG_DIR": str(tmp_path / "rig"),
-        "RIG_BUDGET": "256",
-    }
+    env = script_env(tmp_path, RIG_DIR=str(tmp_path / "rig"), RIG_BUDGET="256")
     done = subprocess.run(
         ["bash", str(SCRIPT)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=1800
     )
