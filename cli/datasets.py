@@ -58,9 +58,17 @@ def _print(summary: dict[str, Any]) -> None:
     head.add_column(style="bold")
     head.add_column()
     latest = summary["latest_version"]
-    shown = f"{summary['version']}" + (
-        f" (latest is {latest})" if summary["version"] != latest else " (latest)"
-    )
+    foreign = [v["version"] for v in summary["versions"] if v["foreign"]]
+    if foreign and summary["version"] < foreign[-1]:
+        later = ", ".join(str(v) for v in foreign if v > summary["version"])
+        shown = (
+            f"{summary['version']} (latest rehearsal wrote; later {later} by another Delta "
+            "writer, not read)"
+        )
+    else:
+        shown = f"{summary['version']}" + (
+            f" (latest is {latest})" if summary["version"] != latest else " (latest)"
+        )
     head.add_row("dataset", summary["dataset"])
     head.add_row("version", shown)
     head.add_row("transitions", f"{summary['transitions']:,}")
@@ -100,10 +108,11 @@ def _print(summary: dict[str, Any]) -> None:
         wrap = {"overflow": "fold"} if name == "source" else {"no_wrap": True}
         versions.add_column(name, justify=justify, **wrap)  # type: ignore[arg-type]
     for v in summary["versions"]:
+        unknown = v["foreign"]  # another writer's commit: its counts are not known
         versions.add_row(
             str(v["version"]),
-            f"{v['added_transitions']:,}",
-            f"{v['added_episodes']:,}",
+            "?" if unknown else f"{v['added_transitions']:,}",
+            "?" if unknown else f"{v['added_episodes']:,}",
             _source_text(v["source"]),
             v["time"].replace("T", " ").removesuffix("+00:00"),
         )

@@ -163,6 +163,8 @@ class VersionInfo:
         episodes: episodes in the dataset at this version.
         source: what the data came from (``kind`` plus kind-specific fields).
         timestamp: commit time, ISO 8601 UTC.
+        foreign: committed by another Delta writer (no rehearsal record): its counts are
+            unknown (0 here) and rehearsal neither counts nor appends to it.
     """
 
     version: int
@@ -172,6 +174,7 @@ class VersionInfo:
     episodes: int
     source: dict[str, Any]
     timestamp: str
+    foreign: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -182,6 +185,7 @@ class VersionInfo:
             "episodes": self.episodes,
             "source": self.source,
             "time": self.timestamp,
+            "foreign": self.foreign,
         }
 
 
@@ -400,7 +404,12 @@ class TransitionStore:
         if self._history is None:
             infos = []
             for entry in self._table.history():
-                meta = json.loads(entry.get(_META_KEY, "{}"))
+                foreign = _META_KEY not in entry
+                meta: dict[str, Any] = (
+                    {"source": {"kind": "other writer", "operation": entry.get("operation")}}
+                    if foreign
+                    else json.loads(entry[_META_KEY])
+                )
                 infos.append(
                     VersionInfo(
                         version=int(entry["version"]),
@@ -412,6 +421,7 @@ class TransitionStore:
                         timestamp=datetime.fromtimestamp(entry["timestamp"] / 1000, UTC).isoformat(
                             timespec="seconds"
                         ),
+                        foreign=foreign,
                     )
                 )
             self._history = sorted(infos, key=lambda v: v.version)

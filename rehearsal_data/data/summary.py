@@ -61,13 +61,21 @@ def episode_returns(store: TransitionStore, version: int) -> dict[str, Any]:
 def summarize(ref: str) -> dict[str, Any]:
     """Everything ``datasets show`` reports about ``PATH[@VERSION]``, as the public JSON object.
 
+    Without ``@VERSION`` it shows the latest version rehearsal wrote: later commits by
+    another Delta writer (e.g. polars' ``write_delta``) are listed, marked ``foreign``,
+    but not read, as rehearsal neither counts nor appends to them.
+
     Raises:
-        InputError: no dataset at PATH, or an unknown version.
+        InputError: no dataset at PATH, an unknown version, or one another writer made.
         CorruptDatasetError: a file of the version is missing, truncated or altered.
     """
     path, requested = parse_ref(ref)
     store = TransitionStore.open(path)
+    history = store.history()
     version = store.resolve(requested)
+    own = [v.version for v in history if not v.foreign]
+    if requested is None and own:
+        version = max(own)
     transitions, episodes = store.count(version)
     # Hashes the version's files (the scan for the returns then reads them unhashed).
     integrity = store.ensure_intact(version).to_dict()
@@ -82,7 +90,11 @@ def summarize(ref: str) -> dict[str, Any]:
         "observation_space": space_to_dict(store.observation_space),
         "action_space": space_to_dict(store.action_space),
         "spaces_inferred": store.spaces_inferred,
-        "versions": [v.to_dict() for v in store.history() if v.version <= version],
+        "versions": [
+            v.to_dict()
+            for v in history
+            if v.version <= version or (v.foreign and requested is None)
+        ],
         "returns": episode_returns(store, version),
         "integrity": integrity,
     }

@@ -113,6 +113,30 @@ def test_at_version(dataset: Path) -> None:
     ) == (0, 0, None)
 
 
+def test_a_version_another_delta_writer_made_is_listed_not_read(dataset: Path) -> None:
+    from deltalake import write_deltalake
+
+    rows = pq.read_table(TransitionStore.open(dataset).files(2)[0]).slice(0, 4)
+    write_deltalake(dataset, rows, mode="append")  # version 3, e.g. polars' write_delta
+    result = run("datasets", "show", dataset, "--json")
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    # The newest version rehearsal wrote is shown; the foreign one is listed after it.
+    assert (out["version"], out["latest_version"], out["transitions"]) == (2, 3, 18)
+    assert [(v["version"], v["foreign"]) for v in out["versions"]] == [
+        (0, False),
+        (1, False),
+        (2, False),
+        (3, True),
+    ]
+    assert out["versions"][3]["source"] == {"kind": "other writer", "operation": "WRITE"}
+    table = " ".join(run("datasets", "show", dataset).stdout.split())  # rich wraps lines
+    assert "2 (latest rehearsal wrote; later 3 by another Delta writer, not read)" in table
+    refused = run("datasets", "show", f"{dataset}@3")
+    assert refused.exit_code == 2
+    assert "version 3 was not written by rehearsal" in refused.output
+
+
 def test_returns_match_a_gym_collection(tmp_path: Path) -> None:
     run("ingest", "gym:CartPole-v1", "--dataset", tmp_path / "ds", "--episodes", "4", "--seed", "0")
     out = json.loads(run("datasets", "show", tmp_path / "ds", "--json").stdout)
