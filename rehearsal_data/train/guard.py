@@ -31,6 +31,19 @@ last real phase: a rehearsal after it could not be judged. A rollback undoes the
 judged stretch, including the gradient steps taken on real data in it: that is the
 price of the guarantee, and why the margin asks for evidence before rolling back.
 
+With ``mode = "counterfactual"`` the guard also measures what the run would have gained
+without rehearsing, which the rule above cannot see (on CartPole-v1 the real return
+rose after most rehearsals, yet real-only PPO rose faster). Every ``probe``-th cycle is
+run without its rehearsal (PPO/A2C: the simulated phase is skipped; SAC/TD3: the real
+phase's batches are all real), and each cycle's *gain* is the change of the mean real
+return from the real phase before it. A rehearsal judged worse is still rolled back,
+but the length of the next one follows the comparison of the last ``window`` gains of
+rehearsed cycles with those of unrehearsed ones (probes, and phases a pause left
+unrehearsed), by the same Welch test: rehearsed cycles that gained less rehearse
+``shrink`` times as long (pausing below ``min_scale``), ones that gained more
+``1 / shrink`` times, and a tie, or fewer than two gains of either kind, leaves the
+length as it is.
+
 The guard's state is a JSON dict (:meth:`RehearsalGuard.state_dict`), saved in every
 checkpoint; the snapshot it rolls back to lives in the run folder (``guard/``).
 """
@@ -54,8 +67,10 @@ class GuardConfig:
     ``guard_NAME``; each field declared once, :mod:`rehearsal_data.options`).
 
     Attributes:
-        mode: ``off``, or ``rollback`` (judge each rehearsal; roll back and rehearse less
-            when it made the real return worse).
+        mode: ``off``; ``rollback`` (judge each rehearsal; roll back and rehearse less
+            when it made the real return worse); or ``counterfactual`` (also run every
+            ``probe``-th cycle without rehearsing, and set the rehearsals' length by
+            whether rehearsed cycles gain more real return than unrehearsed ones).
         margin: standard errors of the difference by which the real return after a
             rehearsal must fall below (rise above) the reference to count as worse (a gain).
         min_episodes: finished real episodes needed on each side to judge.
@@ -64,12 +79,15 @@ class GuardConfig:
         min_scale: the shortest rehearsal, as a share of the schedule's; below it,
             rehearsing pauses.
         pause: real phases without rehearsing after the shortest one was rolled back.
+        probe: counterfactual: one cycle in ``probe`` runs without its rehearsal.
+        window: counterfactual: the latest gains of each kind that are compared.
     """
 
-    mode: Literal["off", "rollback"] = option(
+    mode: Literal["off", "rollback", "counterfactual"] = option(
         "off",
-        help="off, or rollback: judge each rehearsal by the real episodes after it; roll "
-        "back and rehearse less when the real return got worse.",
+        help="off; rollback: judge each rehearsal by the real episodes after it, roll back "
+        "and rehearse less when the real return got worse; counterfactual: also run every "
+        "--guard-probe-th cycle unrehearsed and rehearse less when rehearsed cycles gain less.",
     )
     margin: float = option(
         1.0,
@@ -87,6 +105,10 @@ class GuardConfig:
     pause: int = option(
         2, help="Real phases without rehearsing once the shortest one was rolled back."
     )
+    probe: int = option(3, help="counterfactual: one cycle in N runs without its rehearsal.")
+    window: int = option(
+        4, help="counterfactual: how many of the latest gains of each kind are compared."
+    )
 
     def __post_init__(self) -> None:
         check_choices(self)
@@ -100,7 +122,7 @@ class GuardConfig:
             raise OptionError(
                 "min_scale", f"expected a share in (0, 1], got {self.min_scale!r}", GuardConfig
             )
-        for name, low in (("min_episodes", 1), ("pause", 0)):
+        for name, low in (("min_episodes", 1), ("pause", 0), ("probe", 2), ("window", 2)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise OptionError(name, f"expected an integer >= {low}, got {value!r}", GuardConfig)
@@ -109,6 +131,11 @@ class GuardConfig:
     def on(self) -> bool:
         """Whether rehearsals are judged."""
         return self.mode != "off"
+
+    @property
+    def counterfactual(self) -> bool:
+        """Whether unrehearsed cycles are run and compared (``mode = "counterfactual"``)."""
+        return self.mode == "counterfactual"
 
 
 def _number(value: Any) -> bool:
@@ -147,7 +174,8 @@ class Verdict:
 
     Attributes:
         kept: False when the rehearsal is rolled back.
-        outcome: ``gain``, ``no gain``, ``rolled back`` or ``not judged``.
+        outcome: ``gain``, ``no gain``, ``rolled back``, ``not judged``, or ``probe`` (an
+            unrehearsed cycle of the counterfactual mode, measured but not judged).
         reason: one line saying why.
         before: the reference's mean real return (None: none yet).
         after: the judged phase's mean real return (None: no episode finished).
@@ -183,10 +211,25 @@ class RehearsalGuard:
         self.paused = 0
         self.kept = 0
         self.rolled_back = 0
+        #: counterfactual: rehearsed cycles since the last probe, and the cycles' gains.
+        self.since_probe = 0
+        self.probes = 0
+        self.rehearsed_gains: list[float] = []
+        self.unrehearsed_gains: list[float] = []
+
+    @property
+    def probing(self) -> bool:
+        """Whether the coming cycle is a counterfactual probe (run without rehearsing)."""
+        cfg = self.config
+        return cfg.counterfactual and self.scale > 0 and self.since_probe >= cfg.probe - 1
+
+    def rehearses(self) -> bool:
+        """Whether the coming cycle rehearses (not paused, not a probe)."""
+        return self.scale > 0 and not self.probing
 
     def sim_steps(self, planned: int) -> int:
         """A simulated phase's steps at the current scale (0: skip it)."""
-        return max(1, round(planned * self.scale)) if self.scale > 0 else 0
+        return max(1, round(planned * self.scale)) if self.rehearses() else 0
 
     def begin(self) -> None:
         """A rehearsal starts from the policy as it is now (the trainer snapshots it)."""
@@ -196,19 +239,39 @@ class RehearsalGuard:
         """Judge the pending rehearsal by a real phase's episode returns.
 
         Returns None when no rehearsal was pending (the phase only refreshes the
-        reference, and counts down a pause).
+        reference, and counts down a pause), except for a counterfactual probe, whose
+        verdict (``probe``) is always kept.
         """
         cfg = self.config
         enough = len(returns) >= cfg.min_episodes
         if not self.pending:
+            probe = self.probing
+            before = float(np.mean(self.reference)) if self.reference else None
+            measured = cfg.counterfactual and enough and len(self.reference) >= cfg.min_episodes
+            gain = self._add_gain(False, returns) if measured else None
             if enough:
                 self.reference = list(returns)
             if self.scale == 0:
                 self.paused -= 1
                 if self.paused <= 0:
                     self.scale = cfg.min_scale
-            return None
+            if not probe:  # a paused phase's gain counts, but the pause decides the scale
+                return None
+            self.since_probe = 0
+            self.probes += 1
+            self._follow_gains()
+            return Verdict(
+                True,
+                "probe",
+                "unrehearsed cycle: "
+                + ("too few episodes to measure" if gain is None else f"gained {gain:.4g}")
+                + self._gains_text(),
+                before,
+                float(np.mean(returns)) if returns else None,
+                self.scale,
+            )
         self.pending = False
+        self.since_probe += 1
         before = float(np.mean(self.reference)) if self.reference else None
         after = float(np.mean(returns)) if returns else None
         if not enough or len(self.reference) < cfg.min_episodes:
@@ -226,6 +289,8 @@ class RehearsalGuard:
             )
         outcome = compare(returns, self.reference, cfg.margin)
         if outcome < 0:
+            if cfg.counterfactual:  # what rehearsing did, though the rollback undoes it
+                self._add_gain(True, returns)
             self.rolled_back += 1
             self.scale *= cfg.shrink
             if self.scale < cfg.min_scale - 1e-12:
@@ -242,19 +307,55 @@ class RehearsalGuard:
                 self.scale,
             )
         self.kept += 1
-        self.reference = list(returns)
-        if outcome > 0:
+        if cfg.counterfactual:
+            self._add_gain(True, returns)
+            self._follow_gains()
+        elif outcome > 0:
             self.scale = min(1.0, self.scale / cfg.shrink)
         else:
             self.scale = max(cfg.min_scale, self.scale * cfg.shrink)
+        self.reference = list(returns)
         return Verdict(
             True,
             "gain" if outcome > 0 else "no gain",
             f"real return {after:.4g} after the rehearsal, {before:.4g} before"
-            + ("" if outcome > 0 else ": no gain"),
+            + ("" if outcome > 0 else ": no gain")
+            + (self._gains_text() if cfg.counterfactual else ""),
             before,
             after,
             self.scale,
+        )
+
+    def _add_gain(self, rehearsed: bool, returns: list[float]) -> float:
+        """Record a cycle's gain, the change of the mean real return from the reference."""
+        gain = float(np.mean(returns) - np.mean(self.reference))
+        name = "rehearsed_gains" if rehearsed else "unrehearsed_gains"
+        setattr(self, name, (getattr(self, name) + [gain])[-self.config.window :])
+        return gain
+
+    def _follow_gains(self) -> None:
+        """Counterfactual: lengthen or shorten the rehearsals by how their cycles' gains
+        compare with the unrehearsed cycles' (two of each at least)."""
+        cfg = self.config
+        if self.scale == 0 or min(len(self.rehearsed_gains), len(self.unrehearsed_gains)) < 2:
+            return
+        verdict = compare(self.rehearsed_gains, self.unrehearsed_gains, cfg.margin)
+        if verdict > 0:
+            self.scale = min(1.0, self.scale / cfg.shrink)
+        elif verdict < 0:
+            self.scale *= cfg.shrink
+            if self.scale < cfg.min_scale - 1e-12:
+                self.scale, self.paused = 0.0, cfg.pause
+                if cfg.pause == 0:
+                    self.scale = cfg.min_scale
+
+    def _gains_text(self) -> str:
+        def mean(gains: list[float]) -> str:
+            return f"{np.mean(gains):.4g} (n={len(gains)})" if gains else "none yet"
+
+        return (
+            f"; mean gain rehearsed {mean(self.rehearsed_gains)}, "
+            f"unrehearsed {mean(self.unrehearsed_gains)}"
         )
 
     def summary(self) -> dict[str, Any]:
@@ -264,6 +365,7 @@ class RehearsalGuard:
             "kept": self.kept,
             "rolled_back": self.rolled_back,
             "scale": self.scale,
+            "probes": self.probes,
         }
 
     def state_dict(self) -> dict[str, Any]:
@@ -275,6 +377,10 @@ class RehearsalGuard:
             "paused": self.paused,
             "kept": self.kept,
             "rolled_back": self.rolled_back,
+            "since_probe": self.since_probe,
+            "probes": self.probes,
+            "rehearsed_gains": self.rehearsed_gains,
+            "unrehearsed_gains": self.unrehearsed_gains,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -285,3 +391,8 @@ class RehearsalGuard:
         self.paused = int(state["paused"])
         self.kept = int(state["kept"])
         self.rolled_back = int(state["rolled_back"])
+        # Checkpoints written before the counterfactual mode have none of these.
+        self.since_probe = int(state.get("since_probe", 0))
+        self.probes = int(state.get("probes", 0))
+        self.rehearsed_gains = [float(g) for g in state.get("rehearsed_gains", [])]
+        self.unrehearsed_gains = [float(g) for g in state.get("unrehearsed_gains", [])]

@@ -492,7 +492,7 @@ def run_summary(
         "sim_sampled": state.sim_sampled,
         "seconds": {k: round(v, 1) for k, v in state.seconds.items()},
         "guard": (
-            {k: state.guard_state[k] for k in ("kept", "rolled_back", "scale")}
+            {k: state.guard_state.get(k, 0) for k in ("kept", "rolled_back", "scale", "probes")}
             if state.guard_state
             else None
         ),

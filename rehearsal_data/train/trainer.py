@@ -381,8 +381,12 @@ class Trainer:
                     last_eval = self._evaluate()
                 steps = min(phase.steps, cfg.real_budget - state.real_steps)
                 rehearses = cfg.rehearses_off_policy and (
-                    self.guard is None or self.guard.scale > 0
+                    self.guard is None or self.guard.rehearses()
                 )
+                if cfg.rehearses_off_policy and self.guard is not None and self.guard.probing:
+                    self.log(
+                        "guard: a counterfactual probe, this real phase learns from real data only"
+                    )
                 # Resumed inside this phase too: the model is the checkpoint's, the policy
                 # the killed run snapshotted, and the phase's rehearsal is still judged.
                 if rehearses and self.guard is not None:
@@ -392,18 +396,22 @@ class Trainer:
                 self._after_real_phase()
                 verdict = self._guard_judge(stats.returns)
             else:
+                if self.guard is not None and state.real_steps >= cfg.real_budget:
+                    break  # no real episode would follow to judge this rehearsal
+                steps = phase.steps if self.guard is None else self.guard.sim_steps(phase.steps)
+                if steps == 0:  # paused, or a probe: on to the schedule's next phase
+                    assert self.guard is not None
+                    why = "a counterfactual probe" if self.guard.probing else "rehearsal paused"
+                    self.log(f"guard: {why}, {phase.steps} simulated steps skipped")
+                    self.feedback = PhaseFeedback(phase)
+                    continue
+                # (A skipped phase is no obstacle: a run killed in the real phase after
+                # it resumes there, with the real steps it recorded carried.)
                 if self.carry:
                     raise RehearsalError(
                         f"resume: {self.carry} real steps were recorded after the checkpoint, "
                         f"but the schedule's next phase is simulated"
                     )
-                if self.guard is not None and state.real_steps >= cfg.real_budget:
-                    break  # no real episode would follow to judge this rehearsal
-                steps = phase.steps if self.guard is None else self.guard.sim_steps(phase.steps)
-                if steps == 0:  # the guard pauses rehearsing: on to the schedule's next phase
-                    self.log(f"guard: rehearsal paused, {phase.steps} simulated steps skipped")
-                    self.feedback = PhaseFeedback(phase)
-                    continue
                 if self.guard is not None and not self.guard.pending:
                     self._guard_begin()
                 stats = self._sim_phase(steps)
@@ -660,6 +668,9 @@ class Trainer:
         verdict = self.guard.judge(returns)
         if verdict is None:
             return None
+        if verdict.outcome == "probe":
+            self.log(f"guard: {verdict.reason}; next rehearsal at {verdict.scale:g}×")
+            return verdict
         if verdict.kept:
             self.log(f"guard: rehearsal kept ({verdict.reason}); next at {verdict.scale:g}×")
             return verdict

@@ -314,6 +314,10 @@ TRAIN = [
         f"{_TS} --schedule real:100,sim:200 --guard-mode rollback --guard-min-episodes 0", "--guard"
     ),
     _c(f"{_TS} --schedule real:100,sim:200 --guard-margin abc", "--guard-margin"),
+    _c(
+        f"{_TS} --schedule real:100,sim:200 --guard-mode counterfactual --guard-probe 1",
+        "--guard-probe",
+    ),
     _c(f"{_T} --normalize=3", "--normalize"),
     _c(f"{_T} --nope", "No such option: --nope"),
 ]

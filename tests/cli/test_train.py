@@ -246,7 +246,7 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
         ),
         (
             ["--env", "CartPole-v1", "--guard-mode", "always"],
-            "--guard-mode: expected one of ['off', 'rollback'], got 'always'",
+            "--guard-mode: expected one of ['off', 'rollback', 'counterfactual'], got 'always'",
         ),
         (["--resume"], "--resume: give the run folder with --out RUN_DIR"),
         (

@@ -104,7 +104,10 @@ def test_bad_grids(tmp_path: Path, text: str, message: str) -> None:
         ),
         ('rollout_horizon = "0"', "rollout_horizon: expected H (an integer >= 1)"),
         ("guard_margn = 1", "[configs.more]: guard_margn: unknown key; did you mean guard_margin?"),
-        ('guard_mode = "on"', "guard_mode: expected one of ['off', 'rollback'], got 'on'"),
+        (
+            'guard_mode = "on"',
+            "guard_mode: expected one of ['off', 'rollback', 'counterfactual'], got 'on'",
+        ),
     ],
 )
 def test_sim_keys_are_checked_against_the_options_at_load(tmp_path: Path, line, message) -> None:

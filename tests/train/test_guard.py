@@ -72,10 +72,66 @@ def test_too_few_episodes_are_not_judged_and_state_round_trips() -> None:
     assert copy.state_dict() == g.state_dict() and copy.pending
 
 
+def test_counterfactual_probes_set_the_length_by_the_gains_of_both_kinds() -> None:
+    g = RehearsalGuard(GuardConfig(mode="counterfactual", min_episodes=2, probe=2, window=2))
+    assert g.judge([10.0, 10.0]) is None  # the first phase: a reference, no gain
+    kinds = []
+    # Rehearsed cycles gain 1, unrehearsed ones 10: rehearsing is a cost.
+    for returns in ([11.0, 11.0], [21.0, 21.0], [22.0, 22.0], [32.0, 32.0]):
+        assert g.rehearses() != g.probing
+        if g.rehearses():
+            g.begin()
+        verdict = g.judge(returns)
+        assert verdict is not None and verdict.kept
+        kinds.append((verdict.outcome, verdict.scale))
+    assert kinds == [("gain", 1.0), ("probe", 1.0), ("gain", 1.0), ("probe", 0.5)]
+    assert (g.rehearsed_gains, g.unrehearsed_gains) == ([1.0, 1.0], [10.0, 10.0])
+    assert "mean gain rehearsed 1 (n=2), unrehearsed 10 (n=2)" in verdict.reason
+    g.begin()
+    assert g.judge([33.0, 33.0]).scale == 0.25  # type: ignore[union-attr]
+    # Unlike the rollback mode, a rehearsal that gains less than probes do shortens down
+    # to a pause; the paused phases' gains count as unrehearsed ones.
+    assert g.probing
+    assert g.judge([43.0, 43.0]).outcome == "probe"  # type: ignore[union-attr]
+    assert g.scale == 0.0 and not g.rehearses() and g.sim_steps(8192) == 0
+    for returns in ([44.0, 44.0], [45.0, 45.0]):
+        assert g.judge(returns) is None
+    assert g.unrehearsed_gains == [1.0, 1.0] and g.scale == 0.25  # tried again
+    # Now rehearsed cycles gain more (20 against 1): a tie while the window still holds
+    # the old gain of 1, then longer again.
+    g.begin()
+    assert g.judge([65.0, 65.0]).scale == 0.25  # type: ignore[union-attr]
+    assert g.judge([66.0, 66.0]).outcome == "probe"  # type: ignore[union-attr]
+    g.begin()
+    assert g.judge([86.0, 86.0]).scale == 0.5  # type: ignore[union-attr]
+    assert (g.rehearsed_gains, g.unrehearsed_gains) == ([20.0, 20.0], [1.0, 1.0])
+    copy = RehearsalGuard(g.config)
+    copy.load_state_dict(g.state_dict())
+    assert copy.state_dict() == g.state_dict()
+    old = {k: v for k, v in g.state_dict().items() if "gain" not in k and k != "since_probe"}
+    copy.load_state_dict(old)  # a checkpoint from before the counterfactual mode
+    assert copy.rehearsed_gains == [] and copy.since_probe == 0
+
+
+def test_a_rolled_back_rehearsal_counts_its_loss_as_a_rehearsed_gain() -> None:
+    g = RehearsalGuard(GuardConfig(mode="counterfactual", min_episodes=2, probe=3))
+    g.judge([10.0, 10.0])
+    g.begin()
+    verdict = g.judge([5.0, 5.0])
+    assert verdict is not None and not verdict.kept and verdict.scale == 0.5
+    assert g.rehearsed_gains == [-5.0] and g.reference == [10.0, 10.0]
+    assert RehearsalGuard(GuardConfig(mode="rollback")).probing is False
+
+
 @pytest.mark.parametrize(
     ("values", "message"),
     [
-        ({"mode": "on"}, "option mode: expected one of ['off', 'rollback'], got 'on'"),
+        (
+            {"mode": "on"},
+            "option mode: expected one of ['off', 'rollback', 'counterfactual'], got 'on'",
+        ),
+        ({"probe": 1}, "option probe: expected an integer >= 2, got 1"),
+        ({"window": 1.5}, "option window: expected an integer >= 2, got 1.5"),
         ({"shrink": 1.0}, "option shrink: expected a factor in (0, 1), got 1.0"),
         ({"min_scale": 0}, "option min_scale: expected a share in (0, 1], got 0"),
         ({"margin": -1}, "option margin: expected a number >= 0, got -1"),
@@ -112,7 +168,7 @@ def test_ppo_rehearsals_judged_worse_are_rolled_back_and_shortened(
     if harmful:
         assert sim_steps == [400, 200]  # half as long after the first rollback
         assert verdicts == ["", "rolled back", "rolled back"]
-        assert summary["guard"] == {"kept": 0, "rolled_back": 2, "scale": 0.25}
+        assert summary["guard"] == {"kept": 0, "rolled_back": 2, "scale": 0.25, "probes": 0}
         assert summary["sim_steps"] == 600
         # The policy is the one from before the last rehearsal, not the rehearsed one.
         guard_zip = RunFolder(tmp_path / "run").guard_path / "model.zip"
@@ -144,10 +200,9 @@ def test_a_paused_guard_skips_simulated_phases(tmp_path, monkeypatch) -> None:
     ]  # fmt: skip
 
 
-def test_sac_keeps_its_real_replay_when_a_rehearsal_is_rolled_back(tmp_path, monkeypatch) -> None:
-    _, sim = make_sim(tmp_path)
-    monkeypatch.setattr(guard_module, "compare", lambda *_args, **_kw: -1)
-    cfg = tiny_config(
+def _sac_config(tmp_path, sim, guard):
+    """SAC rehearsing in 3 real phases of 200 steps, rollouts every 50, half of each batch."""
+    return tiny_config(
         tmp_path / "run",
         sim=sim,
         algo="sac",
@@ -155,9 +210,14 @@ def test_sac_keeps_its_real_replay_when_a_rehearsal_is_rolled_back(tmp_path, mon
         real_budget=600,
         hyperparams={"learning_starts": 50, "batch_size": 32},
         rollouts={"every": 50, "count": 32, "horizon": "2", "ratio": 0.5},
-        guard=ROLLBACK,
+        guard=guard,
     )
-    trainer = Trainer(cfg)
+
+
+def test_sac_keeps_its_real_replay_when_a_rehearsal_is_rolled_back(tmp_path, monkeypatch) -> None:
+    _, sim = make_sim(tmp_path)
+    monkeypatch.setattr(guard_module, "compare", lambda *_args, **_kw: -1)
+    trainer = Trainer(_sac_config(tmp_path, sim, ROLLBACK))
     summary = trainer.run()
     assert summary["real_steps"] == 600
     buffer = trainer.model.replay_buffer
@@ -165,9 +225,50 @@ def test_sac_keeps_its_real_replay_when_a_rehearsal_is_rolled_back(tmp_path, mon
     # Phase 0 sets the reference; phases 1 and 2 are rolled back: the batches' simulated
     # share goes 0.5, 0.5, then 0.25, and the next would be at 0.125 of the batch.
     assert buffer.sim_ratio == pytest.approx(0.25)
-    assert summary["guard"] == {"kept": 1, "rolled_back": 2, "scale": 0.25}
+    assert summary["guard"] == {"kept": 1, "rolled_back": 2, "scale": 0.25, "probes": 0}
     rows = [r for r in RunFolder(tmp_path / "run").read_metrics() if r["kind"] == "real"]
     assert [r["guard"] for r in rows] == ["not judged", "rolled back", "rolled back"]
     guard_zip = RunFolder(tmp_path / "run").guard_path / "model.zip"
     assert _same_parameters(trainer.model, guard_zip, SAC)
     assert np.isclose(trainer.model.log_ent_coef.item(), SAC.load(guard_zip).log_ent_coef.item())
+
+
+COUNTERFACTUAL = {"mode": "counterfactual", "min_episodes": 1, "probe": 2}
+
+
+def test_ppo_probes_skip_every_other_rehearsal(tmp_path, monkeypatch) -> None:
+    _, sim = make_sim(tmp_path)
+    monkeypatch.setattr(guard_module, "compare", lambda *_args, **_kw: 0)  # all ties
+    cfg = tiny_config(
+        tmp_path / "run",
+        sim=sim,
+        schedule="real:200,sim:400",
+        real_budget=1000,
+        guard=COUNTERFACTUAL,
+    )
+    trainer = Trainer(cfg)
+    summary = trainer.run()
+    assert summary["real_steps"] == 1000 and summary["sim_steps"] == 800
+    assert run_transitions(trainer.store.path, summary["run_id"]) == [200] * 5
+    rows = [r for r in RunFolder(tmp_path / "run").read_metrics() if r["kind"] != "eval"]
+    assert [(r["kind"], int(r["phase_steps"]), r["guard"]) for r in rows] == [
+        ("real", 200, ""), ("sim", 400, ""), ("real", 200, "no gain"),
+        ("real", 200, "probe"), ("sim", 400, ""), ("real", 200, "no gain"),
+        ("real", 200, "probe"),
+    ]  # fmt: skip
+    g = trainer.guard
+    assert g is not None and len(g.rehearsed_gains) == 2 and len(g.unrehearsed_gains) == 2
+    assert summary["guard"] == {"kept": 2, "rolled_back": 0, "scale": 1.0, "probes": 2}
+
+
+def test_a_sac_probe_phase_learns_from_real_transitions_only(tmp_path, monkeypatch) -> None:
+    _, sim = make_sim(tmp_path)
+    monkeypatch.setattr(guard_module, "compare", lambda *_args, **_kw: 0)
+    trainer = Trainer(_sac_config(tmp_path, sim, COUNTERFACTUAL))
+    summary = trainer.run()
+    assert summary["real_steps"] == 600
+    rows = [r for r in RunFolder(tmp_path / "run").read_metrics() if r["kind"] == "real"]
+    # Phase 0 rehearses (no reference to judge it by), phase 1 is the probe, 2 rehearses.
+    assert [r["guard"] for r in rows] == ["not judged", "probe", "no gain"]
+    rollouts = [int(r["rollout_transitions"] or 0) for r in rows]
+    assert rollouts[0] > 0 and rollouts[1] == 0 and rollouts[2] > 0

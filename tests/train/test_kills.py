@@ -67,9 +67,19 @@ EXPECTED = {
     "sac": {"phases": 2, "artifacts_compiled": 2, "eval_steps": 150},
     "ppo-guard": {"phases": 5, "artifacts_compiled": 3, "sim_steps": 150, "judged": 2},
     "sac-guard": {"phases": 2, "artifacts_compiled": 2, "eval_steps": 150, "judged": 2},
+    # The counterfactual guard (probe = 2) skips S3: phase 3 is its unrehearsed probe.
+    "ppo-probe": {"phases": 4, "artifacts_compiled": 3, "sim_steps": 75, "judged": 1, "probes": 1},
 }
 GUARD = {"guard": {"mode": "rollback"}}
-CONFIGS = {"ppo": PPO, "sac": SAC, "ppo-guard": {**PPO, **GUARD}, "sac-guard": {**SAC, **GUARD}}
+PROBE = {"guard": {"mode": "counterfactual", "probe": 2}}
+CONFIGS = {
+    "ppo": PPO,
+    "sac": SAC,
+    "ppo-guard": {**PPO, **GUARD},
+    "sac-guard": {**SAC, **GUARD},
+    "ppo-probe": {**PPO, **PROBE},
+}
+SUFFIX = {"off": "", "rollback": "-guard", "counterfactual": "-probe"}
 
 
 @pytest.fixture(scope="module")
@@ -123,9 +133,11 @@ def _check_finished(summary: dict[str, Any], cfg: TrainConfig) -> None:
     assert (state.phases_done, state.real_steps) == (summary["phases"], cfg.real_budget)
     evals = [r for r in metrics if r["kind"] == "eval"]
     assert summary["eval_steps"] == summary["sim_eval_steps"] == 50 * len(evals)
-    expected = dict(EXPECTED[cfg.algo + ("-guard" if cfg.guard.on else "")])
+    expected = dict(EXPECTED[cfg.algo + SUFFIX[cfg.guard.mode]])
     if "judged" in expected:
         assert summary["guard"]["kept"] + summary["guard"]["rolled_back"] == expected.pop("judged")
+    if "probes" in expected:
+        assert summary["guard"]["probes"] == expected.pop("probes")
     assert {k: summary[k] for k in expected} == expected
 
 
@@ -196,6 +208,7 @@ GUARD_POINTS = [
     ("ppo-guard", "sim-step", 40),  # the first rehearsal, its snapshot taken
     ("ppo-guard", "real-step", 100),  # the real phase judging it
     ("sac-guard", "real-step", 100),  # SAC's second rehearsing real phase (judged by itself)
+    ("ppo-probe", "real-step", 170),  # the unrehearsed probe phase
 ]
 
 
