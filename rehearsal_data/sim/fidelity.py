@@ -40,7 +40,7 @@ import numpy as np
 from rehearsal_data.errors import InputError
 from rehearsal_data.sim import dynamics
 from rehearsal_data.sim.dynamics import SimDynamics, bounded_slices, cell_segments
-from rehearsal_data.sim.options import SimEnvConfig
+from rehearsal_data.sim.options import MODEL_OPTIONS, SimEnvConfig
 from rehearsal_data.sim.tables import SimTables
 
 __all__ = ["DEFAULT_HORIZONS", "HOLDOUT_COLUMNS", "evaluate_fidelity", "fidelity_from_store"]
@@ -124,15 +124,13 @@ def evaluate_fidelity(
         horizon: the longest open-loop horizon; the reported horizons are those of
             ``horizons`` up to it (and ``horizon`` itself).
         horizons: candidate open-loop horizons.
-        config: the lookup options (``lookup``, ``next_obs``, ``k``, ``combine``,
-            ``linear_ridge``, ``joint_obs_weight``) and the weights of u
-            (``uncertainty_weights``); start, limits and pessimism are not used. Default:
-            the paper's lookup.
+        config: its model is used (:meth:`SimEnvConfig.model`: the lookup, the
+            combination, terminations and the weights of u); start, limits and
+            pessimism are not. Default: the paper's lookup.
         seed: seeds the draws among tied Discrete transitions or ``k`` nearest.
 
     Returns:
-        ``{"artifact_id", "options": {lookup, next_obs, k, combine, linear_ridge,
-        uncertainty_weights},
+        ``{"artifact_id", "options": {each of MODEL_OPTIONS},
         "holdout": {...}, "one_step": {..., "uncertainty": {...}}, "open_loop": {...}}``.
 
     Raises:
@@ -144,18 +142,7 @@ def evaluate_fidelity(
     if horizon < 1:
         raise InputError(f"--horizon: expected an integer >= 1, got {horizon}")
     base = config or SimEnvConfig()
-    cfg = SimEnvConfig(
-        lookup=base.lookup,
-        next_obs=base.next_obs,
-        k=base.k,
-        combine=base.combine,
-        linear_ridge=base.linear_ridge,
-        linear_bound=base.linear_bound,
-        terminate=base.terminate,
-        joint_obs_weight=base.joint_obs_weight,
-        uncertainty_weights=base.uncertainty_weights,
-        time_limit=None,
-    )
+    cfg = base.model()
     dyn = SimDynamics(tables, cfg)
     rng = np.random.default_rng(seed)
     obs = np.asarray(holdout["obs"], dtype=np.float64).reshape(n, -1)
@@ -167,16 +154,7 @@ def evaluate_fidelity(
     episodes = np.unique(holdout["episode_id"]).size
     report: dict[str, Any] = {
         "artifact_id": tables.artifact_id,
-        "options": {
-            "lookup": cfg.lookup,
-            "next_obs": cfg.next_obs,
-            "k": cfg.k,
-            "combine": cfg.combine,
-            "linear_ridge": cfg.linear_ridge,
-            "linear_bound": cfg.linear_bound,
-            "terminate": cfg.terminate,
-            "uncertainty_weights": list(cfg.uncertainty_weights),
-        },
+        "options": {name: cfg.to_dict()[name] for name in MODEL_OPTIONS},
         "holdout": {"transitions": int(n), "episodes": int(episodes)},
     }
     report["one_step"] = _one_step(tables, dyn, holdout, obs, action, rng)

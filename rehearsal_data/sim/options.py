@@ -45,6 +45,7 @@ __all__ = [
     "HALT_REWARDS",
     "LINEAR_BOUNDS",
     "LOOKUPS",
+    "MODEL_OPTIONS",
     "NEXT_OBS",
     "PESSIMISMS",
     "SIM_PRESETS",
@@ -75,6 +76,21 @@ HALT_REWARDS = ("worst", "min")
 # ---------------------------------------------------------------- values from outside
 # A flag's text, a grid's TOML value or a config.json value → the field's value. Each
 # raises ValueError("expected ..."); the caller adds the field's name and what came.
+#: The options that make the simulator's model, what a step answers (the rest say where
+#: episodes start, when they stop, and how doubt is paid for).
+MODEL_OPTIONS = (
+    "lookup",
+    "next_obs",
+    "k",
+    "combine",
+    "linear_ridge",
+    "linear_bound",
+    "terminate",
+    "joint_obs_weight",
+    "uncertainty_weights",
+)
+
+
 def _whole(value: Any, expected: str) -> int:
     if isinstance(value, bool):
         raise ValueError(expected)
@@ -378,6 +394,15 @@ class SimEnvConfig:
         if states is None:
             return dataclasses.replace(self, start="recent")
         return dataclasses.replace(self, start_states=states)
+
+    def model(self) -> SimEnvConfig:
+        """These options' model (:data:`MODEL_OPTIONS`), every other option at its default
+        and no time limit: what a fidelity measurement steps, away from starts, limits
+        and pessimism."""
+        return SimEnvConfig(
+            **{name: getattr(self, name) for name in MODEL_OPTIONS},
+            time_limit=None,
+        )
 
     def __eq__(self, other: object) -> bool:
         # By value (start_states by content), so that a run's config read back from

@@ -11,6 +11,7 @@ import pytest
 from rehearsal_data.errors import InputError
 from rehearsal_data.options import OptionError, options_of, parse_options
 from rehearsal_data.sim.options import (
+    MODEL_OPTIONS,
     SIM_PRESETS,
     SimEnvConfig,
     config_from_options,
@@ -31,6 +32,28 @@ def test_presets_are_the_papers_and_the_trainers() -> None:
         start="recent", recent_n=20_000, horizon=50, lookup="joint", next_obs="delta"
     )
     assert default.halt_reward == "worst" and default.pessimism == "none"
+
+
+def test_the_model_keeps_what_a_step_answers_and_nothing_else() -> None:
+    given = dataclasses.replace(
+        SIM_PRESETS["default"],
+        k=8,
+        combine="linear",
+        terminate="tree",
+        pessimism="penalty",
+        penalty_coef=2.0,
+        horizon=7,
+    )
+    model = given.model()
+    assert {n: getattr(model, n) for n in MODEL_OPTIONS} == {
+        n: getattr(given, n) for n in MODEL_OPTIONS
+    }
+    others = {f.name for f in dataclasses.fields(SimEnvConfig)} - set(MODEL_OPTIONS)
+    default = SimEnvConfig(time_limit=None)
+    assert {n: getattr(model, n) for n in others if n != "start_states"} == {
+        n: getattr(default, n) for n in others if n != "start_states"
+    }
+    assert (model.pessimism, model.horizon, model.time_limit) == ("none", None, None)
 
 
 def test_every_field_but_the_start_states_is_an_option_with_help() -> None:
