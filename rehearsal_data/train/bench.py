@@ -83,6 +83,7 @@ from rehearsal_data.options import option_text, options_from_keys
 from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
 from rehearsal_data.train.guard import GuardConfig
 from rehearsal_data.train.rollout_options import RolloutConfig
+from rehearsal_data.train.schedules import is_real_only
 
 __all__ = [
     "ENV_KEYS",
@@ -178,7 +179,7 @@ class Job:
 
     @property
     def real_only(self) -> bool:
-        return str(self.flags.get("schedule", "")) == "real-only"
+        return is_real_only(self.flags.get("schedule"))
 
 
 def _safe(name: str) -> str:
@@ -324,7 +325,7 @@ def _check_config(grid: BenchGrid, cname: str, where: str) -> None:
     from rehearsal_data.train.presets import config_from_keys
 
     flags = grid.configs[cname]
-    real_only = str(flags.get("schedule", "")) == "real-only"
+    real_only = is_real_only(flags.get("schedule"))
     for env in grid.envs:
         try:
             config_from_keys(

@@ -42,6 +42,7 @@ __all__ = [
     "PhaseFeedback",
     "RealOnlySchedule",
     "Schedule",
+    "is_real_only",
     "parse_schedule",
 ]
 
@@ -235,6 +236,12 @@ _ADAPTIVE_KEYS = {
     "max-distance": float,
     "max-u": float,
 }
+
+
+def is_real_only(spec: object) -> bool:
+    """Whether a ``--schedule`` value is ``real-only`` or ``real-only:N`` (None: the
+    trainer's default, which rehearses)."""
+    return spec is not None and str(spec).strip().partition(":")[0] == "real-only"
 
 
 def parse_schedule(spec: str) -> Schedule:

@@ -57,6 +57,9 @@ def test_load_and_plan(tmp_path: Path) -> None:
     assert [(j.config, j.seed) for j in jobs[:2]] == [("real", 0), ("rehearse", 0)]
     assert jobs[0].real_only and not jobs[1].real_only
     assert jobs[1].folder(tmp_path) == tmp_path / "runs" / "Pendulum-v1" / "rehearse" / "seed0"
+    # real-only:N is a real-only baseline too: no simulator is compiled for it.
+    phased = load_grid(grid_file(tmp_path, GRID.replace('"real-only"', '"real-only:150"')))
+    assert plan_jobs(phased)[0].real_only
 
 
 @pytest.mark.parametrize(
