@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from gymnasium import spaces
 from stable_baselines3 import A2C, PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.save_util import load_from_zip_file, recursive_getattr
@@ -136,6 +137,11 @@ def build_model(
     if algo not in ALGO_CLASSES:
         raise InputError(f"--algo: expected one of {sorted(ALGO_CLASSES)}, got {algo!r}")
     cls = ALGO_CLASSES[algo]
+    if algo in ("sac", "td3") and not isinstance(env.action_space, spaces.Box):
+        raise InputError(
+            f"--algo {algo}: SB3's {algo.upper()} takes Box actions only, and this env's are "
+            f"{env.action_space}: use --algo ppo or a2c"
+        )
     kwargs = {k: v for k, v in hyperparams.items() if k not in _SCHEDULED}
     kwargs.update(_schedules(algo, hyperparams, progress))
     noise = kwargs.pop("action_noise", TD3_ACTION_NOISE if algo == "td3" else None)

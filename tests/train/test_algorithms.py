@@ -69,3 +69,12 @@ def test_bad_hyperparameters_are_input_errors(hp: dict, match: str) -> None:
 def test_unknown_activation_is_named() -> None:
     with pytest.raises(InputError, match="activation_fn: expected one of"):
         build_model("ppo", _venv(), {}, {"activation_fn": "swishy"}, RealProgress(10), seed=0)
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_off_policy_learners_on_discrete_actions_are_refused_by_name(algo: str) -> None:
+    venv = DummyVecEnv([lambda: gym.make("CartPole-v1")])
+    message = f"--algo {algo}: SB3's {algo.upper()} takes Box actions only, and this env's are Discrete(2)"
+    with pytest.raises(InputError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        build_model(algo, venv, {}, {}, RealProgress(10), seed=0)
+    assert build_model("ppo", venv, {}, {}, RealProgress(10), seed=0) is not None
