@@ -110,14 +110,19 @@ class JointIndex:
         if len(scan):
             rows[scan], dist[scan] = self.index.search(cells[scan], scanned[scan], 1)
         picked = np.flatnonzero(crowded)
-        query = self.query_vectors(scaled_actions, scaled_obs)
+        # The crowded queries' float64 joint vectors once, in cell order; each cell's
+        # group is a slice of them (no per-cell copies of the batch).
         order = picked[np.argsort(cells[picked], kind="stable")]
-        for group in np.split(order, np.flatnonzero(np.diff(cells[order])) + 1):
-            cell = int(cells[group[0]])
-            found = self._cell_search(cell)(query[group]) + self.cell_offsets[cell]
-            rows[group, 0] = found
-            diff = self._joint_rows(found) - query[group]
-            dist[group, 0] = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        query = self.query_vectors(scaled_actions[order], scaled_obs[order])
+        found = np.empty(len(order), dtype=np.int64)
+        ordered_cells = cells[order]
+        starts = np.r_[0, np.flatnonzero(np.diff(ordered_cells)) + 1, len(order)]
+        for lo, hi in zip(starts[:-1], starts[1:], strict=True):
+            cell = int(ordered_cells[lo])
+            found[lo:hi] = self._cell_search(cell)(query[lo:hi]) + self.cell_offsets[cell]
+        rows[order, 0] = found
+        diff = self._joint_rows(found) - query
+        dist[order, 0] = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         return rows, dist
 
     def _crowded_queries(self, cells: np.ndarray) -> np.ndarray:
