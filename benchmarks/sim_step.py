@@ -19,7 +19,10 @@ with the trainer's default simulator options (``SIM_PRESETS["default"]``: the jo
 own), on batches of 1024 and 4096 states: each batch starts at observations drawn from
 the artifact's ``recent_n`` most recent rows (where rollouts start: recent real states),
 is stepped with uniform random actions for ``--horizon`` steps (an ended rollout starts
-again at a fresh state, so the batch stays full), then starts anew. Real Hopper-v5 steps
+again at a fresh state, so the batch stays full), then starts anew. With ``--actions
+stored`` the actions are instead the data's own, as a policy that produced the data
+would act: each state's action is the stored action of a row drawn from its cell, plus
+Gaussian noise of 0.1 of the action range's half-width (clipped to the space). Real Hopper-v5 steps
 and simulated batches alternate in rounds of ``--seconds`` each, and each round's ratio
 is taken against the real rate of the same round (the median over ``--rounds`` rounds is
 reported), so a machine shared with other jobs slows both sides alike. ``--threads N``
@@ -122,9 +125,11 @@ def rollout_dynamics(tables: SimTables) -> SimDynamics:
 class BatchRollouts:
     """Batches of branched rollouts through ``SimDynamics.step``, timed step by step."""
 
-    def __init__(self, dynamics: SimDynamics, n: int, horizon: int, seed: int) -> None:
+    def __init__(
+        self, dynamics: SimDynamics, n: int, horizon: int, seed: int, actions: str = "uniform"
+    ) -> None:
         t = dynamics.tables
-        self.dynamics, self.n, self.horizon = dynamics, n, horizon
+        self.dynamics, self.n, self.horizon, self.actions = dynamics, n, horizon, actions
         self.rng = np.random.default_rng(seed)
         order = np.lexsort((t.step, t.episode_id))
         self.start_rows = order[-dynamics.config.recent_n :]
@@ -138,13 +143,23 @@ class BatchRollouts:
         self.obs, self.cells = t.obs[rows].copy(), t.cell[rows].copy()
         self.steps = np.zeros(self.n, dtype=np.int64)
 
+    def _actions(self) -> np.ndarray:
+        """(n, act_dim) actions for the batch's states (see the module's docstring)."""
+        t = self.dynamics.tables
+        if self.actions == "uniform":
+            return self.rng.uniform(self.low, self.high, (self.n, t.act_dim))
+        draw = (self.rng.random(self.n) * t.counts[self.cells]).astype(np.int64)
+        stored = t.rows("action", t.cell_offsets[self.cells] + draw)
+        noise = self.rng.normal(0.0, 0.1, stored.shape) * (self.high - self.low) / 2
+        return np.clip(stored + noise, self.low, self.high)
+
     def run(self, seconds: float) -> float:
         """Simulated steps/s over ``seconds`` of ``step`` calls (drawing and bookkeeping
         outside the clock)."""
         t, total, steps = self.dynamics.tables, 0.0, 0
         uniforms = np.zeros(self.n)
         while total < seconds:
-            actions = self.rng.uniform(self.low, self.high, (self.n, t.act_dim))
+            actions = self._actions()
             start = time.perf_counter()
             b = self.dynamics.step(self.cells, self.obs, self.steps, actions, uniforms)
             total += time.perf_counter() - start
@@ -173,7 +188,8 @@ def batch_step(artifact: SimArtifact, args: argparse.Namespace) -> dict[str, Any
     """Real Hopper-v5 steps and batched rollout steps, in alternating rounds."""
     tables = tables_of(artifact)
     batches = {
-        n: BatchRollouts(rollout_dynamics(tables), n, args.horizon, args.seed) for n in (1024, 4096)
+        n: BatchRollouts(rollout_dynamics(tables), n, args.horizon, args.seed, args.actions)
+        for n in (1024, 4096)
     }
     for b in batches.values():  # first use builds the joint index and the crowded cells'
         b.run(0.2)
@@ -195,6 +211,7 @@ def batch_step(artifact: SimArtifact, args: argparse.Namespace) -> dict[str, Any
         ),
         "threads": thread_counts(),
         "horizon": args.horizon,
+        "actions": args.actions,
         "rounds": args.rounds,
         "real_steps_per_s": round(statistics.median(r["real"] for r in rounds)),
         "rows": [],
@@ -218,7 +235,8 @@ def print_batch_step(result: dict[str, Any]) -> None:
     print(
         f"{result['env']}: {result['transitions']} transitions, {result['cells']} cells "
         f"(largest {result['largest_cell']}, {result['row_weighted_cell_size']} a row's cell "
-        f"on average); threads {result['threads']}; {result['rounds']} rounds"
+        f"on average); threads {result['threads']}; {result['actions']} actions; "
+        f"{result['rounds']} rounds"
     )
     print(f"real {result['env']}: {result['real_steps_per_s']:,d} steps/s (median)")
     print(f"{'SimDynamics.step, states':28s} {'steps/s':>12s} {'x real':>8s} {'range':>14s}")
@@ -254,6 +272,13 @@ def main() -> None:
     )
     parser.add_argument("--horizon", type=int, default=5, help="--batch-step: rollout steps")
     parser.add_argument("--rounds", type=int, default=5, help="--batch-step: alternating rounds")
+    parser.add_argument(
+        "--actions",
+        choices=("uniform", "stored"),
+        default="uniform",
+        help="--batch-step: uniform random actions, or the stored actions of the states' cells "
+        "plus noise",
+    )
     parser.add_argument("--threads", type=int, help="cap BLAS and FAISS threads at this many")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()

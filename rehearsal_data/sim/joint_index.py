@@ -18,6 +18,8 @@ to within float32 rounding (about 1e-6 of d²) are ties the FAISS path may break
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from rehearsal_data.sim.action_index import ActionIndex
@@ -117,7 +119,7 @@ class JointIndex:
         found = np.empty(len(order), dtype=np.int64)
         ordered_cells = cells[order]
         starts = np.r_[0, np.flatnonzero(np.diff(ordered_cells)) + 1, len(order)]
-        for lo, hi in zip(starts[:-1], starts[1:], strict=True):
+        for lo, hi in itertools.pairwise(starts.tolist()):
             cell = int(ordered_cells[lo])
             found[lo:hi] = self._cell_search(cell)(query[lo:hi]) + self.cell_offsets[cell]
         rows[order, 0] = found
