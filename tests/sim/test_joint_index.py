@@ -34,7 +34,7 @@ def brute_force(
     return np.array(rows), np.array(dist)
 
 
-@pytest.mark.parametrize("weight", [1.0, 0.3])
+@pytest.mark.parametrize("weight", [1.0, 0.3, 0.0])
 def test_a_mixed_batch_gets_the_float64_nearest_in_every_cell(
     weight: float, monkeypatch: pytest.MonkeyPatch
 ) -> None:
