@@ -84,7 +84,9 @@ def train_command(
         str | None,
         typer.Option(
             help="ppo (default), a2c, sac or td3. With --sim, PPO and A2C rehearse in "
-            "simulated phases; SAC and TD3 through branched rollouts (--rollout-*).",
+            "simulated phases; SAC and TD3 through branched rollouts (--rollout-*), whose "
+            "simulator defaults differ from those shown: --sim-combine linear --sim-k 32 "
+            "--sim-terminate tree.",
             rich_help_panel=_ALGO,
         ),
     ] = None,

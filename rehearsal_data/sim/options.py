@@ -472,17 +472,23 @@ def _finite(name: str, value: Any, minimum: float | None = None) -> None:
 #: ``next_obs="delta"``, no pessimism; chosen on Hopper-v5 (5 seeds a config), Pendulum-v1
 #: and InvertedPendulum-v5 (5 seeds), docs/benchmarks.md, "Defaults": the paper's full
 #: episodes from real episode starts collapse on Hopper, and HALT at a fixed threshold
-#: broke InvertedPendulum.
+#: broke InvertedPendulum. ``"offpolicy"``: the trainer's for SAC and TD3, whose
+#: critic learns from the simulated action's effect: ``"default"`` with a step answered
+#: by the bounded local linear fit of the 32 nearest stored transitions, which responds to
+#: the action where the nearest one does not, and episodes ended by a learned tree, where
+#: a 32-neighbour vote almost never ends one (docs/benchmarks.md, "The lever, measured").
+_TRAINER = SimEnvConfig(
+    start="recent",
+    recent_n=20_000,
+    horizon=50,
+    lookup="joint",
+    next_obs="delta",
+    halt_reward="worst",
+)
 SIM_PRESETS: Mapping[str, SimEnvConfig] = types.MappingProxyType(
     {
         "paper": SimEnvConfig(),
-        "default": SimEnvConfig(
-            start="recent",
-            recent_n=20_000,
-            horizon=50,
-            lookup="joint",
-            next_obs="delta",
-            halt_reward="worst",
-        ),
+        "default": _TRAINER,
+        "offpolicy": dataclasses.replace(_TRAINER, combine="linear", k=32, terminate="tree"),
     }
 )

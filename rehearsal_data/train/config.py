@@ -35,6 +35,7 @@ __all__ = [
     "NO_EVAL_LIMIT",
     "OFF_POLICY",
     "TrainConfig",
+    "sim_preset",
 ]
 
 #: Algorithms from stable-baselines3. The on-policy ones rehearse in simulated phases of
@@ -57,6 +58,9 @@ NORMALIZER_UPDATES = ("real", "both")
 _AS_WRITTEN_BEFORE = dataclasses.replace(
     SIM_PRESETS["paper"], halt_reward="min", linear_bound="none"
 )
+#: ``sim_options`` when none were given: the algorithm's preset (:func:`sim_preset`). A
+#: copy, told apart by identity, so that a config given whole is kept as it is.
+_NOT_GIVEN = dataclasses.replace(SIM_PRESETS["default"])
 #: The ``eval_budget`` of a config written before real evaluation had a budget: no limit.
 NO_EVAL_LIMIT = 2**62
 
@@ -97,8 +101,9 @@ class TrainConfig:
         sim_options: the simulator's options, a
             :class:`~rehearsal_data.sim.options.SimEnvConfig`: given as one, or as a dict
             of its fields (values as a flag or ``config.json`` gives them: ``horizon`` 0 or
-            ``"none"`` is no horizon) laid over the trainer's preset
-            ``SIM_PRESETS["default"]``. ``start="states"`` needs no ``start_states``: the
+            ``"none"`` is no horizon) laid over the trainer's preset for the algorithm
+            (:func:`sim_preset`: ``SIM_PRESETS["default"]``, ``"offpolicy"`` for SAC
+            and TD3). ``start="states"`` needs no ``start_states``: the
             trainer gathers them in each real phase. ``config.json`` records every option.
         recompile: recompile the simulator after every real phase (warm-started).
         refit_growth: at a recompile, fit the scaling and cells anew (instead of reusing
@@ -159,7 +164,7 @@ class TrainConfig:
     normalize_reward: bool = True
     normalizer_update: str = "real"
     normalizer_init: bool = True
-    sim_options: SimEnvConfig = field(default_factory=lambda: SIM_PRESETS["default"])
+    sim_options: SimEnvConfig = field(default_factory=lambda: _NOT_GIVEN)
     recompile: bool = True
     refit_growth: float = 0.0
     eval_episodes: int | None = None
@@ -199,7 +204,8 @@ class TrainConfig:
             object.__setattr__(
                 self, "hyperparams", {**self.hyperparams, "gradient_steps": steps, "train_freq": 1}
             )
-        object.__setattr__(self, "sim_options", _sim_options(self.sim_options))
+        given = None if self.sim_options is _NOT_GIVEN else self.sim_options
+        object.__setattr__(self, "sim_options", _sim_options(given, base=sim_preset(self.algo)))
 
     @property
     def env_name(self) -> str:
@@ -405,7 +411,14 @@ def _nested_options(name: str, cls: type, given: Any) -> Any:
     raise InputError(f"{name}: expected a {cls.__name__} or a dict of its fields, got {given!r}")
 
 
-def _sim_options(given: Any, base: SimEnvConfig = SIM_PRESETS["default"]) -> SimEnvConfig:
+def sim_preset(algo: str) -> SimEnvConfig:
+    """The simulator options a run of ``algo`` lays the given ones over: SAC and TD3 learn
+    their critic from the simulated action's effect, so they step a lookup that responds
+    to it (``SIM_PRESETS["offpolicy"]``); PPO and A2C ``SIM_PRESETS["default"]``."""
+    return SIM_PRESETS["offpolicy" if algo in OFF_POLICY else "default"]
+
+
+def _sim_options(given: Any, base: SimEnvConfig) -> SimEnvConfig:
     """``TrainConfig.sim_options`` from what was given: a config as it is, a dict over ``base``.
 
     Raises:

@@ -22,6 +22,20 @@ def test_the_options_given_lie_over_the_trainers_preset() -> None:
     assert given.sim_options == dataclasses.replace(SIM_PRESETS["default"], horizon=None, k=2)
     whole = SimEnvConfig(lookup="action")  # a whole config is taken as it is
     assert TrainConfig(env_id="Pendulum-v1", out="r", sim_options=whole).sim_options is whole
+    # SAC and TD3 lay theirs over the off-policy preset, a whole config still as it is.
+    sac = TrainConfig(env_id="Pendulum-v1", out="r", algo="td3", sim_options={"k": 8})
+    assert SIM_PRESETS["offpolicy"] == dataclasses.replace(
+        SIM_PRESETS["default"], combine="linear", k=32, terminate="tree"
+    )
+    assert sac.sim_options == dataclasses.replace(SIM_PRESETS["offpolicy"], k=8)
+    assert (
+        TrainConfig(env_id="Pendulum-v1", out="r", algo="sac").sim_options
+        == (SIM_PRESETS["offpolicy"])
+    )
+    assert (
+        TrainConfig(env_id="Pendulum-v1", out="r", algo="sac", sim_options=whole).sim_options
+        is whole
+    )
     # The trainer gathers the start states at run time: none are needed here.
     states = TrainConfig(env_id="Pendulum-v1", out="r", sim="sim0", sim_options={"start": "states"})
     assert states.validate().sim_options.start == "states"
