@@ -358,16 +358,6 @@ class RehearsalGuard:
             f"unrehearsed {mean(self.unrehearsed_gains)}"
         )
 
-    def summary(self) -> dict[str, Any]:
-        """What the guard did, for the run's summary."""
-        return {
-            "mode": self.config.mode,
-            "kept": self.kept,
-            "rolled_back": self.rolled_back,
-            "scale": self.scale,
-            "probes": self.probes,
-        }
-
     def state_dict(self) -> dict[str, Any]:
         """JSON state for a checkpoint."""
         return {
