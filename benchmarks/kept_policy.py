@@ -28,7 +28,7 @@ def kept_and_last(run: Path) -> tuple[float, float, int] | None:
     evals = [r for r in rows if r["eval_return"] and r.get("sim_eval_return")]
     if not evals:
         return None
-    kept = max(evals, key=lambda r: float(r["sim_eval_return"]))  # the first of equal maxima
+    kept = max(reversed(evals), key=lambda r: float(r["sim_eval_return"]))  # the last of equal maxima
     return float(evals[-1]["eval_return"]), float(kept["eval_return"]), int(kept["real_steps"])
 
 

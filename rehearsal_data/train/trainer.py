@@ -789,13 +789,18 @@ class Trainer:
         return res
 
     def _keep_best(self, res: EvalResult | None, sim_res: EvalResult | None) -> None:
-        """Keep the policy in ``best/`` if this evaluation beats the kept one's."""
+        """Keep the policy in ``best/`` if this evaluation scores at least the kept one's.
+
+        A tie goes to the later policy: at a score the evaluation cannot tell apart (a
+        capped return, 1000 on InvertedPendulum), the later one has learnt from more real
+        data; keeping the first kept a 4k-step policy of 641 real return where every later
+        one balanced (docs/benchmarks.md, "Off-policy rehearsal")."""
         by = self.config.best_by()
         chosen = sim_res if by == "sim" else res if by == "real" else None
         if chosen is None:
             return
         best = self.state.best
-        if best is not None and chosen.mean_return <= best["score"]:
+        if best is not None and chosen.mean_return < best["score"]:
             return
         record = {
             "by": by,

@@ -306,7 +306,7 @@ def test_the_best_evaluated_policy_is_kept_by_its_simulated_return(tmp_path) -> 
     evals = _evals(tmp_path / "run")
     assert len(evals) == 3
     sims = [float(r["sim_eval_return"]) for r in evals]
-    pick = evals[int(np.argmax(sims))]  # the first of equal bests: a later tie does not replace it
+    pick = evals[len(sims) - 1 - int(np.argmax(sims[::-1]))]  # the last of equal bests
     best = summary["best"]
     assert best["by"] == "sim" and best["score"] == pytest.approx(max(sims))
     assert best["real_steps"] == int(pick["real_steps"])
@@ -322,6 +322,34 @@ def test_the_best_evaluated_policy_is_kept_by_its_simulated_return(tmp_path) -> 
     act, described = load_policy(best["path"], env, None, True, 0)
     assert described["normalizer"]["kind"] == "rehearsal"  # its normalizer.json came along
     assert env.action_space.contains(np.asarray(act(env.reset(seed=0)[0]), dtype=np.float32))
+
+
+def test_a_tie_with_the_kept_score_keeps_the_later_policy() -> None:
+    # A capped return (InvertedPendulum's 1000) cannot rank the policies that reach it:
+    # the later one, trained on more real data, replaces the kept one; a lower one does not.
+    from types import SimpleNamespace
+
+    from rehearsal_data.train.evaluate import EvalResult
+
+    written: list[int] = []
+    fake = SimpleNamespace(
+        config=SimpleNamespace(best_by=lambda: "sim"),
+        state=SimpleNamespace(best=None, real_steps=0, phases_done=0),
+        folder=SimpleNamespace(
+            write_best=lambda record, save, norm: written.append(record["real_steps"])
+        ),
+        model=SimpleNamespace(save=None),
+        _save_normalizer=None,
+    )
+    for steps, score in [(2048, 999.9), (4096, 1000.0), (6144, 1000.0), (8192, 990.0)]:
+        fake.state.real_steps = steps
+        Trainer._keep_best(
+            fake,  # type: ignore[arg-type]
+            None,
+            EvalResult(score, 0.0, 1, 1, (score,), None),
+        )
+    assert written == [2048, 4096, 6144]
+    assert fake.state.best["real_steps"] == 6144 and fake.state.best["score"] == 1000.0
 
 
 def test_a_real_only_run_keeps_its_best_by_the_real_evaluation_and_off_keeps_none(
