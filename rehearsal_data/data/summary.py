@@ -72,10 +72,8 @@ def summarize(ref: str) -> dict[str, Any]:
     path, requested = parse_ref(ref)
     store = TransitionStore.open(path)
     history = store.history()
-    version = store.resolve(requested)
     own = [v.version for v in history if not v.foreign]
-    if requested is None and own:
-        version = max(own)
+    version = max(own) if requested is None and own else store.resolve(requested)
     transitions, episodes = store.count(version)
     # Hashes the version's files (the scan for the returns then reads them unhashed).
     integrity = store.ensure_intact(version).to_dict()

@@ -292,11 +292,7 @@ class RehearsalGuard:
             if cfg.counterfactual:  # what rehearsing did, though the rollback undoes it
                 self._add_gain(True, returns)
             self.rolled_back += 1
-            self.scale *= cfg.shrink
-            if self.scale < cfg.min_scale - 1e-12:
-                self.scale, self.paused = 0.0, cfg.pause
-                if cfg.pause == 0:
-                    self.scale = cfg.min_scale
+            self._shorten()
             return Verdict(
                 False,
                 "rolled back",
@@ -311,7 +307,7 @@ class RehearsalGuard:
             self._add_gain(True, returns)
             self._follow_gains()
         elif outcome > 0:
-            self.scale = min(1.0, self.scale / cfg.shrink)
+            self._lengthen()
         else:
             self.scale = max(cfg.min_scale, self.scale * cfg.shrink)
         self.reference = list(returns)
@@ -329,8 +325,9 @@ class RehearsalGuard:
     def _add_gain(self, rehearsed: bool, returns: list[float]) -> float:
         """Record a cycle's gain, the change of the mean real return from the reference."""
         gain = float(np.mean(returns) - np.mean(self.reference))
-        name = "rehearsed_gains" if rehearsed else "unrehearsed_gains"
-        setattr(self, name, (getattr(self, name) + [gain])[-self.config.window :])
+        gains = self.rehearsed_gains if rehearsed else self.unrehearsed_gains
+        gains.append(gain)
+        del gains[: -self.config.window]
         return gain
 
     def _follow_gains(self) -> None:
@@ -341,13 +338,23 @@ class RehearsalGuard:
             return
         verdict = compare(self.rehearsed_gains, self.unrehearsed_gains, cfg.margin)
         if verdict > 0:
-            self.scale = min(1.0, self.scale / cfg.shrink)
+            self._lengthen()
         elif verdict < 0:
-            self.scale *= cfg.shrink
-            if self.scale < cfg.min_scale - 1e-12:
-                self.scale, self.paused = 0.0, cfg.pause
-                if cfg.pause == 0:
-                    self.scale = cfg.min_scale
+            self._shorten()
+
+    def _lengthen(self) -> None:
+        """The next rehearsals ``1 / shrink`` times as long, at most the schedule's."""
+        self.scale = min(1.0, self.scale / self.config.shrink)
+
+    def _shorten(self) -> None:
+        """The next rehearsals ``shrink`` times as long; below ``min_scale``, pause for
+        ``pause`` real phases (none: rehearse at ``min_scale``)."""
+        cfg = self.config
+        self.scale *= cfg.shrink
+        if self.scale < cfg.min_scale - 1e-12:
+            self.scale, self.paused = 0.0, cfg.pause
+            if cfg.pause == 0:
+                self.scale = cfg.min_scale
 
     def _gains_text(self) -> str:
         def mean(gains: list[float]) -> str:
@@ -369,8 +376,8 @@ class RehearsalGuard:
             "rolled_back": self.rolled_back,
             "since_probe": self.since_probe,
             "probes": self.probes,
-            "rehearsed_gains": self.rehearsed_gains,
-            "unrehearsed_gains": self.unrehearsed_gains,
+            "rehearsed_gains": list(self.rehearsed_gains),
+            "unrehearsed_gains": list(self.unrehearsed_gains),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
