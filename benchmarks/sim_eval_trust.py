@@ -3,8 +3,8 @@
 Every exported run evaluated each policy it checkpointed twice: on the real env
 (``eval_return``) and in its simulator (``sim_eval_return``), both in ``metrics.csv``.
 So, per run, one can see whether the simulated return ranks the run's policies as the
-real return does, and what choosing by it (``--keep-best sim``, the default since real
-evaluation became opt-in) would have cost:
+real return does, and what choosing by it (``--keep-best sim``; what ``auto`` picks in a
+run that does not evaluate for real, a rehearsing run's default) would have cost:
 
 - ``spearman``: Spearman's rank correlation between the simulated and the real returns
   of the run's evaluated policies (runs with fewer than 3 evaluations, or a constant

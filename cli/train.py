@@ -210,8 +210,8 @@ def train_command(
         str | None,
         typer.Option(
             help="Keep the best evaluated policy in RUN_DIR/best, picked by: sim (its "
-            "simulated return; costs no real trial), real, auto (sim if the run has a "
-            "simulator), off [auto].",
+            "simulated return; costs no real trial), real, auto (real if the run "
+            "evaluates for real, else sim), off [auto].",
             rich_help_panel=_EVAL,
         ),
     ] = None,

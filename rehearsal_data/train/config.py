@@ -130,8 +130,8 @@ class TrainConfig:
         keep_best: which evaluation picks the policy kept in ``RUN_DIR/best`` (the best
             evaluated so far, like SB3's ``EvalCallback`` best model): ``"sim"``, the
             simulated return (it costs no real trials); ``"real"``, the real evaluation's;
-            ``"auto"``, sim when the run has a simulator to evaluate in, real otherwise;
-            ``"off"``.
+            ``"auto"``, real when the run evaluates for real (those trials are paid for
+            anyway), else sim when it has a simulator to evaluate in; ``"off"``.
         well_covered: a visited cell counts as well covered with at least this many
             distinct stored actions (capped at ``n`` for a Discrete(n) action space).
         rollouts: how an off-policy algorithm rehearses (:class:`.rollouts.RolloutConfig`):
@@ -331,9 +331,12 @@ class TrainConfig:
         """The evaluation that picks the kept policy (``keep_best`` resolved), or None."""
         if self.keep_best != "auto":
             return None if self.keep_best == "off" else self.keep_best
-        if self.sim is not None and self.sim_eval_episodes:
-            return "sim"
-        return "real" if self.eval_episodes and self.eval_budget else None
+        # Real evaluations, where the run spends them, are already paid for and rank the
+        # policies as the system does; a simulator can rank them wrongly (CartPole-v1's,
+        # pessimistic, kept a policy of the first two real phases in 10 of 15 runs).
+        if self.eval_episodes and self.eval_budget:
+            return "real"
+        return "sim" if self.sim is not None and self.sim_eval_episodes else None
 
     @property
     def evaluates(self) -> bool:

@@ -23,8 +23,8 @@ steps (:class:`~.callbacks.PhaseBudget`).
   (``eval_budget``, apart from ``real_budget``). Every real step is counted: training
   (``real_steps``) and evaluation (``eval_steps``) apart.
 - The best evaluated policy so far is kept in ``RUN_DIR/best`` (``--keep-best``): by
-  its simulated return when the run has a simulator (no real trial is spent on
-  choosing), else by the real evaluation's.
+  the real evaluation's return when the run evaluates for real (those trials are spent
+  anyway), else by its simulated return (no real trial is spent on choosing).
 - With ``--guard-mode rollback`` (:mod:`.guard`) each rehearsal is judged by the real
   episodes after it: when the real return fell, the policy is rolled back to its
   snapshot from before the rehearsal and the next rehearsal is shorter.

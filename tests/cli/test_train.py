@@ -51,7 +51,8 @@ def test_json_summary_with_a_simulator(tmp_path: Path) -> None:
     assert set(out) >= JSON_FIELDS
     assert out["real_steps"] == 300 and out["sim_steps"] == 256
     assert out["initial_artifact_id"] != out["artifact_id"]
-    assert out["best"]["by"] == "sim" and out["best"]["path"] == str(tmp_path / "run" / "best")
+    # It evaluates for real (TINY): those paid-for evaluations pick the kept policy.
+    assert out["best"]["by"] == "real" and out["best"]["path"] == str(tmp_path / "run" / "best")
     assert (
         set(out["eval"]) >= {"mean_return", "std_return", "episodes"}
         and out["eval"]["episodes"] == 1

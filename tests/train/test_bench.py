@@ -182,7 +182,8 @@ def test_every_run_of_a_sweep_evaluates_for_real_unless_its_config_says_otherwis
             run_keys(job), env_id=job.env.env_id, sim="sim0", out=str(tmp_path / name),
             real_budget=job.env.real_budget, seed=job.seed,
         )  # fmt: skip
-        # With a simulator the trainer would not evaluate for real; the bench asks it to.
+        # With a simulator the trainer would not evaluate for real; the bench asks it to,
+        # and those paid-for evaluations pick the kept policy.
         assert config.eval_episodes == episodes
         assert config.eval_budget == 10 * job.env.real_budget
-        assert config.best_by() == "sim"
+        assert config.best_by() == "real"

@@ -151,6 +151,9 @@ def test_real_evaluation_is_opt_in_with_a_simulator_and_has_its_own_budget() -> 
     )  # fmt: skip
     opted_in = TrainConfig(env_id="Pendulum-v1", out="r", sim="sim", eval_episodes=5)
     assert opted_in.eval_budget == opted_in.real_budget
+    # Its real evaluations are paid for: they pick the kept policy, not the simulator.
+    assert opted_in.best_by() == "real"
+    assert dataclasses.replace(opted_in, keep_best="sim").best_by() == "sim"
     nothing = TrainConfig(
         env_id="Pendulum-v1", out="r", sim="sim", sim_eval_episodes=0, keep_best="off"
     )

@@ -64,7 +64,8 @@ def test_ratio_zero_learns_from_real_data_only_and_the_simulator_still_picks_the
     tmp_path,
 ) -> None:
     _, sim = make_sim(tmp_path)
-    cfg = _config(tmp_path, sim, rollouts={**ROLLOUTS, "ratio": 0.0})
+    # No real evaluation (a rehearsing run's default): the simulator picks, at no real cost.
+    cfg = _config(tmp_path, sim, rollouts={**ROLLOUTS, "ratio": 0.0}, eval_episodes=0)
     trainer = Trainer(cfg)
     summary = trainer.run()
     assert not isinstance(trainer.model.replay_buffer, MixedReplayBuffer)

@@ -301,7 +301,9 @@ def _evals(run: Path) -> list[dict[str, str]]:
 
 def test_the_best_evaluated_policy_is_kept_by_its_simulated_return(tmp_path) -> None:
     _, sim = make_sim(tmp_path)
-    cfg = tiny_config(tmp_path / "run", sim=sim, real_budget=400, schedule="real:200,sim:100")
+    cfg = tiny_config(
+        tmp_path / "run", sim=sim, real_budget=400, schedule="real:200,sim:100", keep_best="sim"
+    )
     summary = train(cfg)
     evals = _evals(tmp_path / "run")
     assert len(evals) == 3
@@ -360,6 +362,19 @@ def test_a_real_only_run_keeps_its_best_by_the_real_evaluation_and_off_keeps_non
     assert summary["best"]["by"] == "real"
     assert summary["best"]["score"] == pytest.approx(max(reals))
     assert summary["best"]["sim_eval_return"] is None
+    # A rehearsing run that evaluates for real keeps by those paid-for evaluations too
+    # (auto), though it also evaluates in its simulator.
+    _, sim = make_sim(tmp_path)
+    rehearsed = train(
+        tiny_config(tmp_path / "s", sim=sim, real_budget=400, schedule="real:200,sim:100")
+    )
+    evals = _evals(tmp_path / "s")
+    reals = [float(r["eval_return"]) for r in evals]
+    assert all(r["sim_eval_return"] for r in evals)
+    assert rehearsed["best"]["by"] == "real"
+    assert rehearsed["best"]["score"] == pytest.approx(max(reals))
+    pick = evals[len(reals) - 1 - int(np.argmax(reals[::-1]))]  # the last of equal bests
+    assert rehearsed["best"]["real_steps"] == int(pick["real_steps"])
     off = train(tiny_config(tmp_path / "b", real_budget=200, keep_best="off"))
     assert off["best"] is None and not (tmp_path / "b" / "best").exists()
 
