@@ -83,10 +83,10 @@ def train_command(
     algo: Annotated[
         str | None,
         typer.Option(
-            help="ppo (default), a2c, sac or td3. With --sim, PPO and A2C rehearse in "
-            "simulated phases; SAC and TD3 through branched rollouts (--rollout-*), whose "
-            "simulator defaults differ from those shown: --sim-combine linear --sim-k 32 "
-            "--sim-terminate tree.",
+            help="ppo, a2c, sac or td3 [default: sac when the --sim artifact's actions are "
+            "Box, else ppo]. With --sim, PPO and A2C rehearse in simulated phases; SAC and "
+            "TD3 through branched rollouts (--rollout-*), whose simulator defaults differ "
+            "from those shown: --sim-combine linear --sim-k 32 --sim-terminate tree.",
             rich_help_panel=_ALGO,
         ),
     ] = None,

@@ -34,15 +34,17 @@ cp -r "$DEMO_DIR/data" "$DEMO_DIR/data-real-only"
 
 step "3/4 Train PPO on $BUDGET real steps, twice, side by side: real-only and rehearsing"
 # Both evaluate 5 episodes on the real env every 2000 real steps, within an evaluation
-# budget of their own (counted apart from --real-budget). The rehearsing run uses the
-# trainer's defaults: 2048 real steps, then 8192 simulated ones from the recent real
-# states (docs/training.md); after each real phase its simulator is recompiled.
-rehearsal train --env "$ENV_ID" --schedule real-only --dataset "$DEMO_DIR/data-real-only" \
+# budget of their own (counted apart from --real-budget). Both train PPO, on which the
+# rehearsal's gain shows here (on Box actions --algo defaults to SAC, which real-only is
+# level with rehearsing on Pendulum-v1: docs/benchmarks.md). The rehearsing run uses the
+# trainer's defaults for PPO: 2048 real steps, then 8192 simulated ones from the recent
+# real states (docs/training.md); after each real phase its simulator is recompiled.
+rehearsal train --env "$ENV_ID" --algo ppo --schedule real-only --dataset "$DEMO_DIR/data-real-only" \
     --real-budget "$BUDGET" "${EVAL[@]}" --seed "$SEED" --out "$DEMO_DIR/real-only" \
     --json >"$DEMO_DIR/real-only.json" 2>"$DEMO_DIR/real-only.log" &
 real_only=$!
 echo "real-only run in the background (its log: $DEMO_DIR/real-only.log); the rehearsing run:" >&2
-rehearsal train --sim "$DEMO_DIR/sim" --env "$ENV_ID" --real-budget "$BUDGET" "${EVAL[@]}" \
+rehearsal train --sim "$DEMO_DIR/sim" --env "$ENV_ID" --algo ppo --real-budget "$BUDGET" "${EVAL[@]}" \
     --seed "$SEED" --out "$DEMO_DIR/rehearsing" --json >"$DEMO_DIR/rehearsing.json"
 if ! wait "$real_only"; then
     echo "demo: the real-only run failed; see $DEMO_DIR/real-only.log" >&2

@@ -30,6 +30,7 @@ from rehearsal_data.train.rollout_options import RolloutConfig
 
 __all__ = [
     "ALGORITHMS",
+    "AUTO_ALGO",
     "KEEP_BEST",
     "NORMALIZER_UPDATES",
     "NO_EVAL_LIMIT",
@@ -41,6 +42,17 @@ __all__ = [
 #: Algorithms from stable-baselines3. The on-policy ones rehearse in simulated phases of
 #: the schedule; the off-policy ones through branched rollouts into their replay buffer.
 ALGORITHMS = ("ppo", "a2c", "sac", "td3")
+#: ``algo`` when none is given: the learner measured best per real step for the run's
+#: actions, read off the ``sim`` artifact (:func:`auto_algo`): SAC on Box actions, PPO on
+#: Discrete ones and without a simulator (docs/benchmarks.md, "Which learner").
+AUTO_ALGO = "auto"
+#: Hyperparameters of SB3's PPO or A2C that its SAC and TD3 take no part in (SAC's own
+#: ``n_steps`` is an n-step return, rarely meant): given with ``algo="auto"``, they mean an
+#: on-policy run.
+ON_POLICY_HYPERPARAMS = (
+    "n_steps", "n_epochs", "gae_lambda", "clip_range", "clip_range_vf", "normalize_advantage",
+    "vf_coef", "max_grad_norm", "target_kl", "use_rms_prop", "rms_prop_eps",
+)  # fmt: skip
 #: The off-policy algorithms (replay buffer, :mod:`.rollouts`).
 OFF_POLICY = ("sac", "td3")
 #: The schedule when none is given: simulated phases for on-policy algorithms; for
@@ -77,7 +89,9 @@ class TrainConfig:
             ``module:qualname`` (:attr:`env_name`).
         out: the run folder (``--out``).
         sim: the starting artifact (``--sim``); None only for a real-only schedule.
-        algo: ``"ppo"`` (default), ``"a2c"``, ``"sac"`` or ``"td3"``.
+        algo: ``"ppo"``, ``"a2c"``, ``"sac"`` or ``"td3"``; ``"auto"`` (default) is
+            resolved at once (:func:`auto_algo`): ``"sac"`` when ``sim``'s actions are
+            Box, else ``"ppo"``. ``config.json`` records the resolved one.
         real_budget: real transitions to spend, exactly (``--real-budget``).
         schedule: the schedule spec (:func:`.schedules.parse_schedule`); None: the
             algorithm's default (:data:`DEFAULT_SCHEDULES`). Off-policy algorithms take
@@ -152,7 +166,7 @@ class TrainConfig:
     env_id: str | Callable[[], Any]
     out: str
     sim: str | None = None
-    algo: str = "ppo"
+    algo: str = AUTO_ALGO
     real_budget: int = 100_000
     schedule: str | None = None
     dataset: str | None = None
@@ -184,6 +198,8 @@ class TrainConfig:
     device: str = "cpu"
 
     def __post_init__(self) -> None:
+        if self.algo == AUTO_ALGO:
+            object.__setattr__(self, "algo", auto_algo(self.sim, self.schedule, self.hyperparams))
         if self.schedule is None:
             object.__setattr__(self, "schedule", self.schedule_spec)
         if self.eval_episodes is None:
@@ -244,7 +260,9 @@ class TrainConfig:
         from rehearsal_data.train.schedules import parse_schedule
 
         if self.algo not in ALGORITHMS:
-            raise InputError(f"`algo`: expected one of {list(ALGORITHMS)}, got {self.algo!r}")
+            raise InputError(
+                f"`algo`: expected one of {[AUTO_ALGO, *ALGORITHMS]}, got {self.algo!r}"
+            )
         _int_at_least("`real_budget`", self.real_budget, 1)
         _int_at_least("`seed`", self.seed, 0)
         _check_device(self.device)
@@ -412,6 +430,42 @@ def _nested_options(name: str, cls: type, given: Any) -> Any:
         except OptionError as exc:
             raise exc.within(name) from None
     raise InputError(f"{name}: expected a {cls.__name__} or a dict of its fields, got {given!r}")
+
+
+def auto_algo(
+    sim: str | None, schedule: str | None = None, hyperparams: Mapping[str, Any] | None = None
+) -> str:
+    """The algorithm ``algo="auto"`` trains: ``"sac"`` when the artifact ``sim``'s actions
+    are Box, else ``"ppo"``: Discrete actions, no simulator, or what only the on-policy
+    algorithms take given (a ``schedule`` with simulated phases, a hyperparameter of
+    :data:`ON_POLICY_HYPERPARAMS`).
+
+    On Box actions SAC, rehearsing or not, is the best learner per real step measured:
+    ahead of PPO by far on Hopper-v5 and InvertedDoublePendulum-v5, level on Pendulum-v1,
+    InvertedPendulum-v5 and Reacher-v5 (docs/benchmarks.md, "Which learner"). SB3's SAC
+    takes no Discrete actions. An artifact that cannot be read gives ``"ppo"``; the run
+    refuses it by name when it loads it.
+    """
+    if sim is None or set(hyperparams or {}) & set(ON_POLICY_HYPERPARAMS):
+        return "ppo"
+    if schedule is not None:
+        from rehearsal_data.train.schedules import parse_schedule
+
+        try:
+            if parse_schedule(schedule).uses_sim:
+                return "ppo"
+        except InputError:
+            return "ppo"  # validate() refuses it by name
+    from gymnasium import spaces
+
+    from rehearsal_data.data.spaces import space_from_dict
+    from rehearsal_data.sim.artifact import read_manifest
+
+    try:
+        action_space = space_from_dict(read_manifest(Path(sim))["spaces"]["action"])
+    except (InputError, OSError, KeyError, TypeError, ValueError):
+        return "ppo"
+    return "sac" if isinstance(action_space, spaces.Box) else "ppo"
 
 
 def sim_preset(algo: str) -> SimEnvConfig:

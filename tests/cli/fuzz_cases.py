@@ -54,6 +54,7 @@ schedule = "real-only"
 hp = ["n_steps=100", "batch_size=50"]
 
 [configs.rehearse]
+algo = "ppo"
 schedule = "real:100,sim:200"
 sim_horizon = 10
 """

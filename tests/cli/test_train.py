@@ -18,7 +18,8 @@ from tests.train.trainer_helpers import make_sim
 runner = CliRunner()
 JSON_FIELDS = {"run_dir", "real_steps", "sim_steps", "eval_steps", "initial_artifact_id", "artifact_id",
                "dataset_version", "eval", "best"}  # fmt: skip
-HP = ["--hp", "n_steps=64", "--hp", "batch_size=32", "--hp", "n_epochs=1"]
+# PPO's hyperparameters, so PPO (on a Box artifact --algo would default to SAC).
+HP = ["--algo", "ppo", "--hp", "n_steps=64", "--hp", "batch_size=32", "--hp", "n_epochs=1"]
 TINY = [*HP, "--eval-episodes", "1", "--eval-budget", "5000", "--sim-eval-episodes", "1"]
 
 
@@ -209,7 +210,7 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
         ),
         (
             ["--env", "CartPole-v1", "--algo", "dqn"],
-            "--algo: expected one of ['ppo', 'a2c', 'sac', 'td3'], got 'dqn'",
+            "--algo: expected one of ['auto', 'ppo', 'a2c', 'sac', 'td3'], got 'dqn'",
         ),
         (
             ["--env", "CartPole-v1", "--refit-growth", "0.5"],
@@ -343,3 +344,21 @@ def test_with_a_simulator_real_evaluation_is_opt_in(tmp_path: Path) -> None:
         result.stdout
     )
     assert "(400 real evaluation steps of 400)" in result.stderr
+
+
+def test_with_a_box_artifact_and_no_algo_it_trains_sac(tmp_path: Path) -> None:
+    _data, sim = make_sim(tmp_path)
+    result = run(
+        "--sim", sim, "--real-budget", 150, "--schedule", "real:150", "--hp", "learning_starts=50",
+        "--hp", "batch_size=32", "--rollout-every", 50, "--rollout-count", 16,
+        "--rollout-horizon", 2, "--out", tmp_path / "run", "--json",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    out = json.loads(result.stdout)
+    assert out["real_steps"] == 150 and out["sim_steps"] > 0  # rehearsed through rollouts
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["algo"] == "sac"
+    # PPO's hyperparameters without --algo mean PPO.
+    ppo = run("--sim", sim, "--real-budget", 64, *HP[2:], "--out", tmp_path / "b", "--json")
+    assert ppo.exit_code == 0, ppo.stderr
+    assert json.loads((tmp_path / "b" / "config.json").read_text())["algo"] == "ppo"

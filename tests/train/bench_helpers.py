@@ -48,6 +48,7 @@ eval_episodes = 1
 sim_eval_episodes = 0
 
 [configs.rehearse]
+algo = "ppo"
 schedule = "real:100,sim:200"
 hp = ["n_steps=100", "batch_size=50", "n_epochs=1"]
 sim_horizon = 10

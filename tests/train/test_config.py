@@ -14,6 +14,7 @@ from rehearsal_data.errors import InputError
 from rehearsal_data.options import option_values
 from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
 from rehearsal_data.train.config import TrainConfig
+from tests.train.trainer_helpers import make_sim
 
 
 def test_the_options_given_lie_over_the_trainers_preset() -> None:
@@ -197,3 +198,44 @@ def test_an_env_factory_is_recorded_by_its_module_and_name(tmp_path: Path) -> No
     )
     config.save(tmp_path / "config.json")
     assert TrainConfig.load(tmp_path / "config.json").env_id == config.env_name
+
+
+def test_algo_auto_picks_sac_on_a_box_artifact_and_ppo_otherwise(tmp_path: Path) -> None:
+    _, box = make_sim(tmp_path / "box", steps=300, cells=5)
+    _, discrete = make_sim(tmp_path / "discrete", "CartPole-v1", steps=300, cells=5)
+
+    def algo(**fields) -> str:
+        return TrainConfig(env_id="Pendulum-v1", out=str(tmp_path / "r"), **fields).algo
+
+    assert algo(sim=str(box)) == "sac"
+    # SAC's schedule and simulator follow from the resolved algorithm.
+    sac = TrainConfig(env_id="Pendulum-v1", out="r", sim=str(box))
+    assert sac.schedule == "real:2048" and sac.sim_options == SIM_PRESETS["offpolicy"]
+    assert algo(sim=str(discrete)) == "ppo"  # SB3's SAC takes no Discrete actions
+    assert algo() == "ppo"  # no simulator
+    # A schedule with simulated phases is one only PPO and A2C run.
+    assert algo(sim=str(box), schedule="real:2048,sim:8192") == "ppo"
+    assert algo(sim=str(box), schedule="real:1000") == "sac"
+    assert algo(sim=str(box), hyperparams={"n_epochs": 2}) == "ppo"  # PPO's own
+    assert algo(sim=str(box), hyperparams={"learning_starts": 10}) == "sac"
+    assert algo(sim=str(box), algo="td3") == "td3"  # a given one wins
+    # An artifact that cannot be read: the run refuses it by name when it loads it.
+    assert algo(sim=str(tmp_path / "missing")) == "ppo"
+    # config.json records the resolved algorithm, so a resumed run trains the same one.
+    assert json.loads(json.dumps(sac.to_dict()))["algo"] == "sac"
+
+
+def test_the_on_policy_hyperparameters_are_ppos_or_a2cs_and_not_sacs_or_td3s() -> None:
+    import inspect
+
+    from stable_baselines3 import A2C, PPO, SAC, TD3
+
+    from rehearsal_data.train.config import ON_POLICY_HYPERPARAMS
+
+    def takes(cls) -> set[str]:
+        return set(inspect.signature(cls.__init__).parameters)
+
+    for name in ON_POLICY_HYPERPARAMS:
+        assert name in takes(PPO) | takes(A2C), name
+        # SAC's n_steps is an n-step return (SB3 >= 2.7), rarely what a user means.
+        assert name == "n_steps" or name not in takes(SAC) | takes(TD3), name

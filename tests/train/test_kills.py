@@ -36,6 +36,7 @@ REPO = Path(__file__).resolve().parents[2]
 #: at the start, before the third real phase and at the end.
 PPO = {
     "env_id": SHORT_PENDULUM,
+    "algo": "ppo",
     "real_budget": 225,
     "schedule": "real:75,sim:75",
     "hyperparams": {"n_steps": 25, "batch_size": 25, "n_epochs": 1},

@@ -39,6 +39,7 @@ def tiny_config(
         "env_id": env_id,
         "out": str(out),
         "sim": str(sim) if sim else None,
+        "algo": "ppo",  # TINY_PPO's; a Box artifact would pick SAC (algo="auto")
         "real_budget": 600,
         "schedule": "real:200,sim:400" if sim else "real-only:200",
         "hyperparams": dict(TINY_PPO),
