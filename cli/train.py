@@ -230,7 +230,7 @@ def train_command(
     json_output: JsonFlag = False,
 ) -> None:
     """Train a policy on --env, rehearsing in --sim between real phases; every real step is recorded."""
-    from rehearsal_data.train.config import TrainConfig
+    from rehearsal_data.train.config import OFF_POLICY, TrainConfig
     from rehearsal_data.train.envs import recorded_env_id
     from rehearsal_data.train.presets import parse_hyperparams, resolve_config
     from rehearsal_data.train.trainer import Trainer
@@ -267,7 +267,23 @@ def train_command(
             bc_init=bc_init, bc_top=bc_top,
             bc_epochs=bc_epochs,
         )  # fmt: skip
-    trainer = Trainer(config, resume=resume, log=lambda line: print(line, file=sys.stderr))
+    notes: list[str] = []
+    if not resume and algo is None and preset is None and sim is not None:
+        how = (
+            "the default on Box actions: it learns from real data and the simulator "
+            "evaluates it (--rollout-ratio 0.5 rehearses through rollouts)"
+            if config.algo in OFF_POLICY and not config.rehearses_off_policy
+            else "the default here"
+        )
+        notes.append(f"note: --algo {config.algo}, {how}")
+
+    def log(line: str) -> None:
+        # The note comes with the run's first line, so bad input stays a one-line refusal.
+        while notes:
+            print(notes.pop(0), file=sys.stderr)
+        print(line, file=sys.stderr)
+
+    trainer = Trainer(config, resume=resume, log=log)
     with train_progress(config.real_budget) as display:
         trainer.on_real_steps = display.real_steps
         trainer.on_sim_steps = display.sim_steps

@@ -62,8 +62,12 @@ class RolloutConfig:
 
     Attributes:
         ratio: share of every gradient batch drawn from simulated transitions, in [0, 1).
-            0: learn from real transitions only (the simulator still evaluates and picks
-            the kept policy, which costs no real trial).
+            0 (the default): learn from real transitions only; the simulator still
+            evaluates the policy (no real trial spent) and, without real evaluation, picks
+            the kept one. Rehearsing (0.5, say) was level with real-only SAC on Hopper-v5,
+            Pendulum-v1, InvertedPendulum-v5 and InvertedDoublePendulum-v5 and below it on
+            Reacher-v5 (docs/benchmarks.md, "Which learner on Box actions"), so it is
+            opted into.
         every: real steps between rollout rounds.
         count: branched rollouts per round, stepped as one batch.
         horizon: steps per rollout: ``"H"``, or ``"H0,H1,FROM,TO"`` growing linearly
@@ -79,8 +83,9 @@ class RolloutConfig:
     """
 
     ratio: float = option(
-        0.5,
-        help="Share of each gradient batch drawn from simulated transitions, in [0, 1); 0: real only.",
+        0.0,
+        help="Share of each gradient batch drawn from simulated transitions, in [0, 1); "
+        "0: real only, the simulator evaluating; 0.5 rehearses as MBPO does.",
     )
     every: int = option(250, help="Real steps between rollout rounds.")
     count: int = option(1000, help="Branched rollouts per round, stepped as one batch.")

@@ -348,16 +348,21 @@ def test_with_a_simulator_real_evaluation_is_opt_in(tmp_path: Path) -> None:
 
 def test_with_a_box_artifact_and_no_algo_it_trains_sac(tmp_path: Path) -> None:
     _data, sim = make_sim(tmp_path)
-    result = run(
-        "--sim", sim, "--real-budget", 150, "--schedule", "real:150", "--hp", "learning_starts=50",
-        "--hp", "batch_size=32", "--rollout-every", 50, "--rollout-count", 16,
-        "--rollout-horizon", 2, "--out", tmp_path / "run", "--json",
-    )  # fmt: skip
+    sac = ["--sim", sim, "--real-budget", 150, "--schedule", "real:150", "--hp",
+           "learning_starts=50", "--hp", "batch_size=32", "--json"]  # fmt: skip
+    result = run(*sac, "--out", tmp_path / "run")
     assert result.exit_code == 0, result.stderr
     out = json.loads(result.stdout)
-    assert out["real_steps"] == 150 and out["sim_steps"] > 0  # rehearsed through rollouts
     config = json.loads((tmp_path / "run" / "config.json").read_text())
     assert config["algo"] == "sac"
+    # By default it learns from real data only; the simulator evaluates the policy.
+    assert config["rollouts"]["ratio"] == 0.0
+    assert out["real_steps"] == 150 and out["sim_steps"] == 0 and out["sim_eval_steps"] > 0
+    # --rollout-ratio rehearses through branched rollouts.
+    rehearsed = run(*sac, "--rollout-ratio", 0.5, "--rollout-every", 50, "--rollout-count", 16,
+                    "--rollout-horizon", 2, "--out", tmp_path / "r")  # fmt: skip
+    assert rehearsed.exit_code == 0, rehearsed.stderr
+    assert json.loads(rehearsed.stdout)["sim_steps"] > 0
     # PPO's hyperparameters without --algo mean PPO.
     ppo = run("--sim", sim, "--real-budget", 64, *HP[2:], "--out", tmp_path / "b", "--json")
     assert ppo.exit_code == 0, ppo.stderr

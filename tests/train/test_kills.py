@@ -55,7 +55,7 @@ SAC = {
     "schedule": "real:75",
     "hyperparams": {"learning_starts": 25, "batch_size": 16},
     "policy_kwargs": {"net_arch": [16]},
-    "rollouts": {"every": 25, "count": 16, "horizon": "2"},
+    "rollouts": {"every": 25, "count": 16, "horizon": "2", "ratio": 0.5},
     "eval_episodes": 1,
     "sim_eval_episodes": 1,
 }

@@ -120,7 +120,7 @@ def test_sigkill_mid_phase_of_off_policy_rehearsal_then_resume(tmp_path: Path) -
     cmd = [
         sys.executable, "-m", "cli.main", "train", "--env", "Pendulum-v1", "--sim", str(sim),
         "--algo", "sac", "--schedule", "real:600", "--real-budget", "1400", "--hp", "learning_starts=100",
-        "--hp", "batch_size=32", "--rollout-every", "100", "--rollout-count", "64", "--rollout-horizon", "3",
+        "--hp", "batch_size=32", "--rollout-every", "100", "--rollout-count", "64", "--rollout-horizon", "3", "--rollout-ratio", "0.5",
         "--eval-episodes", "0", "--sim-eval-episodes", "1", "--dataset", str(data), "--out", str(out),
         "--seed", "2", "--json",
     ]  # fmt: skip

@@ -212,7 +212,7 @@ def test_progress_moves_during_off_policy_rollouts(tmp_path: Path) -> None:
     cfg = tiny_config(
         tmp_path / "run", sim=sim, algo="sac", real_budget=100, schedule="real:100",
         hyperparams={"learning_starts": 50, "batch_size": 32},
-        rollouts={"every": 50, "count": 20, "horizon": "5"}, eval_episodes=0,
+        rollouts={"every": 50, "count": 20, "horizon": "5", "ratio": 0.5}, eval_episodes=0,
         sim_eval_episodes=0, keep_best="off",
     )  # fmt: skip
     summary = train(cfg, on_sim_steps=lambda n, _ret: sim_calls.append(n))
