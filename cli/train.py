@@ -83,10 +83,11 @@ def train_command(
     algo: Annotated[
         str | None,
         typer.Option(
-            help="ppo, a2c, sac or td3 [default: sac when the --sim artifact's actions are "
-            "Box, else ppo]. With --sim, PPO and A2C rehearse in simulated phases; SAC and "
-            "TD3 through branched rollouts (--rollout-*), whose simulator defaults differ "
-            "from those shown: --sim-combine linear --sim-k 32 --sim-terminate tree.",
+            help="auto (the default: sac on a --sim artifact with Box actions, else ppo), "
+            "ppo, a2c, sac or td3. With --sim, PPO and A2C rehearse in simulated phases; "
+            "SAC and TD3 learn from real data, or with --rollout-ratio > 0 also from "
+            "branched rollouts, whose simulator defaults differ from those shown: "
+            "--sim-combine linear --sim-k 32 --sim-terminate tree.",
             rich_help_panel=_ALGO,
         ),
     ] = None,
