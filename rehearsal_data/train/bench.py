@@ -73,7 +73,7 @@ import dataclasses
 import difflib
 import os
 import tomllib
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -320,23 +320,35 @@ def _check_compile(flags: Any, parent: str, where: str) -> dict[str, Any]:
     return dict(flags)
 
 
-def _check_config(grid: BenchGrid, cname: str, where: str) -> None:
-    """Build the TrainConfig of each of the config's runs, as the sweep will, and check it."""
+def _check_config(
+    grid: BenchGrid, cname: str, where: str, action_spaces: Mapping[str, Any]
+) -> None:
+    """Build the TrainConfig of each of the config's runs, as the sweep will, and check it.
+
+    There is no artifact yet, so a config without ``algo`` (``"auto"``) is checked with
+    the algorithm its runs' artifact will give it, from the env's action space."""
+    from rehearsal_data.train.config import algo_for
     from rehearsal_data.train.presets import config_from_keys
 
     flags = grid.configs[cname]
     real_only = is_real_only(flags.get("schedule"))
     for env in grid.envs:
+        fields = {
+            "env_id": env.env_id,
+            "real_budget": env.real_budget,
+            "seed": grid.seeds_of(cname)[0],
+            "out": "RUN",
+            "dataset": "DATA",
+            "sim": None if real_only else "SIM",
+        }
         try:
-            config_from_keys(
-                flags,
-                env_id=env.env_id,
-                real_budget=env.real_budget,
-                seed=grid.seeds_of(cname)[0],
-                out="RUN",
-                dataset="DATA",
-                sim=None if real_only else "SIM",
-            ).validate()
+            config = config_from_keys(flags, **fields)
+            if not real_only and "algo" not in flags and "preset" not in flags:
+                algo = algo_for(
+                    action_spaces[env.env_id], flags.get("schedule"), config.hyperparams
+                )
+                config = config_from_keys({**flags, "algo": algo}, **fields)
+            config.validate()
         except InputError as exc:
             raise InputError(f"{where}: {exc}") from None
 
@@ -417,10 +429,13 @@ def load_grid(path: str | os.PathLike[str]) -> BenchGrid:
     )
     from rehearsal_data.data.env_spec import resolve_env
 
+    action_spaces = {}
     for env in grid.envs:  # an unknown id is refused here, not in a run
-        resolve_env(env.env_id, flag=f"{where} [envs.{env.env_id!r}]: env ").make().close()
+        made = resolve_env(env.env_id, flag=f"{where} [envs.{env.env_id!r}]: env ").make()
+        action_spaces[env.env_id] = made.action_space
+        made.close()
     for cname in grid.configs:
-        _check_config(grid, cname, f"{where} [configs.{cname}]")
+        _check_config(grid, cname, f"{where} [configs.{cname}]", action_spaces)
     return grid
 
 

@@ -446,7 +446,27 @@ def auto_algo(
     takes no Discrete actions. An artifact that cannot be read gives ``"ppo"``; the run
     refuses it by name when it loads it.
     """
-    if sim is None or set(hyperparams or {}) & set(ON_POLICY_HYPERPARAMS):
+    if sim is None:
+        return "ppo"
+    from rehearsal_data.data.spaces import space_from_dict
+    from rehearsal_data.sim.artifact import read_manifest
+
+    try:
+        action_space = space_from_dict(read_manifest(Path(sim))["spaces"]["action"])
+    except (InputError, OSError, KeyError, TypeError, ValueError):
+        return "ppo"
+    return algo_for(action_space, schedule, hyperparams)
+
+
+def algo_for(
+    action_space: Any, schedule: str | None = None, hyperparams: Mapping[str, Any] | None = None
+) -> str:
+    """:func:`auto_algo`'s rule for a rehearsing run on ``action_space``: ``"sac"`` on Box
+    actions, unless ``schedule`` has simulated phases or ``hyperparams`` name one of
+    :data:`ON_POLICY_HYPERPARAMS`; else ``"ppo"``."""
+    from gymnasium import spaces
+
+    if set(hyperparams or {}) & set(ON_POLICY_HYPERPARAMS):
         return "ppo"
     if schedule is not None:
         from rehearsal_data.train.schedules import parse_schedule
@@ -456,15 +476,6 @@ def auto_algo(
                 return "ppo"
         except InputError:
             return "ppo"  # validate() refuses it by name
-    from gymnasium import spaces
-
-    from rehearsal_data.data.spaces import space_from_dict
-    from rehearsal_data.sim.artifact import read_manifest
-
-    try:
-        action_space = space_from_dict(read_manifest(Path(sim))["spaces"]["action"])
-    except (InputError, OSError, KeyError, TypeError, ValueError):
-        return "ppo"
     return "sac" if isinstance(action_space, spaces.Box) else "ppo"
 
 

@@ -187,3 +187,18 @@ def test_every_run_of_a_sweep_evaluates_for_real_unless_its_config_says_otherwis
         assert config.eval_episodes == episodes
         assert config.eval_budget == 10 * job.env.real_budget
         assert config.best_by() == "real"
+
+
+def test_a_config_without_algo_is_checked_as_the_algorithm_its_runs_will_train(
+    tmp_path,
+) -> None:
+    # On Pendulum's Box actions a rehearsing config without algo trains SAC (algo
+    # "auto"), so SAC's own keys load; PPO would refuse `utd`.
+    sac_only = GRID + '[configs.sac]\nschedule = "real:100"\nutd = 2\n'
+    assert "sac" in load_grid(grid_file(tmp_path, sac_only)).configs
+    # On CartPole's Discrete actions the same config is PPO's, and refused by name.
+    discrete = sac_only.replace('[envs."Pendulum-v1"]', '[envs."CartPole-v1"]').replace(
+        "plateau = -500", "plateau = 100"
+    )
+    with pytest.raises(InputError, match=r"\[configs\.sac\]: `utd`: only for off-policy"):
+        load_grid(grid_file(tmp_path, discrete))
