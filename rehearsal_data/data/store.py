@@ -368,7 +368,13 @@ class TransitionStore:
         path = Path(path)
         if not cls.exists(path):
             check_supported(observation_space, action_space)
-            cls._check_new_folder(path)
+            try:
+                cls._check_new_folder(path)
+            except InputError:
+                # Another process may have made the dataset since the check above: then
+                # it is opened below. Anything else in the folder is refused.
+                if not cls.exists(path):
+                    raise
             path.mkdir(parents=True, exist_ok=True)
             with _lock(path):
                 if not cls.exists(path):
