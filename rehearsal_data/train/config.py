@@ -44,7 +44,8 @@ __all__ = [
 ALGORITHMS = ("ppo", "a2c", "sac", "td3")
 #: ``algo`` when none is given: the learner measured best per real step for the run's
 #: actions, read off the ``sim`` artifact (:func:`auto_algo`): SAC on Box actions, PPO on
-#: Discrete ones and without a simulator (docs/benchmarks.md, "Which learner").
+#: Discrete ones and without a simulator (docs/benchmarks.md, "Which learner on Box
+#: actions").
 AUTO_ALGO = "auto"
 #: Hyperparameters of SB3's PPO or A2C that its SAC and TD3 take no part in (SAC's own
 #: ``n_steps`` is an n-step return, rarely meant): given with ``algo="auto"``, they mean an
@@ -440,10 +441,10 @@ def auto_algo(
     algorithms take given (a ``schedule`` with simulated phases, a hyperparameter of
     :data:`ON_POLICY_HYPERPARAMS`).
 
-    On Box actions SAC, rehearsing or not, is the best learner per real step measured:
-    ahead of PPO by far on Hopper-v5 and InvertedDoublePendulum-v5, level on Pendulum-v1,
-    InvertedPendulum-v5 and Reacher-v5 (docs/benchmarks.md, "Which learner"). SB3's SAC
-    takes no Discrete actions. An artifact that cannot be read gives ``"ppo"``; the run
+    On Box actions real-only SAC was the best learner per real step, or level with the
+    best, on five of the six envs measured; rehearsing PPO was ahead on Swimmer-v5
+    (docs/benchmarks.md, "Which learner on Box actions"). SB3's SAC takes no Discrete
+    actions. An artifact that cannot be read gives ``"ppo"``; the run
     refuses it by name when it loads it.
     """
     if sim is None:

@@ -65,9 +65,9 @@ class RolloutConfig:
             0 (the default): learn from real transitions only; the simulator still
             evaluates the policy (no real trial spent) and, without real evaluation, picks
             the kept one. Rehearsing (0.5, say) was level with real-only SAC on Hopper-v5,
-            Pendulum-v1, InvertedPendulum-v5 and InvertedDoublePendulum-v5 and below it on
-            Reacher-v5 (docs/benchmarks.md, "Which learner on Box actions"), so it is
-            opted into.
+            Pendulum-v1, InvertedPendulum-v5 and Swimmer-v5, slower on
+            InvertedDoublePendulum-v5 and below it on Reacher-v5 (docs/benchmarks.md,
+            "Which learner on Box actions"), so it is opted into.
         every: real steps between rollout rounds.
         count: branched rollouts per round, stepped as one batch.
         horizon: steps per rollout: ``"H"``, or ``"H0,H1,FROM,TO"`` growing linearly
