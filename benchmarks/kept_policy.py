@@ -26,10 +26,11 @@ import argparse
 from pathlib import Path
 
 from rehearsal_data.train.run import RunFolder
+from rehearsal_data.train.sweep import BENCH_EVAL_EPISODES
 
 
 def kept_and_last(
-    run: Path, by: str = "sim", episodes: int = 10
+    run: Path, by: str = "sim", episodes: int = BENCH_EVAL_EPISODES
 ) -> tuple[float, float, int, float] | None:
     """(last real return, kept policy's real return, its real steps, the standard error of
     its evaluation); None without evaluations of both kinds."""
@@ -57,7 +58,10 @@ def main() -> None:
         "--by", choices=("sim", "real"), default="sim", help="the evaluation that picks"
     )
     parser.add_argument(
-        "--episodes", type=int, default=10, help="episodes per real evaluation (the bench's 10)"
+        "--episodes",
+        type=int,
+        default=BENCH_EVAL_EPISODES,
+        help="episodes per real evaluation (default: the bench's)",
     )
     args = parser.parse_args()
     print(
