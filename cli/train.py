@@ -269,7 +269,7 @@ def train_command(
             bc_epochs=bc_epochs,
         )  # fmt: skip
     notes: list[str] = []
-    if not resume and algo is None and preset is None and sim is not None:
+    if not resume and algo in (None, "auto") and preset is None and sim is not None:
         how = (
             "the default on Box actions: it learns from real data and the simulator "
             "evaluates it (--rollout-ratio 0.5 rehearses through rollouts)"

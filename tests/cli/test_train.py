@@ -355,13 +355,15 @@ def test_with_a_box_artifact_and_no_algo_it_trains_sac(tmp_path: Path) -> None:
     out = json.loads(result.stdout)
     config = json.loads((tmp_path / "run" / "config.json").read_text())
     assert config["algo"] == "sac"
+    assert "note: --algo sac, the default on Box actions" in result.stderr
     # By default it learns from real data only; the simulator evaluates the policy.
     assert config["rollouts"]["ratio"] == 0.0
     assert out["real_steps"] == 150 and out["sim_steps"] == 0 and out["sim_eval_steps"] > 0
     # --rollout-ratio rehearses through branched rollouts.
     rehearsed = run(*sac, "--rollout-ratio", 0.5, "--rollout-every", 50, "--rollout-count", 16,
-                    "--rollout-horizon", 2, "--out", tmp_path / "r")  # fmt: skip
+                    "--rollout-horizon", 2, "--algo", "auto", "--out", tmp_path / "r")  # fmt: skip
     assert rehearsed.exit_code == 0, rehearsed.stderr
+    assert "note: --algo sac, the default here" in rehearsed.stderr  # auto said, or left out
     assert json.loads(rehearsed.stdout)["sim_steps"] > 0
     # PPO's hyperparameters without --algo mean PPO.
     ppo = run("--sim", sim, "--real-budget", 64, *HP[2:], "--out", tmp_path / "b", "--json")
