@@ -337,6 +337,11 @@ class TrainConfig:
             raise InputError(
                 f"`guard` {self.guard.mode!r}: judges rehearsals, so it needs `sim` (an artifact)"
             )
+        if self.guard.twin and not self.rehearses_off_policy:
+            raise InputError(
+                "`guard` 'twin': a real-only twin beside off-policy rehearsal needs `algo` sac "
+                "or td3, `sim` (an artifact) and a rollout ratio > 0 (--rollout-ratio)"
+            )
         if self.bc_init and self.sim is None and self.dataset is None:
             raise InputError("`bc_init`: needs past data, give `sim` (an artifact) or `dataset`")
         return self

@@ -68,9 +68,12 @@ class GuardConfig:
 
     Attributes:
         mode: ``off``; ``rollback`` (judge each rehearsal; roll back and rehearse less
-            when it made the real return worse); or ``counterfactual`` (also run every
+            when it made the real return worse); ``counterfactual`` (also run every
             ``probe``-th cycle without rehearsing, and set the rehearsals' length by
-            whether rehearsed cycles gain more real return than unrehearsed ones).
+            whether rehearsed cycles gain more real return than unrehearsed ones); or
+            ``twin`` (SAC/TD3 rehearsing through rollouts: a real-only twin learns from
+            the same replay and acts every ``probe``-th real phase; the learner behind
+            takes the other's weights, :mod:`.twin`).
         margin: standard errors of the difference by which the real return after a
             rehearsal must fall below (rise above) the reference to count as worse (a gain).
         min_episodes: finished real episodes needed on each side to judge.
@@ -79,15 +82,18 @@ class GuardConfig:
         min_scale: the shortest rehearsal, as a share of the schedule's; below it,
             rehearsing pauses.
         pause: real phases without rehearsing after the shortest one was rolled back.
-        probe: counterfactual: one cycle in ``probe`` runs without its rehearsal.
+        probe: counterfactual: one cycle in ``probe`` runs without its rehearsal; twin:
+            the twin acts in one real phase in ``probe``.
         window: counterfactual: the latest gains of each kind that are compared.
     """
 
-    mode: Literal["off", "rollback", "counterfactual"] = option(
+    mode: Literal["off", "rollback", "counterfactual", "twin"] = option(
         "off",
         help="off; rollback: judge each rehearsal by the real episodes after it, roll back "
         "and rehearse less when the real return got worse; counterfactual: also run every "
-        "--guard-probe-th cycle unrehearsed and rehearse less when rehearsed cycles gain less.",
+        "--guard-probe-th cycle unrehearsed and rehearse less when rehearsed cycles gain less; "
+        "twin (SAC/TD3 rehearsing): a real-only twin learns from the same replay, acts every "
+        "--guard-probe-th real phase, and the learner behind takes the other's weights.",
     )
     margin: float = option(
         1.0,
@@ -105,7 +111,11 @@ class GuardConfig:
     pause: int = option(
         2, help="Real phases without rehearsing once the shortest one was rolled back."
     )
-    probe: int = option(3, help="counterfactual: one cycle in N runs without its rehearsal.")
+    probe: int = option(
+        3,
+        help="counterfactual: one cycle in N runs without its rehearsal; twin: the twin acts "
+        "in one real phase in N.",
+    )
     window: int = option(
         4, help="counterfactual: how many of the latest gains of each kind are compared."
     )
@@ -131,6 +141,11 @@ class GuardConfig:
     def on(self) -> bool:
         """Whether rehearsals are judged."""
         return self.mode != "off"
+
+    @property
+    def twin(self) -> bool:
+        """Whether a real-only twin learns beside the rehearsing learner (:mod:`.twin`)."""
+        return self.mode == "twin"
 
     @property
     def counterfactual(self) -> bool:

@@ -190,6 +190,9 @@ class RolloutCallback(BaseCallback):
         stats: where the rounds' figures are added.
         on_transitions: called with each round's simulated transitions (a progress
             display: rollouts are simulated steps too).
+        learner: the model whose policy steps the rollouts and whose mixed replay buffer
+            they fill (None: the model whose ``learn`` call this callback is on; another
+            when a real-only twin acts, :mod:`.twin`).
     """
 
     def __init__(
@@ -199,8 +202,10 @@ class RolloutCallback(BaseCallback):
         real_steps: int,
         stats: RolloutStats,
         on_transitions: Callable[[int], object] | None = None,
+        learner: Any = None,
     ) -> None:
         super().__init__()
+        self.learner = learner
         self.rollouts = rollouts
         self.normalize_obs = normalize_obs
         self.real_steps = real_steps
@@ -208,9 +213,15 @@ class RolloutCallback(BaseCallback):
         self.on_transitions = on_transitions
 
     @property
+    def rehearsing(self) -> Any:
+        """The model that rehearses: ``learner``, else the acting one."""
+        return self.model if self.learner is None else self.learner
+
+    @property
     def buffer(self) -> MixedReplayBuffer:
-        """The model's replay buffer (the trainer builds off-policy models with this one)."""
-        buffer = getattr(self.model, "replay_buffer", None)
+        """The rehearsing model's replay buffer (the trainer builds off-policy models with
+        this one)."""
+        buffer = getattr(self.rehearsing, "replay_buffer", None)
         if not isinstance(buffer, MixedReplayBuffer):
             raise TypeError(f"expected a MixedReplayBuffer, got {type(buffer).__name__}")
         return buffer
@@ -230,7 +241,7 @@ class RolloutCallback(BaseCallback):
 
     def _round(self) -> None:
         horizon = self.rollouts.config.horizon_at(self.real_steps)
-        made = self.rollouts.run(self.model, self.buffer, self.normalize_obs, horizon)
+        made = self.rollouts.run(self.rehearsing, self.buffer, self.normalize_obs, horizon)
         kill_point("rollout")
         self.stats.add(made)
         if self.on_transitions is not None:

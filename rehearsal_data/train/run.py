@@ -491,14 +491,20 @@ def run_summary(
         "real_sampled": state.real_sampled,
         "sim_sampled": state.sim_sampled,
         "seconds": {k: round(v, 1) for k, v in state.seconds.items()},
-        "guard": (
-            {k: state.guard_state.get(k, 0) for k in ("kept", "rolled_back", "scale", "probes")}
-            if state.guard_state
-            else None
-        ),
+        "guard": _guard_summary(state.guard_state),
         "learning_curve": str(folder.curve_path) if folder.curve_path.exists() else None,
         "metrics": str(folder.metrics_path),
     }
+
+
+def _guard_summary(guard_state: dict[str, Any]) -> dict[str, Any] | None:
+    """The summary's ``guard``: what the rehearsal guard, or the twin's judge, decided."""
+    if not guard_state:
+        return None
+    if guard_state.get("mode") == "twin":
+        keys: tuple[str, ...] = ("probes", "twin_ahead", "rehearsal_ahead", "ties", "not_judged")
+        return {"mode": "twin", **{k: guard_state[k] for k in keys}}
+    return {k: guard_state.get(k, 0) for k in ("kept", "rolled_back", "scale", "probes")}
 
 
 def trained_sim_options(path: str | Path) -> SimEnvConfig | None:

@@ -28,6 +28,9 @@ steps (:class:`~.callbacks.PhaseBudget`).
 - With ``--guard-mode rollback`` (:mod:`.guard`) each rehearsal is judged by the real
   episodes after it: when the real return fell, the policy is rolled back to its
   snapshot from before the rehearsal and the next rehearsal is shorter.
+- With ``--guard-mode twin`` (:mod:`.twin`, SAC/TD3 rehearsing) a real-only twin
+  learns from the same replay buffer and acts in every ``probe``-th real phase; judged
+  by the real episodes around it, the learner behind takes the other's weights.
 - After every phase a **checkpoint** is written. ``resume`` restarts from it; real
   episodes recorded after it (the killed phase's finished episodes, committed by the
   store's journal recovery) count toward that phase, so the budget is never exceeded and
@@ -78,6 +81,13 @@ from rehearsal_data.train.rollouts import RolloutCallback, Rollouts, RolloutStat
 from rehearsal_data.train.run import RunFolder, RunState, run_summary, undo_new_run
 from rehearsal_data.train.schedules import Phase, PhaseFeedback, parse_schedule
 from rehearsal_data.train.simulator import Simulator
+from rehearsal_data.train.twin import (
+    TWIN_FILE,
+    TrainAlongside,
+    TwinJudge,
+    attach_real_view,
+    copy_learner,
+)
 
 __all__ = ["Trainer", "train"]
 
@@ -152,7 +162,10 @@ class Trainer:
         probe = self.real.envs[0]
         self.real_spaces = (probe.observation_space, probe.action_space)
         self.schedule = parse_schedule(cfg.schedule_spec)
-        self.guard = RehearsalGuard(cfg.guard) if cfg.guard.on else None
+        self.guard = RehearsalGuard(cfg.guard) if cfg.guard.on and not cfg.guard.twin else None
+        self.judge = TwinJudge(cfg.guard) if cfg.guard.twin else None
+        self.twin: Any = None  # the real-only twin's SB3 model (--guard-mode twin)
+        self._acting: Any = None  # the model acting in the current real phase
         self.progress = RealProgress(cfg.real_budget)
         checkpoint = self._open_checkpoint() if self.resume else None
         state = checkpoint[0] if checkpoint else None
@@ -200,6 +213,8 @@ class Trainer:
             # off from its phase): it is a policy this run evaluated, so it stays the bar.
             self.state.best = self.folder.read_best() or self.state.best
         self.model.set_logger(configure(str(self.folder.tensorboard / "sb3"), ["tensorboard"]))
+        if self.twin is not None:
+            self.twin.set_logger(configure(str(self.folder.tensorboard / "twin"), ["tensorboard"]))
         self.metrics = RunMetrics(self.folder)
         # A checkpoint written after an evaluation of its policy (the final one) needs none
         # again: resuming a finished run neither re-evaluates nor counts it twice.
@@ -290,6 +305,19 @@ class Trainer:
                 f"bc-init: {report.transitions} transitions from {report.episodes} episodes, actor loss "
                 f"{report.actor_loss_start:.4g} -> {report.actor_loss_end:.4g}"
             )
+        if self.judge is not None:
+            # Its buffer is a view of the learner's (one storage): it allocates none of its own.
+            self.twin = build_model(
+                cfg.algo,
+                self._placeholder_env(),
+                {**cfg.hyperparams, "buffer_size": 1},
+                cfg.policy_kwargs,
+                self.progress,
+                cfg.seed,
+                cfg.device,
+            )
+            copy_learner(self.model, self.twin)
+            attach_real_view(self.twin, self.model)
 
     def _resume_model(self, directory: Path) -> None:
         cfg = self.config
@@ -302,6 +330,13 @@ class Trainer:
             self.schedule.load_state_dict(self.state.schedule_state)
         if self.guard is not None and self.state.guard_state:
             self.guard.load_state_dict(self.state.guard_state)
+        if self.judge is not None:
+            if self.state.guard_state:
+                self.judge.load_state_dict(self.state.guard_state)
+            self.twin = load_model(
+                cfg.algo, directory / TWIN_FILE, cfg.hyperparams, self.progress, cfg.device
+            )
+            attach_real_view(self.twin, self.model)
         self.feedback = (
             PhaseFeedback(
                 Phase(**self.state.last_feedback.pop("phase")), **self.state.last_feedback
@@ -392,9 +427,16 @@ class Trainer:
                 if rehearses and self.guard is not None:
                     self._guard_begin()
                 rollout_stats = RolloutStats() if rehearses else None
-                stats = self._real_phase(steps, rollout_stats)
+                twin_acts = self.judge is not None and self.judge.probing
+                if twin_acts:
+                    self.log("twin: the real-only twin acts in this real phase")
+                stats = self._real_phase(steps, rollout_stats, twin_acts)
                 self._after_real_phase()
-                verdict = self._guard_judge(stats.returns)
+                verdict = (
+                    self._guard_judge(stats.returns)
+                    if self.judge is None
+                    else self._twin_judge(stats.returns, twin_acts)
+                )
             else:
                 if self.guard is not None and state.real_steps >= cfg.real_budget:
                     break  # no real episode would follow to judge this rehearsal
@@ -428,6 +470,8 @@ class Trainer:
             state.schedule_state = self.schedule.state_dict()
             if self.guard is not None:
                 state.guard_state = self.guard.state_dict()
+            if self.judge is not None:
+                state.guard_state = self.judge.state_dict()
             state.last_feedback = asdict(self.feedback)
             state.wall_seconds = self._elapsed()
             self._count_updates(rollout_stats)
@@ -437,9 +481,7 @@ class Trainer:
                 stats,
                 getattr(self.schedule, "reason", None),
                 rollout_stats,
-                guard=None
-                if self.guard is None
-                else (verdict.label if verdict else None, self.guard.scale),
+                guard=self._guard_column(verdict, ran),
             )
             self._checkpoint()
         if cfg.evaluates and (self.policy_changed or state.last_eval_real_steps is None):
@@ -473,11 +515,15 @@ class Trainer:
             "tag": f"train:{state.run_id}:{state.phases_done}",
         }
 
-    def _real_phase(self, steps: int, rollout_stats: RolloutStats | None = None) -> PhaseStats:
+    def _real_phase(
+        self, steps: int, rollout_stats: RolloutStats | None = None, twin_acts: bool = False
+    ) -> PhaseStats:
         """Run ``steps`` recorded real steps (fewer if a killed run recorded some already).
 
         With ``rollout_stats`` (off-policy rehearsal), branched rollouts run inside the
-        phase and add their figures there.
+        phase and add their figures there. With ``twin_acts`` the real-only twin acts
+        and the run's learner is trained beside it; otherwise a twin is trained beside
+        the learner.
         """
         cfg, state = self.config, self.state
         remaining = steps - self.carry
@@ -508,6 +554,8 @@ class Trainer:
                 # Whole vector steps; a killed run's recovered episodes can leave a few
                 # transitions over, taken by the first copies alone (RealEnvs.top_up).
                 vector = remaining - remaining % cfg.n_envs
+                acting = self.twin if twin_acts else self.model
+                self._acting = acting
                 callbacks = [PhaseBudget(vector, on_steps), stats]
                 if rollout_stats is not None:
                     callbacks.append(
@@ -517,19 +565,25 @@ class Trainer:
                             base,
                             rollout_stats,
                             on_transitions=self._rollout_progress(),
+                            learner=self.model,
                         )
                     )
+                if self.twin is not None:
+                    callbacks.append(TrainAlongside(self.model if twin_acts else self.twin))
                 buffer = getattr(self.model, "replay_buffer", None)
                 if isinstance(buffer, MixedReplayBuffer):  # the guard may rehearse less
                     scale = 1.0 if self.guard is None else self.guard.scale
                     buffer.sim_ratio = cfg.rollouts.ratio * scale if rollout_stats else 0.0
                 try:
                     if vector:
-                        self.model.set_env(venv)
-                        self.model.learn(vector, reset_num_timesteps=False, callback=callbacks)
+                        acting.set_env(venv)
+                        acting.learn(vector, reset_num_timesteps=False, callback=callbacks)
                     if remaining > vector:
                         on_steps(envs.top_up(remaining - vector, self._act))
                 finally:
+                    self._acting = self.model
+                    if self.twin is not None:  # one step count, whichever acted
+                        self.model.num_timesteps = self.twin.num_timesteps = acting.num_timesteps
                     # The episode cut by the phase's end is real data too: recorded
                     # truncated now, before an evaluation resets the same instances.
                     envs.flush()
@@ -627,8 +681,9 @@ class Trainer:
         return self._rollouts
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
-        """Actions of the policy as it explores, for raw observations ``(n, obs_dim)``."""
-        return self.model.predict(self._policy_obs(obs), deterministic=False)[0]
+        """Actions of the acting policy as it explores, for raw observations ``(n, obs_dim)``."""
+        acting = self._acting or self.model
+        return acting.predict(self._policy_obs(obs), deterministic=False)[0]
 
     def _policy_obs(self, obs: np.ndarray) -> np.ndarray:
         """Raw observations → what the policy sees (the shared normalizer's scaling)."""
@@ -686,6 +741,32 @@ class Trainer:
             + (f"next at {verdict.scale:g}×" if verdict.scale else "rehearsing paused")
         )
         return verdict
+
+    def _twin_judge(self, returns: list[float], twin_acted: bool) -> Verdict | None:
+        """Feed a real phase's returns to the twin's judge; the learner behind takes the
+        other's weights."""
+        assert self.judge is not None and self.twin is not None
+        verdict = self.judge.judge(returns)
+        if verdict is None:
+            return None
+        if verdict.outcome == "twin ahead":
+            copy_learner(self.twin, self.model)
+            self.log(f"twin: ahead ({verdict.reason}); the rehearsing learner takes its weights")
+        elif verdict.outcome == "rehearsal ahead":
+            copy_learner(self.model, self.twin)
+            self.log(f"twin: behind ({verdict.reason}); it takes the rehearsing learner's weights")
+        else:
+            self.log(f"twin: {verdict.reason}" + (": a tie" if verdict.outcome == "tie" else ""))
+        return verdict
+
+    def _guard_column(self, verdict: Verdict | None, ran: Phase) -> tuple[str | None, float] | None:
+        """The metrics' ``guard`` and ``guard_scale`` for a phase (None: no guard)."""
+        if self.judge is not None:
+            acted = ran.kind == "real" and self.judge.probe_returns is not None and verdict is None
+            return (verdict.label if verdict else "twin acted" if acted else None, 1.0)
+        if self.guard is None:
+            return None
+        return (verdict.label if verdict else None, self.guard.scale)
 
     # ------------------------------------------------------------------ measuring
 
@@ -822,7 +903,13 @@ class Trainer:
             path.write_text("null\n")
 
     def _checkpoint(self) -> None:
-        self.folder.write_checkpoint(self.state, self.model.save, self._save_normalizer)
+        self.folder.write_checkpoint(self.state, self._save_models, self._save_normalizer)
+
+    def _save_models(self, path: Path) -> None:
+        """The learner's model zip at ``path``, and the twin's beside it (:data:`TWIN_FILE`)."""
+        self.model.save(path)
+        if self.twin is not None:
+            self.twin.save(path.with_name(TWIN_FILE))
 
 
 class _SimReport:

@@ -248,7 +248,8 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
         ),
         (
             ["--env", "CartPole-v1", "--guard-mode", "always"],
-            "--guard-mode: expected one of ['off', 'rollback', 'counterfactual'], got 'always'",
+            "--guard-mode: expected one of ['off', 'rollback', 'counterfactual', 'twin'], "
+            "got 'always'",
         ),
         (["--resume"], "--resume: give the run folder with --out RUN_DIR"),
         (
@@ -289,6 +290,16 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path, args: list[str], messag
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
     assert result.stdout == ""
+
+
+def test_a_twin_where_nothing_rehearses_off_policy_is_refused_in_one_line(tmp_path: Path) -> None:
+    _, sim = make_sim(tmp_path)
+    result = run(
+        "--sim", sim, "--env", "Pendulum-v1", "--guard-mode", "twin", "--out", tmp_path / "run"
+    )
+    assert result.exit_code == 2 and result.stderr.count("\n") == 1, result.stderr
+    assert "--guard-mode 'twin': a real-only twin beside off-policy rehearsal needs --algo sac or td3, --sim (an artifact) and a rollout ratio > 0 (--rollout-ratio)" in result.stderr  # fmt: skip
+    assert not (tmp_path / "run").exists()
 
 
 def test_artifact_whose_spaces_do_not_match_the_env(tmp_path: Path) -> None:

@@ -109,7 +109,7 @@ def test_bad_grids(tmp_path: Path, text: str, message: str) -> None:
         ("guard_margn = 1", "[configs.more]: guard_margn: unknown key; did you mean guard_margin?"),
         (
             'guard_mode = "on"',
-            "guard_mode: expected one of ['off', 'rollback', 'counterfactual'], got 'on'",
+            "guard_mode: expected one of ['off', 'rollback', 'counterfactual', 'twin'], got 'on'",
         ),
     ],
 )

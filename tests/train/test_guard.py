@@ -128,7 +128,7 @@ def test_a_rolled_back_rehearsal_counts_its_loss_as_a_rehearsed_gain() -> None:
     [
         (
             {"mode": "on"},
-            "option mode: expected one of ['off', 'rollback', 'counterfactual'], got 'on'",
+            "option mode: expected one of ['off', 'rollback', 'counterfactual', 'twin'], got 'on'",
         ),
         ({"probe": 1}, "option probe: expected an integer >= 2, got 1"),
         ({"window": 1.5}, "option window: expected an integer >= 2, got 1.5"),

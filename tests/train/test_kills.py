@@ -70,17 +70,22 @@ EXPECTED = {
     "sac-guard": {"phases": 2, "artifacts_compiled": 2, "eval_steps": 150, "judged": 2},
     # The counterfactual guard (probe = 2) skips S3: phase 3 is its unrehearsed probe.
     "ppo-probe": {"phases": 4, "artifacts_compiled": 3, "sim_steps": 75, "judged": 1, "probes": 1},
+    # The real-only twin (probe = 2) acts in the second real phase; no phase follows to
+    # judge it.
+    "sac-twin": {"phases": 2, "artifacts_compiled": 2, "eval_steps": 150, "probes": 1},
 }
 GUARD = {"guard": {"mode": "rollback"}}
 PROBE = {"guard": {"mode": "counterfactual", "probe": 2}}
+TWIN = {"guard": {"mode": "twin", "probe": 2}}
 CONFIGS = {
     "ppo": PPO,
     "sac": SAC,
     "ppo-guard": {**PPO, **GUARD},
     "sac-guard": {**SAC, **GUARD},
     "ppo-probe": {**PPO, **PROBE},
+    "sac-twin": {**SAC, **TWIN},
 }
-SUFFIX = {"off": "", "rollback": "-guard", "counterfactual": "-probe"}
+SUFFIX = {"off": "", "rollback": "-guard", "counterfactual": "-probe", "twin": "-twin"}
 
 
 @pytest.fixture(scope="module")
@@ -210,6 +215,7 @@ GUARD_POINTS = [
     ("ppo-guard", "real-step", 100),  # the real phase judging it
     ("sac-guard", "real-step", 100),  # SAC's second rehearsing real phase (judged by itself)
     ("ppo-probe", "real-step", 170),  # the unrehearsed probe phase
+    ("sac-twin", "real-step", 100),  # the phase the real-only twin acts in
 ]
 
 
