@@ -1,7 +1,8 @@
 """Why off-policy rehearsal does (not) help: what the critic learns from simulated rollouts.
 
 For a finished (or stopped) ``rehearsal train --algo sac --sim ...`` run on a MuJoCo env
-whose observation is ``qpos[1:], qvel`` (Hopper, Walker2d, HalfCheetah), from the run's
+whose observation is ``qpos[1:], qvel`` (Hopper, Walker2d, HalfCheetah), or on Reacher,
+from the run's
 last checkpoint (policy, critic, normalizer) and last artifact:
 
 1. ``--starts`` start states are drawn from the run's most recent real transitions (as
@@ -9,7 +10,7 @@ last checkpoint (policy, critic, normalizer) and last artifact:
 2. From each, a branched rollout of ``--horizon`` steps runs through the simulator with
    the run's policy, exactly as the trainer's rollouts do; the same actions are then
    replayed on the real env put in the same start state
-   (``env.unwrapped.set_state``, x = 0).
+   (``env.unwrapped.set_state``: x = 0; Reacher: the target at rest).
 3. Reported per rollout step h: the reward error ``|r_sim - r_real|``, the state error
    (L2 of the difference in units of the data's per-dimension std, over sqrt(obs_dim)),
    and the share of rollouts still alive in both.
@@ -114,10 +115,19 @@ def dynamics(tables: SimTables, cfg: TrainConfig, lookup: str | None) -> SimDyna
 
 
 def put_in_state(env: Any, obs: np.ndarray) -> bool:
-    """Put a MuJoCo env in the state ``obs`` shows (x = 0); False when it cannot."""
-    nq = env.unwrapped.model.nq
-    env.unwrapped.set_state(np.r_[0.0, obs[: nq - 1]], obs[nq - 1 :])
-    return bool(np.allclose(env.unwrapped._get_obs(), obs, atol=1e-6))
+    """Put a MuJoCo env in the state ``obs`` shows; False when it cannot.
+
+    Observations ``qpos[1:], qvel`` (Hopper, Walker2d, HalfCheetah) are set with x = 0;
+    Reacher's ``cos q, sin q, target, q', fingertip - target`` with the angles from their
+    cosines and sines and the target at rest."""
+    u = env.unwrapped
+    nq = u.model.nq
+    if type(u).__name__ == "ReacherEnv":
+        angles = np.arctan2(obs[2:4], obs[0:2])
+        u.set_state(np.r_[angles, obs[4:6]], np.r_[obs[6:8], 0.0, 0.0])
+    else:
+        u.set_state(np.r_[0.0, obs[: nq - 1]], obs[nq - 1 :])
+    return bool(np.allclose(u._get_obs(), obs, atol=1e-6))
 
 
 def real_step(env: Any, obs: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, float, bool]:
