@@ -1,0 +1,166 @@
+"""What a perfect simulator would give off-policy rehearsal: branched rollouts through the real env.
+
+Off-policy rehearsal's rollouts step the compiled simulator. This runs the same training
+run, with the same config, prior data and starting artifact, but each rollout step is
+answered by the **real env** put in the rollout's state (``env.unwrapped.set_state``, as
+``offpolicy_diagnose.py`` does): the rollouts then carry no model error at all. It is a
+measurement, not a feature (a user's system cannot be reset into a chosen state), and it
+spends no real step of the run's budget: the budget, the recording, the evaluations and
+the artifact's recompiles are the trainer's own and unchanged; only the transitions in
+the simulated half of the batches come from the env's physics instead of the lookup.
+
+If these runs do not beat real-only SAC, no simulator of the data would (at this mix,
+horizon and UTD); if they do, the gap to the compiled simulator's runs is what model
+error costs.
+
+For an env whose state is readable from its observation: ``qpos[1:], qvel`` (Hopper,
+Walker2d, HalfCheetah) or Reacher (see ``offpolicy_diagnose.put_in_state``).
+
+Run (a bench sweep's prior data and first artifact for the seed, the bench's keys)::
+
+    .venv/bin/python benchmarks/oracle_rollouts.py --env Reacher-v5 --seed 0 \\
+        --data bench/box-defaults/data/Reacher-v5/seed0 \\
+        --sim bench/box-defaults/runs/Reacher-v5/sac-rehearse/seed0/sim0 \\
+        --grid benchmarks/grids/box-defaults.toml --config sac-rehearse \\
+        --out bench/oracle/Reacher-v5/seed0
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import shutil  # noqa: E402
+import sys  # noqa: E402
+import tomllib  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from offpolicy_diagnose import put_in_state  # noqa: E402
+
+from rehearsal_data.sim.dynamics import END_REASONS  # noqa: E402
+from rehearsal_data.train.presets import config_from_keys  # noqa: E402
+from rehearsal_data.train.rollouts import Rollouts  # noqa: E402
+from rehearsal_data.train.sweep import BENCH_EVAL_BUDGET_FACTOR, BENCH_EVAL_EPISODES  # noqa: E402
+from rehearsal_data.train.trainer import Trainer  # noqa: E402
+
+_TERMINATED = END_REASONS.index("terminated")
+
+
+@dataclass
+class _Step:
+    """The fields of a ``StepBatch`` that ``Rollouts.run`` reads."""
+
+    next_obs: np.ndarray
+    next_cells: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    end_reason: np.ndarray
+    uncertainty: np.ndarray
+    steps: np.ndarray
+
+
+class RealDynamics:
+    """``SimDynamics.step``'s interface, answered by the real env set to each state."""
+
+    random_steps = False
+
+    def __init__(self, env_id: str) -> None:
+        self.env = gym.make(env_id)
+        self.env.reset(seed=0)
+        self.steps_taken = 0
+        #: The largest gap between a state's observation and the one the env shows once
+        #: set to it (float32 replay rows: about 1e-6, at most about 1e-3 on Reacher).
+        self.max_gap = 0.0
+
+    def step(
+        self,
+        cells: np.ndarray,
+        obs: np.ndarray,
+        steps: np.ndarray,
+        actions: np.ndarray,
+        uniforms: np.ndarray,
+    ) -> _Step:
+        n = len(obs)
+        next_obs = np.empty_like(obs)
+        reward = np.empty(n)
+        terminated = np.zeros(n, dtype=bool)
+        for i in range(n):
+            put_in_state(self.env, obs[i])
+            gap = float(np.abs(self.env.unwrapped._get_obs() - obs[i]).max())
+            self.max_gap = max(self.max_gap, gap)
+            nxt, r, term, _, _ = self.env.unwrapped.step(actions[i])
+            next_obs[i], reward[i], terminated[i] = nxt, r, term
+        self.steps_taken += n
+        end = np.where(terminated, _TERMINATED, 0).astype(np.int8)
+        return _Step(next_obs, cells, reward, terminated, end, np.zeros(n), steps + 1)
+
+
+class OracleTrainer(Trainer):
+    """The trainer, its branched rollouts stepped by :class:`RealDynamics` (one for the
+    run; the rollouts are rebuilt over each recompiled artifact, which still gives
+    their starts' cells)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.oracle = RealDynamics(str(self.config.env_id))
+
+    def _rollout_maker(self) -> Rollouts:
+        rollouts = super()._rollout_maker()
+        rollouts.dynamics = self.oracle  # type: ignore[assignment]
+        return rollouts
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--seed", type=int, required=True)
+    parser.add_argument("--data", type=Path, required=True, help="the seed's prior dataset")
+    parser.add_argument("--sim", type=Path, required=True, help="the artifact compiled from it")
+    parser.add_argument("--grid", type=Path, required=True, help="the grid of the config")
+    parser.add_argument("--config", required=True, help="the grid's config to run")
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    grid = tomllib.loads(args.grid.read_text())
+    budget = int(grid["envs"][args.env]["real_budget"])
+    keys: dict[str, Any] = {  # as the bench runs it (sweep.run_keys)
+        "eval_episodes": BENCH_EVAL_EPISODES,
+        "eval_budget": BENCH_EVAL_BUDGET_FACTOR * budget,
+        **grid["configs"][args.config],
+    }
+    if args.out.exists():
+        raise SystemExit(f"--out {args.out}: exists; choose a new folder")
+    args.out.mkdir(parents=True)
+    shutil.copytree(args.data, args.out / "data")
+    shutil.copytree(args.sim, args.out / "sim0")
+    config = config_from_keys(
+        keys,
+        out=str(args.out / "run"),
+        env_id=args.env,
+        dataset=str(args.out / "data"),
+        sim=str(args.out / "sim0"),
+        real_budget=budget,
+        seed=args.seed,
+    )
+    trainer = OracleTrainer(config, log=lambda line: print(line, file=sys.stderr, flush=True))
+    summary = trainer.run()
+    summary["oracle"] = {
+        "real_env_rollout_steps": trainer.oracle.steps_taken,
+        "max_state_gap": trainer.oracle.max_gap,
+        "command": " ".join(["benchmarks/oracle_rollouts.py", *sys.argv[1:]]),
+    }
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    print(json.dumps({k: summary[k] for k in ("real_steps", "eval", "sim_steps")}, default=str))
+
+
+if __name__ == "__main__":
+    main()
