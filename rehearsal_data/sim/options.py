@@ -56,7 +56,7 @@ __all__ = [
 ]
 
 Lookup = Literal["action", "joint"]
-Combine = Literal["draw", "weighted", "linear"]
+Combine = Literal["draw", "weighted", "linear", "ensemble"]
 LinearBound = Literal["neighbours", "none"]
 Terminate = Literal["stored", "tree"]
 NextObs = Literal["stored", "delta"]
@@ -182,6 +182,11 @@ class SimEnvConfig:
             with the action; the weighted mean where the fit is ill-conditioned. Both
             predict a change, so they need ``next_obs="delta"``, and ``k >= 2``; both end
             the episode when the terminating neighbours hold more than half the weight.
+            ``"ensemble"``: an MBPO-style ensemble of MLPs fitted on all the artifact's
+            transitions when the simulator is built (:mod:`rehearsal_data.sim.learned`)
+            answers the reward and change; the nearest stored transition is the step's
+            row (and its termination with ``terminate="stored"``). It needs
+            ``next_obs="delta"``; ``k`` is not used.
         linear_ridge: ``λ`` of ``combine="linear"``, against the weighted variance of the
             neighbours' scaled offsets (~0.1–1 a dimension in a cell); larger shrinks the
             fit towards the weighted mean.
@@ -251,9 +256,10 @@ class SimEnvConfig:
     combine: Combine = option(
         "draw",
         help="What a step makes of the k nearest (Box actions): draw (one of them; k=1: the "
-        "nearest), weighted (their inverse-distance weighted reward and change) or linear "
-        "(a local linear fit in observation and action); weighted and linear need "
-        "next_obs=delta and k >= 2.",
+        "nearest), weighted (their inverse-distance weighted reward and change), linear "
+        "(a local linear fit in observation and action), or ensemble (an ensemble of MLPs "
+        "fitted on the artifact's transitions when the simulator is built answers the "
+        "reward and change); all but draw need next_obs=delta, weighted and linear k >= 2.",
     )
     linear_ridge: float = option(
         0.01, help="Ridge of combine=linear's fit (larger: nearer the weighted mean)."
@@ -332,7 +338,7 @@ class SimEnvConfig:
                     f"{self.combine!r} predicts a change of the observation, so it needs "
                     f'next_obs="delta", got next_obs={self.next_obs!r}',
                 )
-            if self.k < 2:
+            if self.k < 2 and self.combine != "ensemble":
                 raise OptionError(
                     "combine",
                     f"{self.combine!r} combines the k nearest stored transitions: expected "

@@ -1,4 +1,4 @@
-"""A learned reference for the lookups: an MBPO-style ensemble of MLPs (torch).
+"""A learned model of the data: an MBPO-style ensemble of MLPs (torch), ``combine="ensemble"``.
 
 What MBPO (Janner et al., 2019) uses as its model, at a small size: ``members`` MLPs, each
 predicting a Gaussian over the reward and the change of the observation, ``(r, o' − o)``,
@@ -14,8 +14,19 @@ and the mean of their termination probabilities above 0.5. MBPO samples a member
 its Gaussian instead; for measuring errors against held-out data the mean is the
 model's best guess.
 
-Used by ``benchmarks/lookup_fidelity.py``; not a simulator option (the measurement there
-says whether it should become one).
+As a simulator (``combine="ensemble"``, :class:`EnsemblePredictor`) the ensemble answers
+each step's reward and change of the observation at the proposed action, from the
+artifact's scaled observation and action; the nearest stored transition (the joint or
+action lookup, ``k = 1``) is still the step's row, which gives its provenance, its
+uncertainty and, with ``terminate="stored"``, its termination. The ensemble is fitted
+when the simulator is built, as ``terminate="tree"``'s tree is (the artifact holds the
+data, not the fit), on all the artifact's transitions, and kept for the process: the
+same artifact is not fitted twice, and a fit on another artifact with the same spaces (a
+run's next recompile) starts from the last one's weights and trains a few epochs
+(:data:`WARM_EPOCHS`), as MBPO retrains its model on the grown data.
+
+``benchmarks/lookup_fidelity.py`` measures it against the lookups
+(``docs/benchmarks.md``, "Lookups that interpolate").
 
 Example::
 
@@ -34,7 +45,25 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["EnsembleModel", "FitReport"]
+from rehearsal_data.sim.interpolate import Prediction
+from rehearsal_data.sim.tables import SimTables
+
+__all__ = [
+    "FIRST_EPOCHS",
+    "SIM_ENSEMBLE",
+    "WARM_EPOCHS",
+    "EnsembleModel",
+    "EnsemblePredictor",
+    "FitReport",
+]
+
+#: The simulator's ensemble (``combine="ensemble"``): smaller than MBPO's 7 × (4 × 200),
+#: so that a fit is a few seconds an epoch on one core at 20k transitions.
+SIM_ENSEMBLE: dict[str, int] = {"members": 5, "hidden": 128, "layers": 3}
+#: Epochs of the first fit of a process (early stopping usually ends it sooner).
+FIRST_EPOCHS = 60
+#: Epochs of a fit warm-started from the last one (a recompile's grown data).
+WARM_EPOCHS = 8
 
 
 class _EnsembleLinear(nn.Module):
@@ -122,6 +151,8 @@ class EnsembleModel:
         patience: int = 5,
         max_epochs: int = 200,
         seed: int = 0,
+        init: EnsembleModel | None = None,
+        obs_target: np.ndarray | None = None,
     ) -> EnsembleModel:
         """Fit on transitions.
 
@@ -134,12 +165,17 @@ class EnsembleModel:
             patience: epochs without a 1 % improvement of any member before stopping.
             max_epochs: an upper bound on epochs.
             seed: seeds the split, the bootstraps, the initialization and the batches.
+            init: a fitted ensemble of the same shape to start from (its weights; the
+                standardization is this data's own).
+            obs_target: the raw observations the change ``next_obs - obs_target`` is
+                measured from, when ``obs`` are scaled inputs (None: ``obs``).
         """
         start = time.perf_counter()
         torch.manual_seed(seed)
         rng = np.random.default_rng(seed)
         x = np.hstack([obs, action]).astype(np.float64)
-        y = np.column_stack([reward, next_obs - obs]).astype(np.float64)
+        base = obs if obs_target is None else obs_target
+        y = np.column_stack([reward, next_obs - base]).astype(np.float64)
         done = np.asarray(terminated, dtype=np.float64)
         order = rng.permutation(len(x))
         n_hold = max(1, int(holdout_share * len(x)))
@@ -154,12 +190,14 @@ class EnsembleModel:
         ys = torch.as_tensor((y - stats["y_mean"]) / stats["y_std"], dtype=torch.float32)
         ds = torch.as_tensor(done, dtype=torch.float32)
         net = _Ensemble(members, x.shape[1], y.shape[1], hidden, layers)
+        if init is not None:
+            net.load_state_dict(init.net.state_dict())
         opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
         boot = torch.as_tensor(rng.choice(train, size=(members, len(train))))  # bootstraps
         hold_t = torch.as_tensor(hold)
         best = [float("inf")] * members
         best_epochs = [0] * members
-        best_state = [None] * members
+        best_state: list[list[torch.Tensor] | None] = [None] * members
         since, epoch = 0, 0
         for epoch in range(1, max_epochs + 1):
             net.train()
@@ -225,10 +263,11 @@ class EnsembleModel:
     def describe(self) -> dict[str, Any]:
         """Size and fit figures, as plain JSON types."""
         net = self.net
+        first: Any = net.hidden[0]
         return {
             "members": int(net.head.weight.shape[0]),
             "layers": len(net.hidden),
-            "hidden": int(net.hidden[0].weight.shape[2]),
+            "hidden": int(first.weight.shape[2]),
             "parameters": int(sum(p.numel() for p in net.parameters())),
             **{k: v for k, v in self.report.__dict__.items()},
         }
@@ -254,3 +293,92 @@ def _load_member(net: _Ensemble, m: int, state: list[torch.Tensor] | None) -> No
 def _member_params(net: _Ensemble) -> list[torch.Tensor]:
     layers = [*net.hidden, net.head]
     return [t for layer in layers for t in (layer.weight, layer.bias)]
+
+
+def _same_shape(model: EnsembleModel, n_in: int, n_out: int) -> bool:
+    net = model.net
+    first: Any = net.hidden[0]
+    d = model.describe()
+    return (
+        int(first.weight.shape[1]) == n_in
+        and net.n_out == n_out
+        and all(d[k] == v for k, v in SIM_ENSEMBLE.items())
+    )
+
+
+#: The process's fits: by artifact id, and the last one (a warm start's weights).
+_FITS: dict[str, EnsembleModel] = {}
+_LAST: list[EnsembleModel] = []
+
+
+class EnsemblePredictor:
+    """``combine="ensemble"``: the ensemble's reward and change at each proposed action,
+    the nearest stored transition as the step's row (module docstring).
+
+    Args:
+        tables: the artifact's tables (Box actions).
+        lookup: the nearest row's neighbourhood, ``"joint"`` or ``"action"``.
+        joint_obs_weight: the joint lookup's observation weight.
+        seed: seeds a fit.
+    """
+
+    def __init__(
+        self, tables: SimTables, lookup: str = "joint", joint_obs_weight: float = 1.0, seed: int = 0
+    ) -> None:
+        self.tables = tables
+        self.lookup = lookup
+        self.joint_obs_weight = float(joint_obs_weight)
+        self.model = self._fitted(tables, seed)
+
+    @staticmethod
+    def _fitted(t: SimTables, seed: int) -> EnsembleModel:
+        key = t.artifact_id
+        if key in _FITS:
+            return _FITS[key]
+        n_in, n_out = t.obs_dim + t.act_dim, t.obs_dim + 1
+        warm = next((m for m in _LAST if _same_shape(m, n_in, n_out)), None)
+        model = EnsembleModel.fit(
+            t.scaled_obs,
+            t.scaled_action,
+            t.reward,
+            t.next_obs,
+            t.terminated,
+            **SIM_ENSEMBLE,
+            max_epochs=WARM_EPOCHS if warm is not None else FIRST_EPOCHS,
+            seed=seed,
+            init=warm,
+            obs_target=t.obs,
+        )
+        _FITS.clear()  # one artifact at a time: a run's recompiles replace each other
+        _FITS[key] = model
+        _LAST[:] = [model]
+        return model
+
+    def predict(
+        self, cells: np.ndarray, scaled_obs: np.ndarray, scaled_actions: np.ndarray
+    ) -> Prediction:
+        """The ensemble's answer for each query, and its nearest stored row.
+
+        Args:
+            cells: (n,) int64 the queries' cells, each holding stored transitions.
+            scaled_obs: (n, obs_dim) float64 scaled observations.
+            scaled_actions: (n, act_dim) float64 scaled proposed actions.
+        """
+        t = self.tables
+        if self.lookup == "joint":
+            found, _ = t.joint_search(cells, scaled_actions, scaled_obs, self.joint_obs_weight, 1)
+        else:
+            found, _ = t.search(cells, scaled_actions, 1)
+        rows = found[:, 0].astype(np.int64)
+        distance = np.linalg.norm(t.rows("scaled_action", rows) - scaled_actions, axis=1)
+        reward, change, _ = self.model.predict(scaled_obs, scaled_actions)
+        n = len(rows)
+        return Prediction(
+            rows=rows,
+            action_distance=distance,
+            reward=reward,
+            change=change,
+            terminated=t.terminated[rows].astype(bool),
+            fitted=np.ones(n, dtype=bool),
+            neighbours=np.ones(n, dtype=np.int64),
+        )

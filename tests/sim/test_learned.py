@@ -1,0 +1,92 @@
+"""combine="ensemble": the learned model of rehearsal_data.sim.learned, as a simulator."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from rehearsal_data.options import OptionError
+from rehearsal_data.sim import learned
+from rehearsal_data.sim.artifact import SimArtifact
+from rehearsal_data.sim.dynamics import SimDynamics
+from rehearsal_data.sim.learned import WARM_EPOCHS, EnsembleModel, EnsemblePredictor
+from rehearsal_data.sim.options import SimEnvConfig
+from rehearsal_data.sim.tables import tables_of
+from tests.train.trainer_helpers import make_sim
+
+ENSEMBLE = SimEnvConfig(combine="ensemble", next_obs="delta", lookup="joint")
+
+
+@pytest.fixture(scope="module")
+def pendulum(tmp_path_factory: pytest.TempPathFactory):
+    """Tables of 1500 random Pendulum-v1 transitions, the ensemble fitted on them once."""
+    learned._FITS.clear()
+    learned._LAST.clear()
+    _, sim = make_sim(tmp_path_factory.mktemp("p"), steps=1500, cells=20)
+    return tables_of(SimArtifact.load(sim))
+
+
+def _held_out(n: int = 300):
+    """Real Pendulum-v1 steps from random states and actions (other seeds than the data)."""
+    env = gym.make("Pendulum-v1")
+    rng = np.random.default_rng(7)
+    rows = []
+    obs, _ = env.reset(seed=7)
+    for _ in range(n):
+        action = rng.uniform(-2, 2, size=1)
+        nxt, reward, term, trunc, _ = env.step(action)
+        rows.append((obs, action, reward, nxt))
+        obs = env.reset()[0] if term or trunc else nxt
+    o, a, r, n2 = (np.array([row[i] for row in rows], dtype=np.float64) for i in range(4))
+    return o, a, r, n2
+
+
+def test_the_ensemble_predicts_held_out_steps_far_better_than_the_mean(pendulum) -> None:
+    t = pendulum
+    dyn = SimDynamics(t, ENSEMBLE)
+    o, a, r, nxt = _held_out()
+    b = dyn.step(t.assign_cells(o), o, np.zeros(len(o), np.int64), a, np.zeros(len(o)))
+    reward_error = np.abs(b.reward - r).mean()
+    change_error = np.abs(b.next_obs - nxt).mean()
+    assert reward_error < 0.25 * np.abs(r - t.reward.mean()).mean()
+    assert change_error < 0.5 * np.abs(o - nxt).mean()  # against "nothing moves"
+    # The nearest stored transition is still each step's row.
+    assert ((b.rows >= 0) & (b.rows < t.n_rows)).all()
+
+
+def test_its_reward_moves_with_the_action_as_pendulums_does(pendulum) -> None:
+    """Pendulum's reward falls with the torque (-0.001 u²): at u = ±2 against u = 0."""
+    t = pendulum
+    dyn = SimDynamics(t, ENSEMBLE)
+    o = t.obs[:200].astype(np.float64)
+    cells, steps, u = t.assign_cells(o), np.zeros(200, np.int64), np.zeros(200)
+    moved = [dyn.step(cells, o, steps, np.full((200, 1), a), u) for a in (-2.0, 0.0, 2.0)]
+    # The change responds to the torque: the angular velocity rises with it.
+    assert (moved[2].next_obs[:, 2] > moved[0].next_obs[:, 2]).mean() > 0.95
+
+
+def test_one_fit_per_artifact_and_a_warm_start_on_the_next(pendulum, tmp_path) -> None:
+    first = EnsemblePredictor(pendulum).model
+    assert EnsemblePredictor(pendulum).model is first  # the same artifact: no second fit
+    _, other = make_sim(tmp_path, steps=1600, cells=20)  # a run's recompile: grown data
+    model = EnsemblePredictor(tables_of(SimArtifact.load(other))).model
+    assert model is not first and model.report.epochs <= WARM_EPOCHS
+
+
+def test_a_fit_can_start_from_another_ensembles_weights() -> None:
+    rng = np.random.default_rng(0)
+    obs, act = rng.normal(size=(400, 2)), rng.normal(size=(400, 1))
+    nxt, rew, term = obs + 0.1 * act, obs.sum(1), np.zeros(400, bool)
+    base = EnsembleModel.fit(obs, act, rew, nxt, term, members=2, hidden=16, layers=2, max_epochs=3)
+    warm = EnsembleModel.fit(
+        obs, act, rew, nxt, term, members=2, hidden=16, layers=2, max_epochs=1, init=base
+    )
+    cold = EnsembleModel.fit(obs, act, rew, nxt, term, members=2, hidden=16, layers=2, max_epochs=1)
+    assert min(warm.report.holdout_mse) < min(cold.report.holdout_mse)
+
+
+def test_the_ensemble_needs_delta_and_takes_k_1() -> None:
+    with pytest.raises(OptionError, match='needs next_obs="delta"'):
+        SimEnvConfig(combine="ensemble", next_obs="stored")
+    assert SimEnvConfig(combine="ensemble", next_obs="delta", k=1).k == 1
