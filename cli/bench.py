@@ -66,6 +66,10 @@ def bench(
         list[int] | None,
         typer.Option("--seed", help="Run only this seed of the grid (repeat for several)."),
     ] = None,
+    envs: Annotated[
+        list[str] | None,
+        typer.Option("--env", help="Run only this env of the grid (repeat for several)."),
+    ] = None,
     report_only: Annotated[
         bool,
         typer.Option("--report-only", help="Only rebuild the report from the runs done so far."),
@@ -114,13 +118,13 @@ def bench(
     spec = load_grid(grid)
     rows: list[dict] = []
     if report_only:
-        if configs or seeds:
-            raise fail("--config and --seed choose runs to run; --report-only runs none")
+        if configs or seeds or envs:
+            raise fail("--config, --seed and --env choose runs to run; --report-only runs none")
         if not out.is_dir():
             raise fail(f"--out {out}: no sweep folder there")
         collect_results(spec, out)
     else:
-        total = len(plan_jobs(spec, configs, seeds))
+        total = len(plan_jobs(spec, configs, seeds, envs))
         out.mkdir(parents=True, exist_ok=True)  # a folder that cannot be made: before any run
         with progress(f"bench {spec.name}", total) as advance:
 
@@ -132,7 +136,9 @@ def bench(
                     f"{row['status']}: {row['env']} {row['config']} seed {row['seed']} → {shown}"
                 )
 
-            rows = run_grid(spec, out, backend=backend, on_done=done, configs=configs, seeds=seeds)
+            rows = run_grid(
+                spec, out, backend=backend, on_done=done, configs=configs, seeds=seeds, envs=envs
+            )
     report = write_report(spec, out)
     if export is not None:
         report.update(export_sweep(spec, out, export))

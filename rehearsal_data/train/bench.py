@@ -443,16 +443,20 @@ def plan_jobs(
     grid: BenchGrid,
     configs: Iterable[str] | None = None,
     seeds: Iterable[int] | None = None,
+    envs: Iterable[str] | None = None,
 ) -> list[Job]:
-    """Every (env, config, seed) of the grid, seed-major; or only those of ``configs`` and ``seeds``.
+    """Every (env, config, seed) of the grid, seed-major; or only those of ``configs``,
+    ``seeds`` and ``envs`` (env ids).
 
     Seed-major order means a sweep cut short still has every config at the first seeds.
 
     Raises:
-        InputError: a name in ``configs`` or a seed in ``seeds`` the grid does not have.
+        InputError: a name in ``configs``, a seed in ``seeds`` or an id in ``envs`` the grid
+            does not have.
     """
     only_configs = _pick(configs, list(grid.configs), "config")
     only_seeds = _pick(seeds, list(grid.seeds), "seed")
+    only_envs = _pick(envs, [e.env_id for e in grid.envs], "env")
     return [
         Job(
             env=env,
@@ -464,7 +468,10 @@ def plan_jobs(
         for seed in grid.seeds
         for env in grid.envs
         for cname, flags in grid.configs.items()
-        if seed in grid.seeds_of(cname) and cname in only_configs and seed in only_seeds
+        if seed in grid.seeds_of(cname)
+        and cname in only_configs
+        and seed in only_seeds
+        and env.env_id in only_envs
     ]
 
 

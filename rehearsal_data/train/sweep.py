@@ -234,6 +234,7 @@ def run_grid(
     on_done: Callable[[dict[str, Any]], None] | None = None,
     configs: Iterable[str] | None = None,
     seeds: Iterable[int] | None = None,
+    envs: Iterable[str] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every job of the grid that is not finished yet; write ``runs.csv`` and ``results.csv``.
 
@@ -246,7 +247,8 @@ def run_grid(
             :class:`~.sweep_ray.RayBackend`. The prior data is collected here, on the
             driver, before the runs.
         on_done: called with each run's row as it finishes (for progress).
-        configs, seeds: run only these of the grid's configs and seeds (default: all);
+        configs, seeds, envs: run only these of the grid's configs, seeds and env ids
+            (default: all);
             ``runs.csv`` and ``results.csv`` still cover every finished run of the grid.
 
     Returns:
@@ -259,7 +261,7 @@ def run_grid(
         raise InputError(
             f"{sweep}: holds a sweep of another grid ({grid_file} differs); use a new --out"
         )
-    planned = plan_jobs(grid, configs, seeds)
+    planned = plan_jobs(grid, configs, seeds, envs)
     rows: list[dict[str, Any]] = []
     with backend if backend is not None else LocalPool(jobs) as runner:
         grid_file.write_text(grid.source)

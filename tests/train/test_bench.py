@@ -160,6 +160,20 @@ def test_plan_may_take_only_some_configs_and_seeds(tmp_path: Path) -> None:
         plan_jobs(grid, seeds=[7])
 
 
+def test_plan_may_take_only_some_envs(tmp_path: Path) -> None:
+    two = grid_file(tmp_path).read_text() + '[envs."CartPole-v1"]\nreal_budget = 64\n'
+    (tmp_path / "two").mkdir()
+    grid = load_grid(grid_file(tmp_path / "two", two))
+    assert {j.env.env_id for j in plan_jobs(grid)} == {"Pendulum-v1", "CartPole-v1"}
+    only = plan_jobs(grid, envs=["CartPole-v1"], seeds=[0])
+    assert [(j.env.env_id, j.config) for j in only] == [
+        ("CartPole-v1", "real"),
+        ("CartPole-v1", "rehearse"),
+    ]
+    with pytest.raises(InputError, match="--env Hopper-v5: the grid has no such env"):
+        plan_jobs(grid, envs=["Hopper-v5"])
+
+
 @pytest.mark.parametrize(
     "grid", sorted((Path(__file__).resolve().parents[2] / "benchmarks" / "grids").glob("*.toml"))
 )
