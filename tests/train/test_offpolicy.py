@@ -139,7 +139,7 @@ def test_off_policy_rehearsal_through_the_learned_model(tmp_path) -> None:
     """--sim-combine ensemble: one fit per artifact of the run, the rollouts stepped by it."""
     from rehearsal_data.sim import learned
 
-    data, sim = make_sim(tmp_path)
+    _data, sim = make_sim(tmp_path)
     cfg = _config(tmp_path, sim, sim_options={"combine": "ensemble"})
     assert cfg.sim_options.combine == "ensemble" and cfg.sim_options.next_obs == "delta"
     summary = train(cfg)
