@@ -502,8 +502,15 @@ def _guard_summary(guard_state: dict[str, Any]) -> dict[str, Any] | None:
     if not guard_state:
         return None
     if guard_state.get("mode") == "twin":
-        keys: tuple[str, ...] = ("probes", "twin_ahead", "rehearsal_ahead", "ties", "not_judged")
-        return {"mode": "twin", **{k: guard_state[k] for k in keys}}
+        keys: tuple[str, ...] = (
+            "probes",
+            "twin_ahead",
+            "rehearsal_ahead",
+            "ties",
+            "not_judged",
+            "scale",
+        )
+        return {"mode": "twin", **{k: guard_state.get(k, 0) for k in keys}}
     return {k: guard_state.get(k, 0) for k in ("kept", "rolled_back", "scale", "probes")}
 
 

@@ -415,9 +415,8 @@ class Trainer:
                 if self._eval_due():
                     last_eval = self._evaluate()
                 steps = min(phase.steps, cfg.real_budget - state.real_steps)
-                rehearses = cfg.rehearses_off_policy and (
-                    self.guard is None or self.guard.rehearses()
-                )
+                judge = self.guard if self.guard is not None else self.judge
+                rehearses = cfg.rehearses_off_policy and (judge is None or judge.rehearses())
                 if cfg.rehearses_off_policy and self.guard is not None and self.guard.probing:
                     self.log(
                         "guard: a counterfactual probe, this real phase learns from real data only"
@@ -572,7 +571,8 @@ class Trainer:
                     callbacks.append(TrainAlongside(self.model if twin_acts else self.twin))
                 buffer = getattr(self.model, "replay_buffer", None)
                 if isinstance(buffer, MixedReplayBuffer):  # the guard may rehearse less
-                    scale = 1.0 if self.guard is None else self.guard.scale
+                    judge = self.guard if self.guard is not None else self.judge
+                    scale = 1.0 if judge is None else judge.scale
                     buffer.sim_ratio = cfg.rollouts.ratio * scale if rollout_stats else 0.0
                 try:
                     if vector:
@@ -749,12 +749,19 @@ class Trainer:
         verdict = self.judge.judge(returns)
         if verdict is None:
             return None
+        share = f"{verdict.scale:g}× the ratio" if verdict.scale else "paused"
         if verdict.outcome == "twin ahead":
             copy_learner(self.twin, self.model)
-            self.log(f"twin: ahead ({verdict.reason}); the rehearsing learner takes its weights")
+            self.log(
+                f"twin: ahead ({verdict.reason}); the rehearsing learner takes its weights, "
+                f"rehearsing at {share}"
+            )
         elif verdict.outcome == "rehearsal ahead":
             copy_learner(self.model, self.twin)
-            self.log(f"twin: behind ({verdict.reason}); it takes the rehearsing learner's weights")
+            self.log(
+                f"twin: behind ({verdict.reason}); it takes the rehearsing learner's weights, "
+                f"rehearsing at {share}"
+            )
         else:
             self.log(f"twin: {verdict.reason}" + (": a tie" if verdict.outcome == "tie" else ""))
         return verdict
@@ -763,7 +770,8 @@ class Trainer:
         """The metrics' ``guard`` and ``guard_scale`` for a phase (None: no guard)."""
         if self.judge is not None:
             acted = ran.kind == "real" and self.judge.probe_returns is not None and verdict is None
-            return (verdict.label if verdict else "twin acted" if acted else None, 1.0)
+            label = verdict.label if verdict else "twin acted" if acted else None
+            return (label, self.judge.scale)
         if self.guard is None:
             return None
         return (verdict.label if verdict else None, self.guard.scale)

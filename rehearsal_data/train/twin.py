@@ -17,13 +17,20 @@ branched rollouts, :mod:`.rollouts`). Both start from the same weights.
   finished episodes:
 
   - **twin ahead**: the rehearsing learner takes the twin's weights (policy, critics,
-    optimizers, entropy coefficient) and rehearses on from there;
+    optimizers, entropy coefficient) and rehearses on from there, **less**: the
+    simulated share of its batches is ``shrink`` times what it was; below
+    ``min_scale`` of the configured ratio, rehearsing pauses for ``pause`` real phases
+    (no rollouts, no probe: both learners would be real-only), then resumes at
+    ``min_scale``;
   - **rehearsal ahead**: the twin takes the rehearsing learner's weights and learns on
-    from there without rehearsing;
+    from there without rehearsing; the simulated share grows ``1 / shrink`` times, up
+    to the configured ratio;
   - **tie**: both go on as they are.
 
   So each comparison starts from one policy: after it, the two differ only in whether
-  the simulated transitions were in their batches.
+  the simulated transitions were in their batches. Measured on Reacher-v5 without the
+  shrinking (the twin ahead in 7 of 8 judgements), copying alone left the run between
+  real-only and rehearsing SAC: the phases rehearsed after each copy cost it again.
 - The run's policy (evaluated, kept in ``best/``, checkpointed as ``model.zip``) is
   always the rehearsing learner's; the twin is checkpointed beside it (``twin.zip``)
   and resumed with it. The twin costs a second set of gradient steps, no real step.
@@ -161,11 +168,24 @@ class TwinJudge:
         self.rehearsal_ahead = 0
         self.ties = 0
         self.not_judged = 0
+        #: The simulated share of the rehearsing learner's batches, as a share of the
+        #: configured ratio (0: paused).
+        self.scale = 1.0
+        #: Real phases of the pause left.
+        self.paused = 0
 
     @property
     def probing(self) -> bool:
-        """Whether the twin acts in the coming real phase."""
-        return self.probe_returns is None and self.since_probe >= self.config.probe - 1
+        """Whether the twin acts in the coming real phase (never while paused)."""
+        return (
+            self.scale > 0
+            and self.probe_returns is None
+            and self.since_probe >= self.config.probe - 1
+        )
+
+    def rehearses(self) -> bool:
+        """Whether the rehearsing learner makes rollouts in the coming real phase."""
+        return self.scale > 0
 
     def judge(self, returns: list[float]) -> Verdict | None:
         """Take a real phase's episode returns (the twin's when :attr:`probing` was true).
@@ -177,6 +197,12 @@ class TwinJudge:
             other phases.
         """
         cfg = self.config
+        if self.scale == 0:  # paused: this phase counts down the pause
+            self.paused -= 1
+            if self.paused <= 0:
+                self.scale, self.since_probe = cfg.min_scale, 0
+            self.before = list(returns)
+            return None
         if self.probing:
             self.probe_returns = list(returns)
             self.probes += 1
@@ -198,7 +224,7 @@ class TwinJudge:
                 f"rehearsing learner's around it (need {cfg.min_episodes})",
                 model_mean,
                 twin_mean,
-                1.0,
+                self.scale,
             )
         outcome = compare(probe, model, cfg.margin)
         text = (
@@ -207,12 +233,18 @@ class TwinJudge:
         )
         if outcome > 0:
             self.twin_ahead += 1
-            return Verdict(False, "twin ahead", text, model_mean, twin_mean, 1.0)
+            self.scale *= cfg.shrink
+            if self.scale < cfg.min_scale - 1e-12:
+                self.scale, self.paused = 0.0, cfg.pause
+                if cfg.pause == 0:
+                    self.scale = cfg.min_scale
+            return Verdict(False, "twin ahead", text, model_mean, twin_mean, self.scale)
         if outcome < 0:
             self.rehearsal_ahead += 1
-            return Verdict(True, "rehearsal ahead", text, model_mean, twin_mean, 1.0)
+            self.scale = min(1.0, self.scale / cfg.shrink)
+            return Verdict(True, "rehearsal ahead", text, model_mean, twin_mean, self.scale)
         self.ties += 1
-        return Verdict(True, "tie", text, model_mean, twin_mean, 1.0)
+        return Verdict(True, "tie", text, model_mean, twin_mean, self.scale)
 
     def state_dict(self) -> dict[str, Any]:
         """JSON state for a checkpoint (the run's ``guard_state``)."""
@@ -226,6 +258,8 @@ class TwinJudge:
             "rehearsal_ahead": self.rehearsal_ahead,
             "ties": self.ties,
             "not_judged": self.not_judged,
+            "scale": self.scale,
+            "paused": self.paused,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -236,3 +270,5 @@ class TwinJudge:
         self.probe_returns = None if probe is None else [float(r) for r in probe]
         for name in ("probes", "twin_ahead", "rehearsal_ahead", "ties", "not_judged"):
             setattr(self, name, int(state[name]))
+        self.scale = float(state.get("scale", 1.0))
+        self.paused = int(state.get("paused", 0))

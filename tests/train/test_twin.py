@@ -67,6 +67,29 @@ def test_the_judge_probes_every_nth_phase_and_judges_it_by_the_phases_around_it(
     assert judge.state_dict()["twin_ahead"] == 2 and judge.probes == 2
 
 
+def test_the_twin_ahead_shortens_the_rehearsals_then_pauses_them(monkeypatch) -> None:
+    judge = TwinJudge(GuardConfig(mode="twin", probe=2, min_scale=0.25, pause=2))
+    outcome = {"now": 1}
+    monkeypatch.setattr(twin_module, "compare", lambda *_a, **_k: outcome["now"])
+    trace = []
+    for _phase in range(14):
+        acted = judge.probing
+        verdict = judge.judge([1.0, 2.0, 3.0])
+        trace.append(("T" if acted else "L", verdict and verdict.outcome, judge.scale))
+        if judge.twin_ahead == 3:
+            outcome["now"] = -1  # rehearsal ahead from here on
+    assert trace == [
+        ("L", None, 1.0), ("T", None, 1.0), ("L", "twin ahead", 0.5),
+        ("T", None, 0.5), ("L", "twin ahead", 0.25),
+        ("T", None, 0.25), ("L", "twin ahead", 0.0),  # below min_scale: paused
+        ("L", None, 0.0), ("L", None, 0.25),  # two real phases without rollouts or probe
+        ("L", None, 0.25),  # a rehearsed phase before the next probe
+        ("T", None, 0.25), ("L", "rehearsal ahead", 0.5),
+        ("T", None, 0.5), ("L", "rehearsal ahead", 1.0),
+    ]  # fmt: skip
+    assert judge.rehearses() and judge.state_dict()["scale"] == 1.0
+
+
 def test_a_probe_with_too_few_episodes_is_not_judged() -> None:
     judge = TwinJudge(GuardConfig(mode="twin", probe=2, min_episodes=2))
     judge.judge([1.0, 2.0])
@@ -128,7 +151,12 @@ def test_the_learner_behind_takes_the_others_weights(tmp_path, monkeypatch, algo
     if algo == "sac":
         assert trainer.model.log_ent_coef.item() == trainer.twin.log_ent_coef.item()
     expected = {"twin_ahead": int(outcome > 0), "rehearsal_ahead": int(outcome < 0)}
-    assert summary["guard"] == {"mode": "twin", "probes": 1, "ties": 0, "not_judged": 0, **expected}
+    # The twin ahead: the next rehearsal at half the ratio; rehearsal ahead: the whole of it.
+    scale = 0.5 if outcome > 0 else 1.0
+    assert summary["guard"] == {
+        "mode": "twin", "probes": 1, "ties": 0, "not_judged": 0, "scale": scale, **expected
+    }  # fmt: skip
+    assert [float(r["guard_scale"]) for r in rows] == [1.0, 1.0, scale]
     state, directory = RunFolder(tmp_path / "run").last_checkpoint() or pytest.fail("none")
     assert (directory / TWIN_FILE).is_file() and state.guard_state["mode"] == "twin"
 
