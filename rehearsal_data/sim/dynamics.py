@@ -160,7 +160,9 @@ class SimDynamics:
         if config.combine == "ensemble" and not self.discrete:
             from rehearsal_data.sim.learned import EnsemblePredictor  # torch, only if asked
 
-            self.interpolator = EnsemblePredictor(tables, config.lookup, config.joint_obs_weight)
+            self.interpolator = EnsemblePredictor(
+                tables, config.lookup, config.joint_obs_weight, config.k, config.linear_bound
+            )
         elif config.combine != "draw" and not self.discrete:
             self.interpolator = Interpolator(
                 tables,

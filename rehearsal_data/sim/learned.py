@@ -319,16 +319,34 @@ class EnsemblePredictor:
         tables: the artifact's tables (Box actions).
         lookup: the nearest row's neighbourhood, ``"joint"`` or ``"action"``.
         joint_obs_weight: the joint lookup's observation weight.
+        k, bound: with ``k >= 2`` and ``bound="neighbours"``, each predicted quantity
+            (the reward, each dimension of the change) is clipped to the range the ``k``
+            nearest stored transitions answered, as ``combine="linear"``'s is: the model
+            then never answers past what was seen near the query. Unbounded, rollouts
+            that leave the data meet the network's extrapolation (on Reacher-v5 a run's
+            simulated evaluation fell to -442 where the real return was -35, and the
+            run with it).
         seed: seeds a fit.
     """
 
     def __init__(
-        self, tables: SimTables, lookup: str = "joint", joint_obs_weight: float = 1.0, seed: int = 0
+        self,
+        tables: SimTables,
+        lookup: str = "joint",
+        joint_obs_weight: float = 1.0,
+        k: int = 1,
+        bound: str = "neighbours",
+        seed: int = 0,
     ) -> None:
         self.tables = tables
         self.lookup = lookup
         self.joint_obs_weight = float(joint_obs_weight)
+        self.k = int(k) if bound == "neighbours" else 1
         self.model = self._fitted(tables, seed)
+        # What the neighbours answered: the reward, then each dimension of the change.
+        self._targets = (
+            np.column_stack([tables.reward, tables.next_obs - tables.obs]) if self.k > 1 else None
+        )
 
     @staticmethod
     def _fitted(t: SimTables, seed: int) -> EnsembleModel:
@@ -366,12 +384,21 @@ class EnsemblePredictor:
         """
         t = self.tables
         if self.lookup == "joint":
-            found, _ = t.joint_search(cells, scaled_actions, scaled_obs, self.joint_obs_weight, 1)
+            found, _ = t.joint_search(
+                cells, scaled_actions, scaled_obs, self.joint_obs_weight, self.k
+            )
         else:
-            found, _ = t.search(cells, scaled_actions, 1)
+            found, _ = t.search(cells, scaled_actions, self.k)
         rows = found[:, 0].astype(np.int64)
         distance = np.linalg.norm(t.rows("scaled_action", rows) - scaled_actions, axis=1)
         reward, change, _ = self.model.predict(scaled_obs, scaled_actions)
+        if self._targets is not None:
+            valid = found >= 0
+            targets = self._targets[np.where(valid, found, found[:, :1])]
+            lo = np.where(valid[:, :, None], targets, np.inf).min(axis=1)
+            hi = np.where(valid[:, :, None], targets, -np.inf).max(axis=1)
+            reward = np.clip(reward, lo[:, 0], hi[:, 0])
+            change = np.clip(change, lo[:, 1:], hi[:, 1:])
         n = len(rows)
         return Prediction(
             rows=rows,

@@ -186,11 +186,13 @@ class SimEnvConfig:
             transitions when the simulator is built (:mod:`rehearsal_data.sim.learned`)
             answers the reward and change; the nearest stored transition is the step's
             row (and its termination with ``terminate="stored"``). It needs
-            ``next_obs="delta"``; ``k`` is not used.
+            ``next_obs="delta"``; with ``k >= 2`` and ``linear_bound="neighbours"`` its
+            answer is clipped to the range of the ``k`` nearest stored answers.
         linear_ridge: ``λ`` of ``combine="linear"``, against the weighted variance of the
             neighbours' scaled offsets (~0.1–1 a dimension in a cell); larger shrinks the
             fit towards the weighted mean.
-        linear_bound: what keeps ``combine="linear"``'s answer near the data.
+        linear_bound: what keeps ``combine="linear"``'s (and, with ``k >= 2``,
+            ``"ensemble"``'s) answer near the data.
             ``"neighbours"`` (default): each predicted quantity (the reward, each
             dimension of the change) is clipped to the range its ``k`` neighbours
             answered, so the fit interpolates between what was seen and never

@@ -90,3 +90,18 @@ def test_the_ensemble_needs_delta_and_takes_k_1() -> None:
     with pytest.raises(OptionError, match='needs next_obs="delta"'):
         SimEnvConfig(combine="ensemble", next_obs="stored")
     assert SimEnvConfig(combine="ensemble", next_obs="delta", k=1).k == 1
+
+
+def test_with_k_neighbours_its_answer_stays_in_their_range(pendulum) -> None:
+    t = pendulum
+    o = t.obs[:100].astype(np.float64).copy()
+    a = np.full((100, 1), 2.0)
+    cells, so, sa = t.assign_cells(o), t.scale_obs(o), t.scale_action(a)
+    free = EnsemblePredictor(t, k=8, bound="none").predict(cells, so, sa)
+    bounded = EnsemblePredictor(t, k=8, bound="neighbours").predict(cells, so, sa)
+    found, _ = t.joint_search(cells, sa, so, 1.0, 8)
+    answers = t.reward[found]
+    assert (bounded.reward >= answers.min(axis=1) - 1e-9).all()
+    assert (bounded.reward <= answers.max(axis=1) + 1e-9).all()
+    assert not np.allclose(free.reward, bounded.reward)  # the free fit leaves that range
+    assert (bounded.rows == free.rows).all() and (bounded.rows == found[:, 0]).all()
