@@ -3,7 +3,7 @@
 For each compiled artifact (one per ``--cells``) and each lookup — today's trainer default
 (joint lookup, ``next_obs="delta"``, the nearest stored transition), ``combine="weighted"``
 and ``combine="linear"`` — and for an MBPO-style MLP ensemble fitted on the same
-transitions (:mod:`rehearsal_data.sim.learned`), side by side:
+transitions (``benchmarks/learned_model.py``), side by side:
 
 - **one-step errors** on held-out real transitions: scaled L2 of the next observation,
   reward MAE, termination agreement — ``evaluate_fidelity``, the code behind ``rehearsal
@@ -72,7 +72,7 @@ from rehearsal_data.sim.options import SimEnvConfig  # noqa: E402
 from rehearsal_data.sim.tables import SimTables, tables_of  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from rehearsal_data.sim.learned import EnsembleModel  # noqa: E402
+from learned_model import EnsembleModel  # noqa: E402
 
 Predict = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 

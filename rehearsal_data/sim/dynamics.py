@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -156,15 +155,10 @@ class SimDynamics:
         self.uncertainty = Uncertainty(tables, config.uncertainty_weights)
         self.discrete = tables.discrete
         #: The rule combining the k nearest (combine="weighted"/"linear", Box actions).
-        self.interpolator: Any = None
-        if config.combine == "ensemble" and not self.discrete:
-            from rehearsal_data.sim.learned import EnsemblePredictor  # torch, only if asked
-
-            self.interpolator = EnsemblePredictor(
-                tables, config.lookup, config.joint_obs_weight, config.k, config.linear_bound
-            )
-        elif config.combine != "draw" and not self.discrete:
-            self.interpolator = Interpolator(
+        self.interpolator = (
+            None
+            if config.combine == "draw" or self.discrete
+            else Interpolator(
                 tables,
                 config.combine,
                 config.k,
@@ -173,6 +167,7 @@ class SimDynamics:
                 config.linear_ridge,
                 config.linear_bound,
             )
+        )
         #: A learned termination rule (terminate="tree"), asked at the next observation.
         self.termination = (
             TerminationTree.from_tables(tables) if config.terminate == "tree" else None

@@ -56,7 +56,7 @@ __all__ = [
 ]
 
 Lookup = Literal["action", "joint"]
-Combine = Literal["draw", "weighted", "linear", "ensemble"]
+Combine = Literal["draw", "weighted", "linear"]
 LinearBound = Literal["neighbours", "none"]
 Terminate = Literal["stored", "tree"]
 NextObs = Literal["stored", "delta"]
@@ -182,17 +182,10 @@ class SimEnvConfig:
             with the action; the weighted mean where the fit is ill-conditioned. Both
             predict a change, so they need ``next_obs="delta"``, and ``k >= 2``; both end
             the episode when the terminating neighbours hold more than half the weight.
-            ``"ensemble"``: an MBPO-style ensemble of MLPs fitted on all the artifact's
-            transitions when the simulator is built (:mod:`rehearsal_data.sim.learned`)
-            answers the reward and change; the nearest stored transition is the step's
-            row (and its termination with ``terminate="stored"``). It needs
-            ``next_obs="delta"``; with ``k >= 2`` and ``linear_bound="neighbours"`` its
-            answer is clipped to the range of the ``k`` nearest stored answers.
         linear_ridge: ``λ`` of ``combine="linear"``, against the weighted variance of the
             neighbours' scaled offsets (~0.1–1 a dimension in a cell); larger shrinks the
             fit towards the weighted mean.
-        linear_bound: what keeps ``combine="linear"``'s (and, with ``k >= 2``,
-            ``"ensemble"``'s) answer near the data.
+        linear_bound: what keeps ``combine="linear"``'s answer near the data.
             ``"neighbours"`` (default): each predicted quantity (the reward, each
             dimension of the change) is clipped to the range its ``k`` neighbours
             answered, so the fit interpolates between what was seen and never
@@ -258,10 +251,9 @@ class SimEnvConfig:
     combine: Combine = option(
         "draw",
         help="What a step makes of the k nearest (Box actions): draw (one of them; k=1: the "
-        "nearest), weighted (their inverse-distance weighted reward and change), linear "
-        "(a local linear fit in observation and action), or ensemble (an ensemble of MLPs "
-        "fitted on the artifact's transitions when the simulator is built answers the "
-        "reward and change); all but draw need next_obs=delta, weighted and linear k >= 2.",
+        "nearest), weighted (their inverse-distance weighted reward and change) or linear "
+        "(a local linear fit in observation and action); weighted and linear need "
+        "next_obs=delta and k >= 2.",
     )
     linear_ridge: float = option(
         0.01, help="Ridge of combine=linear's fit (larger: nearer the weighted mean)."
@@ -340,7 +332,7 @@ class SimEnvConfig:
                     f"{self.combine!r} predicts a change of the observation, so it needs "
                     f'next_obs="delta", got next_obs={self.next_obs!r}',
                 )
-            if self.k < 2 and self.combine != "ensemble":
+            if self.k < 2:
                 raise OptionError(
                     "combine",
                     f"{self.combine!r} combines the k nearest stored transitions: expected "

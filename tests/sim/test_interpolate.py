@@ -241,7 +241,7 @@ def test_eval_sim_scores_the_prediction() -> None:
             "option combine: 'weighted' combines the k nearest stored transitions: expected "
             "k >= 2, got k=1",
         ),
-        ({"combine": "mean"}, "option combine: expected one of ['draw', 'weighted', 'linear', 'ensemble']"),
+        ({"combine": "mean"}, "option combine: expected one of ['draw', 'weighted', 'linear']"),
         ({"linear_ridge": -1.0}, "option linear_ridge: expected a finite number >= 0.0, got -1.0"),
     ],
 )

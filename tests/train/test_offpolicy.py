@@ -133,17 +133,3 @@ def test_off_policy_rehearsal_on_a_users_env_of_matrix_observations(tmp_path) ->
     # Shaped2D moves each row by 0.1 × its action: the delta simulator's steps stay near that.
     step = simulated.next_observations[:n, 0] - simulated.observations[:n, 0]
     assert np.abs(step).max() <= 0.1 + 1e-5
-
-
-def test_off_policy_rehearsal_through_the_learned_model(tmp_path) -> None:
-    """--sim-combine ensemble: one fit per artifact of the run, the rollouts stepped by it."""
-    from rehearsal_data.sim import learned
-
-    _data, sim = make_sim(tmp_path)
-    cfg = _config(tmp_path, sim, sim_options={"combine": "ensemble"})
-    assert cfg.sim_options.combine == "ensemble" and cfg.sim_options.next_obs == "delta"
-    summary = train(cfg)
-    assert summary["real_steps"] == 250 and summary["sim_steps"] > 0
-    # Each recompile's artifact was fitted once (rollouts and evaluation share the fit).
-    assert list(learned._FITS) == [summary["artifact_id"]]
-    assert learned._LAST[0].report.epochs <= learned.WARM_EPOCHS

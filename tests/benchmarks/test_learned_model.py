@@ -1,21 +1,48 @@
-"""combine="ensemble": the learned model of rehearsal_data.sim.learned, as a simulator."""
+"""``benchmarks/learned_model.py``: the ensemble as the rollouts' model (the transition rule
+``SimDynamics`` steps, its interpolator swapped as ``rollout_sources.py --source ensemble``
+does)."""
 
 from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
-from rehearsal_data.options import OptionError
-from rehearsal_data.sim import learned
 from rehearsal_data.sim.artifact import SimArtifact
 from rehearsal_data.sim.dynamics import SimDynamics
-from rehearsal_data.sim.learned import WARM_EPOCHS, EnsembleModel, EnsemblePredictor
 from rehearsal_data.sim.options import SimEnvConfig
 from rehearsal_data.sim.tables import tables_of
 from tests.train.trainer_helpers import make_sim
 
-ENSEMBLE = SimEnvConfig(combine="ensemble", next_obs="delta", lookup="joint")
+SCRIPT = Path(__file__).parents[2] / "benchmarks" / "learned_model.py"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("learned_model", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["learned_model"] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+learned = _load()
+EnsembleModel, EnsemblePredictor, WARM_EPOCHS = (
+    learned.EnsembleModel,
+    learned.EnsemblePredictor,
+    learned.WARM_EPOCHS,
+)
+
+
+def _dynamics(tables, k: int = 1) -> SimDynamics:
+    """The delta simulator with the ensemble answering its steps."""
+    dyn = SimDynamics(tables, SimEnvConfig(next_obs="delta", lookup="joint"))
+    dyn.interpolator = EnsemblePredictor(tables, "joint", 1.0, k)
+    return dyn
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +71,7 @@ def _held_out(n: int = 300):
 
 def test_the_ensemble_predicts_held_out_steps_far_better_than_the_mean(pendulum) -> None:
     t = pendulum
-    dyn = SimDynamics(t, ENSEMBLE)
+    dyn = _dynamics(t)
     o, a, r, nxt = _held_out()
     b = dyn.step(t.assign_cells(o), o, np.zeros(len(o), np.int64), a, np.zeros(len(o)))
     reward_error = np.abs(b.reward - r).mean()
@@ -58,7 +85,7 @@ def test_the_ensemble_predicts_held_out_steps_far_better_than_the_mean(pendulum)
 def test_its_reward_moves_with_the_action_as_pendulums_does(pendulum) -> None:
     """Pendulum's reward falls with the torque (-0.001 u²): at u = ±2 against u = 0."""
     t = pendulum
-    dyn = SimDynamics(t, ENSEMBLE)
+    dyn = _dynamics(t)
     o = t.obs[:200].astype(np.float64)
     cells, steps, u = t.assign_cells(o), np.zeros(200, np.int64), np.zeros(200)
     moved = [dyn.step(cells, o, steps, np.full((200, 1), a), u) for a in (-2.0, 0.0, 2.0)]
@@ -84,12 +111,6 @@ def test_a_fit_can_start_from_another_ensembles_weights() -> None:
     )
     cold = EnsembleModel.fit(obs, act, rew, nxt, term, members=2, hidden=16, layers=2, max_epochs=1)
     assert min(warm.report.holdout_mse) < min(cold.report.holdout_mse)
-
-
-def test_the_ensemble_needs_delta_and_takes_k_1() -> None:
-    with pytest.raises(OptionError, match='needs next_obs="delta"'):
-        SimEnvConfig(combine="ensemble", next_obs="stored")
-    assert SimEnvConfig(combine="ensemble", next_obs="delta", k=1).k == 1
 
 
 def test_with_k_neighbours_its_answer_stays_in_their_range(pendulum) -> None:

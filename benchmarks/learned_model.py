@@ -1,4 +1,4 @@
-"""A learned model of the data: an MBPO-style ensemble of MLPs (torch), ``combine="ensemble"``.
+"""A learned model of the data: an MBPO-style ensemble of MLPs (torch).
 
 What MBPO (Janner et al., 2019) uses as its model, at a small size: ``members`` MLPs, each
 predicting a Gaussian over the reward and the change of the observation, ``(r, o' − o)``,
@@ -14,19 +14,19 @@ and the mean of their termination probabilities above 0.5. MBPO samples a member
 its Gaussian instead; for measuring errors against held-out data the mean is the
 model's best guess.
 
-As a simulator (``combine="ensemble"``, :class:`EnsemblePredictor`) the ensemble answers
-each step's reward and change of the observation at the proposed action, from the
-artifact's scaled observation and action; the nearest stored transition (the joint or
-action lookup, ``k = 1``) is still the step's row, which gives its provenance, its
-uncertainty and, with ``terminate="stored"``, its termination. The ensemble is fitted
-when the simulator is built, as ``terminate="tree"``'s tree is (the artifact holds the
-data, not the fit), on all the artifact's transitions, and kept for the process: the
-same artifact is not fitted twice, and a fit on another artifact with the same spaces (a
-run's next recompile) starts from the last one's weights and trains a few epochs
-(:data:`WARM_EPOCHS`), as MBPO retrains its model on the grown data.
+As the branched rollouts' model (:class:`EnsemblePredictor`, for
+``benchmarks/rollout_sources.py --source ensemble``) the ensemble answers each step's
+reward and change of the observation at the proposed action, from the artifact's scaled
+observation and action; the nearest stored transition is still the step's row (its
+provenance, uncertainty and stored termination), and with ``k >= 2`` the answer is
+clipped to the range of the ``k`` nearest stored answers. It is fitted on each artifact
+a run compiles, once, starting from the last fit's weights (:data:`WARM_EPOCHS`), as
+MBPO retrains its model on the grown data.
 
-``benchmarks/lookup_fidelity.py`` measures it against the lookups
-(``docs/benchmarks.md``, "Lookups that interpolate").
+``benchmarks/lookup_fidelity.py`` measures it against the lookups (``docs/benchmarks.md``,
+"Lookups that interpolate"); ``rollout_sources.py`` in training. It is not a simulator
+option: in training on Reacher-v5 it lost to the linear fit (``docs/benchmarks.md``,
+"What the simulated half of the batch is worth").
 
 Example::
 
@@ -57,7 +57,7 @@ __all__ = [
     "FitReport",
 ]
 
-#: The simulator's ensemble (``combine="ensemble"``): smaller than MBPO's 7 × (4 × 200),
+#: The rollouts' ensemble: smaller than MBPO's 7 × (4 × 200),
 #: so that a fit is a few seconds an epoch on one core at 20k transitions.
 SIM_ENSEMBLE: dict[str, int] = {"members": 5, "hidden": 128, "layers": 3}
 #: Epochs of the first fit of a process (early stopping usually ends it sooner).
@@ -312,8 +312,9 @@ _LAST: list[EnsembleModel] = []
 
 
 class EnsemblePredictor:
-    """``combine="ensemble"``: the ensemble's reward and change at each proposed action,
-    the nearest stored transition as the step's row (module docstring).
+    """The ensemble's reward and change at each proposed action, the nearest stored
+    transition as the step's row (module docstring); ``SimDynamics``'s interpolator
+    interface (``predict``).
 
     Args:
         tables: the artifact's tables (Box actions).

@@ -1,28 +1,33 @@
-"""What a perfect simulator would give off-policy rehearsal: branched rollouts through the real env.
+"""What steps off-policy rehearsal's branched rollouts: a perfect simulator, or a learned model.
 
 Off-policy rehearsal's rollouts step the compiled simulator. This runs the same training
 run, with the same config, prior data and starting artifact, but each rollout step is
-answered by the **real env** put in the rollout's state (``env.unwrapped.set_state``, as
-``offpolicy_diagnose.py`` does): the rollouts then carry no model error at all. It is a
-measurement, not a feature (a user's system cannot be reset into a chosen state), and it
-spends no real step of the run's budget: the budget, the recording, the evaluations and
-the artifact's recompiles are the trainer's own and unchanged; only the transitions in
-the simulated half of the batches come from the env's physics instead of the lookup.
+answered by another source (``--source``):
 
-If these runs do not beat real-only SAC, no simulator of the data would (at this mix,
-horizon and UTD); if they do, the gap to the compiled simulator's runs is what model
-error costs.
+- ``real``: the **real env** put in the rollout's state (``env.unwrapped.set_state``, as
+  ``offpolicy_diagnose.py`` does): the rollouts carry no model error at all, what a
+  perfect simulator would give. If these runs do not beat real-only SAC, no simulator of
+  the data would (at this mix, horizon and UTD); the gap to the compiled simulator's runs
+  is what model error costs. For an env whose state is readable from its observation:
+  ``qpos[1:], qvel`` (Hopper, Walker2d, HalfCheetah) or Reacher
+  (``offpolicy_diagnose.put_in_state``).
+- ``ensemble``: the MBPO-style ensemble of ``learned_model.py``, fitted on each artifact
+  the run compiles (warm-started from the last fit), its answers clipped to the range of
+  the run's ``k`` nearest stored answers; the step's row is the nearest stored one.
 
-For an env whose state is readable from its observation: ``qpos[1:], qvel`` (Hopper,
-Walker2d, HalfCheetah) or Reacher (see ``offpolicy_diagnose.put_in_state``).
+It is a measurement, not a feature (a user's system cannot be reset into a chosen state,
+and the ensemble lost in training), and it spends no real step of the run's budget: the
+budget, the recording, the evaluations (in the run's own simulator) and the recompiles
+are the trainer's own and unchanged; only the transitions in the simulated half of the
+batches come from the source.
 
 Run (a bench sweep's prior data and first artifact for the seed, the bench's keys)::
 
-    .venv/bin/python benchmarks/oracle_rollouts.py --env Reacher-v5 --seed 0 \\
+    .venv/bin/python benchmarks/rollout_sources.py --source real --env Reacher-v5 --seed 0 \\
         --data bench/box-defaults/data/Reacher-v5/seed0 \\
         --sim bench/box-defaults/runs/Reacher-v5/sac-rehearse/seed0/sim0 \\
         --grid benchmarks/grids/box-defaults.toml --config sac-rehearse \\
-        --out bench/oracle/Reacher-v5/seed0
+        --out bench/oracle/Reacher-v5/sac-rehearse-oracle/seed0
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from learned_model import EnsemblePredictor  # noqa: E402
 from offpolicy_diagnose import put_in_state  # noqa: E402
 
 from rehearsal_data.sim.dynamics import END_REASONS  # noqa: E402
@@ -119,9 +125,38 @@ class OracleTrainer(Trainer):
         rollouts.dynamics = self.oracle  # type: ignore[assignment]
         return rollouts
 
+    def summary_extra(self) -> dict[str, Any]:
+        return {
+            "real_env_rollout_steps": self.oracle.steps_taken,
+            "max_state_gap": self.oracle.max_gap,
+        }
+
+
+class EnsembleTrainer(Trainer):
+    """The trainer, its rollouts' rewards and changes answered by the ensemble (the run's
+    simulator options otherwise: lookup, bound's ``k``, termination)."""
+
+    def _rollout_maker(self) -> Rollouts:
+        made = self._rollouts is None
+        rollouts = super()._rollout_maker()
+        if made:
+            options = rollouts.dynamics.config
+            rollouts.dynamics.interpolator = EnsemblePredictor(  # type: ignore[assignment]
+                rollouts.tables, options.lookup, options.joint_obs_weight, options.k,
+                options.linear_bound, seed=self.config.seed,
+            )  # fmt: skip
+        return rollouts
+
+    def summary_extra(self) -> dict[str, Any]:
+        return {}
+
+
+SOURCES = {"real": OracleTrainer, "ensemble": EnsembleTrainer}
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--source", choices=sorted(SOURCES), required=True)
     parser.add_argument("--env", required=True)
     parser.add_argument("--seed", type=int, required=True)
     parser.add_argument("--data", type=Path, required=True, help="the seed's prior dataset")
@@ -151,12 +186,14 @@ def main() -> None:
         real_budget=budget,
         seed=args.seed,
     )
-    trainer = OracleTrainer(config, log=lambda line: print(line, file=sys.stderr, flush=True))
+    trainer = SOURCES[args.source](
+        config, log=lambda line: print(line, file=sys.stderr, flush=True)
+    )
     summary = trainer.run()
-    summary["oracle"] = {
-        "real_env_rollout_steps": trainer.oracle.steps_taken,
-        "max_state_gap": trainer.oracle.max_gap,
-        "command": " ".join(["benchmarks/oracle_rollouts.py", *sys.argv[1:]]),
+    summary["rollout_source"] = {
+        "source": args.source,
+        **trainer.summary_extra(),
+        "command": " ".join(["benchmarks/rollout_sources.py", *sys.argv[1:]]),
     }
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     print(json.dumps({k: summary[k] for k in ("real_steps", "eval", "sim_steps")}, default=str))
