@@ -24,8 +24,10 @@ last checkpoint (policy, critic, normalizer) and last artifact:
    responds to the action as the system does, 0: not at all).
 
 Each figure is computed for the run's own simulator options and for each
-``--lookup`` given beside (e.g. ``linear:32``: ``combine="linear", k=32``), on the same
-starts and actions, so the lever can be read off directly.
+``--lookup`` given beside (e.g. ``linear:32``: ``combine="linear", k=32``;
+``ensemble:K``: ``learned_model.py``'s ensemble, fitted on the run's last artifact, its
+answers clipped to the K nearest stored ones' range when K >= 2), on the same starts and
+actions, so the lever can be read off directly.
 
 Run (any SAC rehearsal run folder)::
 
@@ -110,6 +112,14 @@ def dynamics(tables: SimTables, cfg: TrainConfig, lookup: str | None) -> SimDyna
     )
     if lookup:
         combine, _, k = lookup.partition(":")
+        if combine == "ensemble":  # learned_model.py's, as rollout_sources.py steps it
+            from learned_model import EnsemblePredictor
+
+            dyn = SimDynamics(tables, options)
+            dyn.interpolator = EnsemblePredictor(
+                tables, options.lookup, options.joint_obs_weight, int(k or 1), options.linear_bound
+            )
+            return dyn
         options = dataclasses.replace(options, combine=combine, k=int(k or options.k))
     return SimDynamics(tables, options)
 
