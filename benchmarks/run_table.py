@@ -4,7 +4,7 @@
 (the last real evaluation at or before each budget, the late mean over the last 30% of
 the largest budget, mean and 95% bootstrap CI across seeds: the report's rules and
 ``rehearsal_data.train.stats.summarize``) for labelled groups of run folders, e.g. a
-sweep's runs beside ``oracle_rollouts.py``'s.
+sweep's runs beside ``rollout_sources.py``'s.
 
 Run::
 

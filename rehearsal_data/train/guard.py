@@ -58,7 +58,15 @@ import numpy as np
 
 from rehearsal_data.options import OptionError, check_choices, option
 
-__all__ = ["GuardConfig", "RehearsalGuard", "Verdict", "compare", "worse"]
+__all__ = [
+    "GuardConfig",
+    "RehearsalGuard",
+    "Verdict",
+    "compare",
+    "lengthened",
+    "shortened",
+    "worse",
+]
 
 
 @dataclass(frozen=True)
@@ -176,6 +184,21 @@ def compare(after: list[float], before: list[float], margin: float) -> int:
     if diff > margin * se or (se == 0 and diff > 0):
         return 1
     return 0
+
+
+def shortened(scale: float, config: GuardConfig) -> tuple[float, int]:
+    """``(scale, pause)`` after a rehearsal judged to cost: ``shrink`` times the scale;
+    below ``min_scale``, 0 and ``pause`` real phases to wait (with ``pause`` 0:
+    ``min_scale`` and no wait)."""
+    scale *= config.shrink
+    if scale < config.min_scale - 1e-12:
+        return (0.0, config.pause) if config.pause else (config.min_scale, 0)
+    return scale, 0
+
+
+def lengthened(scale: float, config: GuardConfig) -> float:
+    """The scale after a rehearsal judged to pay: ``1 / shrink`` times, at most 1."""
+    return min(1.0, scale / config.shrink)
 
 
 def worse(after: list[float], before: list[float], margin: float) -> bool:
@@ -359,17 +382,14 @@ class RehearsalGuard:
 
     def _lengthen(self) -> None:
         """The next rehearsals ``1 / shrink`` times as long, at most the schedule's."""
-        self.scale = min(1.0, self.scale / self.config.shrink)
+        self.scale = lengthened(self.scale, self.config)
 
     def _shorten(self) -> None:
         """The next rehearsals ``shrink`` times as long; below ``min_scale``, pause for
         ``pause`` real phases (none: rehearse at ``min_scale``)."""
-        cfg = self.config
-        self.scale *= cfg.shrink
-        if self.scale < cfg.min_scale - 1e-12:
-            self.scale, self.paused = 0.0, cfg.pause
-            if cfg.pause == 0:
-                self.scale = cfg.min_scale
+        self.scale, paused = shortened(self.scale, self.config)
+        if paused:
+            self.paused = paused
 
     def _gains_text(self) -> str:
         def mean(gains: list[float]) -> str:

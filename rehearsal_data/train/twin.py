@@ -55,7 +55,7 @@ from stable_baselines3.common.save_util import recursive_getattr
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from rehearsal_data.train.guard import GuardConfig, Verdict, compare
+from rehearsal_data.train.guard import GuardConfig, Verdict, compare, lengthened, shortened
 from rehearsal_data.train.replay import MixedReplayBuffer
 
 __all__ = [
@@ -233,15 +233,11 @@ class TwinJudge:
         )
         if outcome > 0:
             self.twin_ahead += 1
-            self.scale *= cfg.shrink
-            if self.scale < cfg.min_scale - 1e-12:
-                self.scale, self.paused = 0.0, cfg.pause
-                if cfg.pause == 0:
-                    self.scale = cfg.min_scale
+            self.scale, self.paused = shortened(self.scale, cfg)
             return Verdict(False, "twin ahead", text, model_mean, twin_mean, self.scale)
         if outcome < 0:
             self.rehearsal_ahead += 1
-            self.scale = min(1.0, self.scale / cfg.shrink)
+            self.scale = lengthened(self.scale, cfg)
             return Verdict(True, "rehearsal ahead", text, model_mean, twin_mean, self.scale)
         self.ties += 1
         return Verdict(True, "tie", text, model_mean, twin_mean, self.scale)
