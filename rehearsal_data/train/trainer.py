@@ -434,7 +434,7 @@ class Trainer:
                 verdict = (
                     self._guard_judge(stats.returns)
                     if self.judge is None
-                    else self._twin_judge(stats.returns, twin_acts)
+                    else self._twin_judge(stats.returns)
                 )
             else:
                 if self.guard is not None and state.real_steps >= cfg.real_budget:
@@ -742,7 +742,7 @@ class Trainer:
         )
         return verdict
 
-    def _twin_judge(self, returns: list[float], twin_acted: bool) -> Verdict | None:
+    def _twin_judge(self, returns: list[float]) -> Verdict | None:
         """Feed a real phase's returns to the twin's judge; the learner behind takes the
         other's weights."""
         assert self.judge is not None and self.twin is not None
