@@ -415,8 +415,8 @@ class Trainer:
                 if self._eval_due():
                     last_eval = self._evaluate()
                 steps = min(phase.steps, cfg.real_budget - state.real_steps)
-                judge = self.guard if self.guard is not None else self.judge
-                rehearses = cfg.rehearses_off_policy and (judge is None or judge.rehearses())
+                rule = self._length_rule
+                rehearses = cfg.rehearses_off_policy and (rule is None or rule.rehearses())
                 if cfg.rehearses_off_policy and self.guard is not None and self.guard.probing:
                     self.log(
                         "guard: a counterfactual probe, this real phase learns from real data only"
@@ -480,7 +480,7 @@ class Trainer:
                 stats,
                 getattr(self.schedule, "reason", None),
                 rollout_stats,
-                guard=self._guard_column(verdict, ran),
+                guard=self._guard_column(verdict),
             )
             self._checkpoint()
         if cfg.evaluates and (self.policy_changed or state.last_eval_real_steps is None):
@@ -571,8 +571,8 @@ class Trainer:
                     callbacks.append(TrainAlongside(self.model if twin_acts else self.twin))
                 buffer = getattr(self.model, "replay_buffer", None)
                 if isinstance(buffer, MixedReplayBuffer):  # the guard may rehearse less
-                    judge = self.guard if self.guard is not None else self.judge
-                    scale = 1.0 if judge is None else judge.scale
+                    rule = self._length_rule
+                    scale = 1.0 if rule is None else rule.scale
                     buffer.sim_ratio = cfg.rollouts.ratio * scale if rollout_stats else 0.0
                 try:
                     if vector:
@@ -766,10 +766,16 @@ class Trainer:
             self.log(f"twin: {verdict.reason}" + (": a tie" if verdict.outcome == "tie" else ""))
         return verdict
 
-    def _guard_column(self, verdict: Verdict | None, ran: Phase) -> tuple[str | None, float] | None:
+    @property
+    def _length_rule(self) -> RehearsalGuard | TwinJudge | None:
+        """What sets how much the coming real phase rehearses (``rehearses()``, ``scale``):
+        the rehearsal guard or the twin's judge, None without either."""
+        return self.guard if self.guard is not None else self.judge
+
+    def _guard_column(self, verdict: Verdict | None) -> tuple[str | None, float] | None:
         """The metrics' ``guard`` and ``guard_scale`` for a phase (None: no guard)."""
-        if self.judge is not None:
-            acted = ran.kind == "real" and self.judge.probe_returns is not None and verdict is None
+        if self.judge is not None:  # SAC/TD3 only: every phase is real
+            acted = self.judge.probe_returns is not None and verdict is None
             label = verdict.label if verdict else "twin acted" if acted else None
             return (label, self.judge.scale)
         if self.guard is None:

@@ -4,10 +4,6 @@ does)."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -16,21 +12,10 @@ from rehearsal_data.sim.artifact import SimArtifact
 from rehearsal_data.sim.dynamics import SimDynamics
 from rehearsal_data.sim.options import SimEnvConfig
 from rehearsal_data.sim.tables import tables_of
+from tests.benchmarks.scripts import load_script
 from tests.train.trainer_helpers import make_sim
 
-SCRIPT = Path(__file__).parents[2] / "benchmarks" / "learned_model.py"
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("learned_model", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["learned_model"] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
-learned = _load()
+learned = load_script("learned_model")
 EnsembleModel, EnsemblePredictor, WARM_EPOCHS = (
     learned.EnsembleModel,
     learned.EnsemblePredictor,

@@ -2,25 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
 
 from rehearsal_data.train.run import RunFolder
-
-SCRIPT = Path(__file__).parents[2] / "benchmarks" / "sim_eval_trust.py"
+from tests.benchmarks.scripts import load_script
 
 
 @pytest.fixture(scope="module")
 def trust():
-    spec = importlib.util.spec_from_file_location("sim_eval_trust", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["sim_eval_trust"] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
+    return load_script("sim_eval_trust")
 
 
 def _run(root: Path, grid: str, config: str, seed: int, evals: list[tuple[float, float]]) -> None:
