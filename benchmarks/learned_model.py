@@ -127,10 +127,18 @@ class FitReport:
 class EnsembleModel:
     """The fitted ensemble; build it with :meth:`fit`."""
 
-    def __init__(self, net: _Ensemble, stats: dict[str, np.ndarray], report: FitReport) -> None:
+    def __init__(
+        self,
+        net: _Ensemble,
+        stats: dict[str, np.ndarray],
+        report: FitReport,
+        holdout: np.ndarray | None = None,
+    ) -> None:
         self.net = net.eval()
         self.stats = stats
         self.report = report
+        #: The rows of the fit's transitions held out of every member's training.
+        self.holdout = np.zeros(0, dtype=np.int64) if holdout is None else holdout
 
     @classmethod
     def fit(
@@ -237,28 +245,56 @@ class EnsembleModel:
             train_transitions=len(train),
             holdout_transitions=len(hold),
         )
-        return cls(net, stats, report)
+        return cls(net, stats, report, holdout=hold)
 
     def predict(
-        self, obs: np.ndarray, action: np.ndarray
+        self, obs: np.ndarray, action: np.ndarray, member: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The ensemble's mean prediction for a batch.
+        """The ensemble's prediction for a batch: the members' mean, or one member's.
 
         Args:
             obs: (n, obs_dim) float. action: (n, act_dim) float.
+            member: (n,) int the member answering each query (MBPO's random member per
+                step); None: the mean over members.
 
         Returns:
             reward (n,) float64, change (n, obs_dim) float64, terminated (n,) bool.
         """
+        return self.combine(*self.member_answers(obs, action), member)
+
+    def disagreement(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """:meth:`spread` of the members' answers for a batch (n,) float64."""
+        return self.spread(self.member_answers(obs, action)[0])
+
+    @staticmethod
+    def spread(means: np.ndarray) -> np.ndarray:
+        """How far the members' answers ``means`` (members, n, outputs) spread: the largest
+        standard deviation across members over the predicted quantities, in standardized
+        units (n,) (MOPO's and M2AC's signal of a query the data leave open)."""
+        return means.std(0).max(axis=1)
+
+    def member_answers(self, obs: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each member's standardized mean (members, n, 1 + obs_dim) and termination
+        probability (members, n) for a batch."""
         s = self.stats
         x = (np.hstack([obs, action]) - s["x_mean"]) / s["x_std"]
         members = self.net.head.weight.shape[0]
         with torch.no_grad():
             xt = torch.as_tensor(x, dtype=torch.float32).expand(members, -1, -1)
             mean, _, logit = self.net(xt)
-            y = mean.mean(0).numpy().astype(np.float64) * s["y_std"] + s["y_mean"]
-            done = torch.sigmoid(logit).mean(0).numpy() > 0.5
-        return y[:, 0], y[:, 1:], done
+            return mean.numpy().astype(np.float64), torch.sigmoid(logit).numpy()
+
+    def combine(
+        self, means: np.ndarray, probs: np.ndarray, member: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`member_answers` as one answer per query (:meth:`predict`'s)."""
+        if member is None:
+            y, p = means.mean(0), probs.mean(0)
+        else:
+            pick = np.arange(means.shape[1])
+            y, p = means[member, pick], probs[member, pick]
+        y = y * self.stats["y_std"] + self.stats["y_mean"]
+        return y[:, 0], y[:, 1:], p > 0.5
 
     def describe(self) -> dict[str, Any]:
         """Size and fit figures, as plain JSON types."""
@@ -327,7 +363,17 @@ class EnsemblePredictor:
             that leave the data meet the network's extrapolation (on Reacher-v5 a run's
             simulated evaluation fell to -442 where the real return was -35, and the
             run with it).
-        seed: seeds a fit.
+        member: ``"mean"``, the members' mean answers every step; ``"random"``, one
+            member drawn per step, as MBPO does: the rollouts then carry the ensemble's
+            spread where the data leave the answer open.
+        stop_quantile: with a share q in (0, 1), each prediction's
+            :attr:`last_uncertainty` is the members' disagreement over its q-quantile on
+            the fit's held-out transitions (1: as much as on the q-th held-out one), for
+            ``max_uncertainty`` to end rollouts where the members disagree more than on
+            real data they were not trained on (MOPO's and M2AC's signal).
+        first_epochs, warm_epochs: epochs of a process's first fit and of a fit warm-
+            started from the last one (early stopping may end either sooner).
+        seed: seeds a fit and the member draws.
     """
 
     def __init__(
@@ -337,20 +383,38 @@ class EnsemblePredictor:
         joint_obs_weight: float = 1.0,
         k: int = 1,
         bound: str = "neighbours",
+        member: str = "mean",
+        stop_quantile: float | None = None,
+        first_epochs: int = FIRST_EPOCHS,
+        warm_epochs: int = WARM_EPOCHS,
         seed: int = 0,
     ) -> None:
+        if member not in ("mean", "random"):
+            raise ValueError(f"member: expected 'mean' or 'random', got {member!r}")
+        if stop_quantile is not None and not 0.0 < stop_quantile < 1.0:
+            raise ValueError(f"stop_quantile: expected a share in (0, 1), got {stop_quantile!r}")
         self.tables = tables
         self.lookup = lookup
         self.joint_obs_weight = float(joint_obs_weight)
         self.k = int(k) if bound == "neighbours" else 1
-        self.model = self._fitted(tables, seed)
+        self.member = member
+        self.model = self._fitted(tables, seed, first_epochs, warm_epochs)
+        self._rng = np.random.default_rng(seed)
         # What the neighbours answered: the reward, then each dimension of the change.
         self._targets = (
             np.column_stack([tables.reward, tables.next_obs - tables.obs]) if self.k > 1 else None
         )
+        #: The disagreement that counts as 1 (None: no uncertainty is given).
+        self.stop_scale: float | None = None
+        if stop_quantile is not None:
+            rows = self.model.holdout
+            spread = self.model.disagreement(tables.scaled_obs[rows], tables.scaled_action[rows])
+            self.stop_scale = max(float(np.quantile(spread, stop_quantile)), 1e-12)
+        #: The last prediction's uncertainty (n,), with ``stop_quantile``.
+        self.last_uncertainty: np.ndarray | None = None
 
     @staticmethod
-    def _fitted(t: SimTables, seed: int) -> EnsembleModel:
+    def _fitted(t: SimTables, seed: int, first_epochs: int, warm_epochs: int) -> EnsembleModel:
         key = t.artifact_id
         if key in _FITS:
             return _FITS[key]
@@ -363,7 +427,7 @@ class EnsemblePredictor:
             t.next_obs,
             t.terminated,
             **SIM_ENSEMBLE,
-            max_epochs=WARM_EPOCHS if warm is not None else FIRST_EPOCHS,
+            max_epochs=warm_epochs if warm is not None else first_epochs,
             seed=seed,
             init=warm,
             obs_target=t.obs,
@@ -392,7 +456,14 @@ class EnsemblePredictor:
             found, _ = t.search(cells, scaled_actions, self.k)
         rows = found[:, 0].astype(np.int64)
         distance = np.linalg.norm(t.rows("scaled_action", rows) - scaled_actions, axis=1)
-        reward, change, _ = self.model.predict(scaled_obs, scaled_actions)
+        n = len(rows)
+        member = None
+        if self.member == "random":
+            member = self._rng.integers(0, self.model.net.head.weight.shape[0], size=n)
+        means, probs = self.model.member_answers(scaled_obs, scaled_actions)
+        reward, change, _ = self.model.combine(means, probs, member)
+        if self.stop_scale is not None:
+            self.last_uncertainty = self.model.spread(means) / self.stop_scale
         if self._targets is not None:
             valid = found >= 0
             targets = self._targets[np.where(valid, found, found[:, :1])]
@@ -400,7 +471,6 @@ class EnsemblePredictor:
             hi = np.where(valid[:, :, None], targets, -np.inf).max(axis=1)
             reward = np.clip(reward, lo[:, 0], hi[:, 0])
             change = np.clip(change, lo[:, 1:], hi[:, 1:])
-        n = len(rows)
         return Prediction(
             rows=rows,
             action_distance=distance,

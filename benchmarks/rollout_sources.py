@@ -42,7 +42,7 @@ import json  # noqa: E402
 import shutil  # noqa: E402
 import sys  # noqa: E402
 import tomllib  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
+from dataclasses import dataclass, replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
@@ -50,7 +50,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from learned_model import EnsemblePredictor  # noqa: E402
+from learned_model import FIRST_EPOCHS, WARM_EPOCHS, EnsemblePredictor  # noqa: E402
 from offpolicy_diagnose import put_in_state  # noqa: E402
 
 from rehearsal_data.sim.dynamics import END_REASONS  # noqa: E402
@@ -132,23 +132,46 @@ class OracleTrainer(Trainer):
         }
 
 
+class SpreadStop:
+    """``SimDynamics.step``'s interface: the wrapped dynamics' step, its uncertainty the
+    ensemble's disagreement (``EnsemblePredictor.last_uncertainty``), so that the run's
+    ``max_uncertainty`` ends rollouts where the members disagree."""
+
+    def __init__(self, dynamics: Any, predictor: EnsemblePredictor) -> None:
+        self.dynamics, self.predictor = dynamics, predictor
+        self.random_steps = dynamics.random_steps
+        self.config = dynamics.config
+
+    def step(self, *args: np.ndarray) -> Any:
+        batch = self.dynamics.step(*args)
+        return replace(batch, uncertainty=self.predictor.last_uncertainty)
+
+
 class EnsembleTrainer(Trainer):
     """The trainer, its rollouts' rewards and changes answered by the ensemble (the run's
-    simulator options otherwise: lookup, bound's ``k``, termination)."""
+    simulator options otherwise: lookup, bound's ``k``, termination); ``ensemble`` holds
+    :class:`EnsemblePredictor`'s ``member``, ``stop_quantile`` and epochs."""
+
+    def __init__(self, *args: Any, ensemble: dict[str, Any], **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.ensemble = ensemble
 
     def _rollout_maker(self) -> Rollouts:
         made = self._rollouts is None
         rollouts = super()._rollout_maker()
         if made:
             options = rollouts.dynamics.config
-            rollouts.dynamics.interpolator = EnsemblePredictor(  # type: ignore[assignment]
+            predictor = EnsemblePredictor(
                 rollouts.tables, options.lookup, options.joint_obs_weight, options.k,
-                options.linear_bound, seed=self.config.seed,
+                options.linear_bound, seed=self.config.seed, **self.ensemble,
             )  # fmt: skip
+            rollouts.dynamics.interpolator = predictor  # type: ignore[assignment]
+            if predictor.stop_scale is not None:
+                rollouts.dynamics = SpreadStop(rollouts.dynamics, predictor)  # type: ignore[assignment]
         return rollouts
 
     def summary_extra(self) -> dict[str, Any]:
-        return {}
+        return dict(self.ensemble)
 
 
 SOURCES = {"real": OracleTrainer, "ensemble": EnsembleTrainer}
@@ -164,6 +187,17 @@ def main() -> None:
     parser.add_argument("--grid", type=Path, required=True, help="the grid of the config")
     parser.add_argument("--config", required=True, help="the grid's config to run")
     parser.add_argument("--out", type=Path, required=True)
+    ensemble = parser.add_argument_group("--source ensemble (learned_model.EnsemblePredictor)")
+    ensemble.add_argument("--member", choices=("mean", "random"), default="mean")
+    ensemble.add_argument(
+        "--stop-quantile",
+        type=float,
+        default=None,
+        help="end rollouts where the members disagree more than on this share of the "
+        "fit's held-out transitions (sets max_uncertainty to 1)",
+    )
+    ensemble.add_argument("--first-epochs", type=int, default=FIRST_EPOCHS)
+    ensemble.add_argument("--warm-epochs", type=int, default=WARM_EPOCHS)
     args = parser.parse_args()
     grid = tomllib.loads(args.grid.read_text())
     budget = int(grid["envs"][args.env]["real_budget"])
@@ -172,6 +206,16 @@ def main() -> None:
         "eval_budget": BENCH_EVAL_BUDGET_FACTOR * budget,
         **grid["configs"][args.config],
     }
+    extra: dict[str, Any] = {}
+    if args.source == "ensemble":
+        extra["ensemble"] = {
+            "member": args.member,
+            "stop_quantile": args.stop_quantile,
+            "first_epochs": args.first_epochs,
+            "warm_epochs": args.warm_epochs,
+        }
+        if args.stop_quantile is not None:
+            keys["rollout_max_uncertainty"] = 1.0
     if args.out.exists():
         raise SystemExit(f"--out {args.out}: exists; choose a new folder")
     args.out.mkdir(parents=True)
@@ -187,7 +231,7 @@ def main() -> None:
         seed=args.seed,
     )
     trainer = SOURCES[args.source](
-        config, log=lambda line: print(line, file=sys.stderr, flush=True)
+        config, log=lambda line: print(line, file=sys.stderr, flush=True), **extra
     )
     summary = trainer.run()
     summary["rollout_source"] = {
