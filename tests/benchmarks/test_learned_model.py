@@ -111,3 +111,60 @@ def test_with_k_neighbours_its_answer_stays_in_their_range(pendulum) -> None:
     assert (bounded.reward <= answers.max(axis=1) + 1e-9).all()
     assert not np.allclose(free.reward, bounded.reward)  # the free fit leaves that range
     assert (bounded.rows == free.rows).all() and (bounded.rows == found[:, 0]).all()
+
+
+def _queries(t, n: int = 200):
+    o = t.obs[:n].astype(np.float64)
+    a = np.random.default_rng(3).uniform(-2, 2, size=(n, 1))
+    return t.assign_cells(o), t.scale_obs(o), t.scale_action(a)
+
+
+def test_a_random_member_answers_each_step(pendulum) -> None:
+    """MBPO's rule: each query's answer is one member's, drawn per query."""
+    t = pendulum
+    cells, so, sa = _queries(t)
+    p = EnsemblePredictor(t, member="random", seed=1)
+    got = p.predict(cells, so, sa).reward
+    means, probs = p.model.member_answers(so, sa)
+    members = means.shape[0]
+    each = np.stack([p.model.combine(means, probs, np.full(len(so), m))[0] for m in range(members)])
+    match = np.isclose(each, got[None, :])
+    assert match.any(axis=0).all()  # every answer is a member's
+    assert len(set(match.argmax(axis=0).tolist())) == members  # and they take turns
+    mean = EnsemblePredictor(t).predict(cells, so, sa).reward
+    assert not np.allclose(got, mean)
+
+
+def test_the_members_disagree_past_the_held_out_quantile_away_from_the_data(pendulum) -> None:
+    t = pendulum
+    p = EnsemblePredictor(t, stop_quantile=0.9)
+    rows = p.model.holdout
+    p.predict(t.assign_cells(t.obs[rows]), t.scaled_obs[rows], t.scaled_action[rows])
+    assert p.last_uncertainty is not None
+    assert abs((p.last_uncertainty > 1).mean() - 0.1) < 0.02  # 1 is the held-out 0.9-quantile
+    cells, so, sa = _queries(t)
+    p.predict(cells, 4.0 * so, sa)  # observations far outside the data's range
+    assert (p.last_uncertainty > 1).mean() > 0.9
+    assert EnsemblePredictor(t).last_uncertainty is None  # no stop asked: no uncertainty
+
+
+def test_an_unknown_member_rule_or_quantile_is_refused(pendulum) -> None:
+    with pytest.raises(ValueError, match="member"):
+        EnsemblePredictor(pendulum, member="median")
+    with pytest.raises(ValueError, match="stop_quantile"):
+        EnsemblePredictor(pendulum, stop_quantile=1.0)
+
+
+def test_spread_stop_gives_the_rollouts_the_members_disagreement(pendulum) -> None:
+    """``rollout_sources.py --stop-quantile``: the step's uncertainty is the ensemble's, so
+    the run's ``max_uncertainty`` ends rollouts where the members disagree."""
+    t = pendulum
+    spread_stop = load_script("rollout_sources").SpreadStop
+    dyn = SimDynamics(t, SimEnvConfig(next_obs="delta", lookup="joint"))
+    dyn.interpolator = p = EnsemblePredictor(t, "joint", 1.0, 1, stop_quantile=0.5)
+    o = t.obs[:50].astype(np.float64)
+    args = (t.assign_cells(o), o, np.zeros(50, np.int64), np.zeros((50, 1)), np.zeros(50))
+    plain, stopped = dyn.step(*args), spread_stop(dyn, p).step(*args)
+    assert np.array_equal(stopped.uncertainty, p.last_uncertainty)
+    assert not np.array_equal(stopped.uncertainty, plain.uncertainty)
+    assert np.array_equal(stopped.next_obs, plain.next_obs)
