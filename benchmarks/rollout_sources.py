@@ -14,6 +14,11 @@ answered by another source (``--source``):
 - ``ensemble``: the MBPO-style ensemble of ``learned_model.py``, fitted on each artifact
   the run compiles (warm-started from the last fit), its answers clipped to the range of
   the run's ``k`` nearest stored answers; the step's row is the nearest stored one.
+  ``--member random`` draws one member per step (MBPO); ``--stop-quantile Q`` ends a
+  rollout where the members disagree more than on the fit's held-out quantile Q
+  (:class:`SpreadStop`); ``--first-epochs``/``--warm-epochs`` set the fits' lengths;
+  ``--real-part reward|next_state`` takes that part of each step from the real env put
+  in the state (:class:`RealPart`), to read off which half of the model's answer harms.
 
 It is a measurement, not a feature (a user's system cannot be reset into a chosen state,
 and the ensemble lost in training), and it spends no real step of the run's budget: the
@@ -60,6 +65,9 @@ from rehearsal_data.train.sweep import BENCH_EVAL_BUDGET_FACTOR, BENCH_EVAL_EPIS
 from rehearsal_data.train.trainer import Trainer  # noqa: E402
 
 _TERMINATED = END_REASONS.index("terminated")
+_DEAD_END = END_REASONS.index("dead_end")
+#: What ``--real-part`` can take from the real env in an ensemble's rollouts.
+REAL_PARTS = ("reward", "next_state")
 
 
 @dataclass
@@ -147,14 +155,48 @@ class SpreadStop:
         return replace(batch, uncertainty=self.predictor.last_uncertainty)
 
 
+class RealPart:
+    """``SimDynamics.step``'s interface: the wrapped model's step with one part of the
+    answer taken from the real env put in the same state (:class:`RealDynamics`):
+    ``"reward"``, or ``"next_state"`` (then the next observation's cell is its own, and
+    a rollout ends where that cell holds no stored transition). Which half of the
+    model's answer harms the learner is then read off the runs."""
+
+    def __init__(self, dynamics: Any, real: RealDynamics, part: str, tables: Any) -> None:
+        if part not in REAL_PARTS:
+            raise ValueError(f"part: expected one of {REAL_PARTS}, got {part!r}")
+        self.dynamics, self.real, self.part, self.tables = dynamics, real, part, tables
+        self.random_steps = dynamics.random_steps
+        self.config = dynamics.config
+
+    def step(self, *args: np.ndarray) -> Any:
+        model, real = self.dynamics.step(*args), self.real.step(*args)
+        if self.part == "reward":
+            return replace(model, reward=real.reward)
+        cells = self.tables.assign_cells(real.next_obs)
+        empty = self.tables.counts[cells] == 0
+        reason = np.where(empty & (model.end_reason == 0), _DEAD_END, model.end_reason)
+        return replace(
+            model,
+            next_obs=real.next_obs,
+            next_cells=cells,
+            end_reason=reason.astype(np.int8),
+            truncated=model.truncated | empty,
+        )
+
+
 class EnsembleTrainer(Trainer):
     """The trainer, its rollouts' rewards and changes answered by the ensemble (the run's
     simulator options otherwise: lookup, bound's ``k``, termination); ``ensemble`` holds
     :class:`EnsemblePredictor`'s ``member``, ``stop_quantile`` and epochs."""
 
-    def __init__(self, *args: Any, ensemble: dict[str, Any], **kwargs: Any) -> None:
+    def __init__(
+        self, *args: Any, ensemble: dict[str, Any], real_part: str | None = None, **kwargs: Any
+    ) -> None:
         super().__init__(*args, **kwargs)
         self.ensemble = ensemble
+        self.real_part = real_part
+        self.oracle = RealDynamics(str(self.config.env_id)) if real_part else None
 
     def _rollout_maker(self) -> Rollouts:
         made = self._rollouts is None
@@ -168,10 +210,14 @@ class EnsembleTrainer(Trainer):
             rollouts.dynamics.interpolator = predictor  # type: ignore[assignment]
             if predictor.stop_scale is not None:
                 rollouts.dynamics = SpreadStop(rollouts.dynamics, predictor)  # type: ignore[assignment]
+            if self.oracle is not None and self.real_part is not None:
+                rollouts.dynamics = RealPart(  # type: ignore[assignment]
+                    rollouts.dynamics, self.oracle, self.real_part, rollouts.tables
+                )
         return rollouts
 
     def summary_extra(self) -> dict[str, Any]:
-        return dict(self.ensemble)
+        return {**self.ensemble, "real_part": self.real_part}
 
 
 SOURCES = {"real": OracleTrainer, "ensemble": EnsembleTrainer}
@@ -198,6 +244,12 @@ def main() -> None:
     )
     ensemble.add_argument("--first-epochs", type=int, default=FIRST_EPOCHS)
     ensemble.add_argument("--warm-epochs", type=int, default=WARM_EPOCHS)
+    ensemble.add_argument(
+        "--real-part",
+        choices=REAL_PARTS,
+        default=None,
+        help="take this part of each rollout step from the real env put in the state",
+    )
     args = parser.parse_args()
     grid = tomllib.loads(args.grid.read_text())
     budget = int(grid["envs"][args.env]["real_budget"])
@@ -214,6 +266,7 @@ def main() -> None:
             "first_epochs": args.first_epochs,
             "warm_epochs": args.warm_epochs,
         }
+        extra["real_part"] = args.real_part
         if args.stop_quantile is not None:
             keys["rollout_max_uncertainty"] = 1.0
     if args.out.exists():
