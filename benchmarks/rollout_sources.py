@@ -197,6 +197,8 @@ class EnsembleTrainer(Trainer):
         self.ensemble = ensemble
         self.real_part = real_part
         self.oracle = RealDynamics(str(self.config.env_id)) if real_part else None
+        #: Each artifact's fit: epochs run, seconds, mean held-out error, transitions.
+        self.fits: list[dict[str, Any]] = []
 
     def _rollout_maker(self) -> Rollouts:
         made = self._rollouts is None
@@ -208,6 +210,15 @@ class EnsembleTrainer(Trainer):
                 options.linear_bound, seed=self.config.seed, **self.ensemble,
             )  # fmt: skip
             rollouts.dynamics.interpolator = predictor  # type: ignore[assignment]
+            report = predictor.model.report
+            self.fits.append(
+                {
+                    "epochs": report.epochs,
+                    "seconds": round(report.seconds, 2),
+                    "holdout_mse": float(np.mean(report.holdout_mse)),
+                    "transitions": report.train_transitions + report.holdout_transitions,
+                }
+            )
             if predictor.stop_scale is not None:
                 rollouts.dynamics = SpreadStop(rollouts.dynamics, predictor)  # type: ignore[assignment]
             if self.oracle is not None and self.real_part is not None:
@@ -217,7 +228,7 @@ class EnsembleTrainer(Trainer):
         return rollouts
 
     def summary_extra(self) -> dict[str, Any]:
-        return {**self.ensemble, "real_part": self.real_part}
+        return {**self.ensemble, "real_part": self.real_part, "fits": self.fits}
 
 
 SOURCES = {"real": OracleTrainer, "ensemble": EnsembleTrainer}
