@@ -12,8 +12,9 @@ last checkpoint (policy, critic, normalizer) and last artifact:
    replayed on the real env put in the same start state
    (``env.unwrapped.set_state``: x = 0; Reacher: the target at rest).
 3. Reported per rollout step h: the reward error ``|r_sim - r_real|``, the state error
-   (L2 of the difference in units of the data's per-dimension std, over sqrt(obs_dim)),
-   and the share of rollouts still alive in both.
+   (L2 of the difference in units of the data's per-dimension std, over sqrt(obs_dim);
+   and each dimension's mean absolute difference in those units), and the share of
+   rollouts still alive in both.
 4. The **Bellman target bias** the simulated transitions teach the critic: for the first
    step, ``y = r + γ (1 - done) (min Q(s', a') - α log π(a' | s'))`` with the run's own
    critic and policy, from the simulated outcome and from the real one; mean and std of
@@ -208,11 +209,13 @@ def diagnose(
         r_next = np.array([x[0] for x in real])
         r_rew = np.array([x[1] for x in real])
         r_term = np.array([x[2] for x in real])
-        err = np.linalg.norm((b.next_obs - r_next) / std, axis=1) / np.sqrt(starts.shape[1])
+        gap = np.abs(b.next_obs - r_next) / std
+        err = np.linalg.norm(gap, axis=1) / np.sqrt(starts.shape[1])
         per_h.append({
             "h": h + 1, "alive": len(idx) / n,
             "reward_error": float(np.mean(np.abs(b.reward - r_rew))),
             "state_error": float(np.mean(err)),
+            "state_error_by_dim": [round(float(x), 4) for x in gap.mean(axis=0)],
             "terminal_disagreement": float(np.mean(b.terminated != r_term)),
         })  # fmt: skip
         if h == 0:

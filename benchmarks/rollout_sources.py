@@ -2,7 +2,10 @@
 
 Off-policy rehearsal's rollouts step the compiled simulator. This runs the same training
 run, with the same config, prior data and starting artifact, but each rollout step is
-answered by another source (``--source``):
+answered by another source (``--source``; ``--reward-from`` takes the rewards from
+another one, :class:`Mixed`, to read off which half of a model's answer harms):
+
+- ``compiled``: the run's own simulator (with ``--reward-from``, the other half).
 
 - ``real``: the **real env** put in the rollout's state (``env.unwrapped.set_state``, as
   ``offpolicy_diagnose.py`` does): the rollouts carry no model error at all, what a
@@ -16,9 +19,7 @@ answered by another source (``--source``):
   the run's ``k`` nearest stored answers; the step's row is the nearest stored one.
   ``--member random`` draws one member per step (MBPO); ``--stop-quantile Q`` ends a
   rollout where the members disagree more than on the fit's held-out quantile Q
-  (:class:`SpreadStop`); ``--first-epochs``/``--warm-epochs`` set the fits' lengths;
-  ``--real-part reward|next_state`` takes that part of each step from the real env put
-  in the state (:class:`RealPart`), to read off which half of the model's answer harms.
+  (:class:`SpreadStop`); ``--first-epochs``/``--warm-epochs`` set the fits' lengths.
 
 It is a measurement, not a feature (a user's system cannot be reset into a chosen state,
 and the ensemble lost in training), and it spends no real step of the run's budget: the
@@ -58,7 +59,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from learned_model import FIRST_EPOCHS, WARM_EPOCHS, EnsemblePredictor  # noqa: E402
 from offpolicy_diagnose import put_in_state  # noqa: E402
 
-from rehearsal_data.sim.dynamics import END_REASONS  # noqa: E402
+from rehearsal_data.sim.dynamics import END_REASONS, SimDynamics  # noqa: E402
 from rehearsal_data.train.presets import config_from_keys  # noqa: E402
 from rehearsal_data.train.rollouts import Rollouts  # noqa: E402
 from rehearsal_data.train.sweep import BENCH_EVAL_BUDGET_FACTOR, BENCH_EVAL_EPISODES  # noqa: E402
@@ -66,8 +67,6 @@ from rehearsal_data.train.trainer import Trainer  # noqa: E402
 
 _TERMINATED = END_REASONS.index("terminated")
 _DEAD_END = END_REASONS.index("dead_end")
-#: What ``--real-part`` can take from the real env in an ensemble's rollouts.
-REAL_PARTS = ("reward", "next_state")
 
 
 @dataclass
@@ -119,27 +118,6 @@ class RealDynamics:
         return _Step(next_obs, cells, reward, terminated, end, np.zeros(n), steps + 1)
 
 
-class OracleTrainer(Trainer):
-    """The trainer, its branched rollouts stepped by :class:`RealDynamics` (one for the
-    run; the rollouts are rebuilt over each recompiled artifact, which still gives
-    their starts' cells)."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self.oracle = RealDynamics(str(self.config.env_id))
-
-    def _rollout_maker(self) -> Rollouts:
-        rollouts = super()._rollout_maker()
-        rollouts.dynamics = self.oracle  # type: ignore[assignment]
-        return rollouts
-
-    def summary_extra(self) -> dict[str, Any]:
-        return {
-            "real_env_rollout_steps": self.oracle.steps_taken,
-            "max_state_gap": self.oracle.max_gap,
-        }
-
-
 class SpreadStop:
     """``SimDynamics.step``'s interface: the wrapped dynamics' step, its uncertainty the
     ensemble's disagreement (``EnsemblePredictor.last_uncertainty``), so that the run's
@@ -155,88 +133,138 @@ class SpreadStop:
         return replace(batch, uncertainty=self.predictor.last_uncertainty)
 
 
-class RealPart:
-    """``SimDynamics.step``'s interface: the wrapped model's step with one part of the
-    answer taken from the real env put in the same state (:class:`RealDynamics`):
-    ``"reward"``, or ``"next_state"`` (then the next observation's cell is its own, and
-    a rollout ends where that cell holds no stored transition). Which half of the
-    model's answer harms the learner is then read off the runs."""
+class Mixed:
+    """``SimDynamics.step``'s interface: the next state (observation, termination, how a
+    rollout ends) from one source's step, the reward from another's, both stepped on
+    the same states and actions. Which half of a model's answer harms the learner is
+    then read off the runs (``--reward-from``).
 
-    def __init__(self, dynamics: Any, real: RealDynamics, part: str, tables: Any) -> None:
-        if part not in REAL_PARTS:
-            raise ValueError(f"part: expected one of {REAL_PARTS}, got {part!r}")
-        self.dynamics, self.real, self.part, self.tables = dynamics, real, part, tables
-        self.random_steps = dynamics.random_steps
-        self.config = dynamics.config
+    Args:
+        state, reward: the two sources' dynamics.
+        tables: the artifact's tables; with ``state_is_real``, the next observation's
+            cell is assigned from them, and a rollout ends where that cell holds no
+            stored transition (the other source cannot step from there).
+        uncertainty_from: ``"state"`` or ``"reward"``, the source whose uncertainty the
+            step reports (the ensemble's, for ``--stop-quantile``).
+    """
+
+    def __init__(
+        self,
+        state: Any,
+        reward: Any,
+        tables: Any,
+        state_is_real: bool,
+        uncertainty_from: str = "state",
+    ) -> None:
+        self.state, self.reward, self.tables = state, reward, tables
+        self.state_is_real = state_is_real
+        self.uncertainty_from = uncertainty_from
+        self.random_steps = state.random_steps or reward.random_steps
 
     def step(self, *args: np.ndarray) -> Any:
-        model, real = self.dynamics.step(*args), self.real.step(*args)
-        if self.part == "reward":
-            return replace(model, reward=real.reward)
-        cells = self.tables.assign_cells(real.next_obs)
+        moved, paid = self.state.step(*args), self.reward.step(*args)
+        u = (moved if self.uncertainty_from == "state" else paid).uncertainty
+        if not self.state_is_real:
+            return replace(moved, reward=paid.reward, uncertainty=u)
+        cells = self.tables.assign_cells(moved.next_obs)
         empty = self.tables.counts[cells] == 0
-        reason = np.where(empty & (model.end_reason == 0), _DEAD_END, model.end_reason)
+        reason = np.where(empty & (moved.end_reason == 0), _DEAD_END, moved.end_reason)
         return replace(
-            model,
-            next_obs=real.next_obs,
+            moved,
             next_cells=cells,
             end_reason=reason.astype(np.int8),
-            truncated=model.truncated | empty,
+            reward=paid.reward,
+            uncertainty=u,
         )
 
 
-class EnsembleTrainer(Trainer):
-    """The trainer, its rollouts' rewards and changes answered by the ensemble (the run's
-    simulator options otherwise: lookup, bound's ``k``, termination); ``ensemble`` holds
-    :class:`EnsemblePredictor`'s ``member``, ``stop_quantile`` and epochs."""
+class SourcedTrainer(Trainer):
+    """The trainer, its branched rollouts stepped by ``source`` (``"compiled"``: the run's
+    own simulator, ``"ensemble"``: :class:`EnsemblePredictor` answering in the run's
+    simulator options, ``"real"``: :class:`RealDynamics`), their rewards taken from
+    ``reward_from`` (None: the source). ``ensemble`` holds :class:`EnsemblePredictor`'s
+    ``member``, ``stop_quantile`` and epochs; the evaluations in the simulator are the
+    run's own."""
 
     def __init__(
-        self, *args: Any, ensemble: dict[str, Any], real_part: str | None = None, **kwargs: Any
+        self,
+        *args: Any,
+        source: str,
+        reward_from: str | None = None,
+        ensemble: dict[str, Any] | None = None,
+        **kwargs: Any,
     ) -> None:
         super().__init__(*args, **kwargs)
-        self.ensemble = ensemble
-        self.real_part = real_part
-        self.oracle = RealDynamics(str(self.config.env_id)) if real_part else None
-        #: Each artifact's fit: epochs run, seconds, mean held-out error, transitions.
+        self.source, self.reward_from = source, reward_from or source
+        self.ensemble = ensemble or {}
+        uses = {self.source, self.reward_from}
+        self.oracle = RealDynamics(str(self.config.env_id)) if "real" in uses else None
+        #: Each artifact's ensemble fit: epochs run, seconds, mean held-out error, rows.
         self.fits: list[dict[str, Any]] = []
 
     def _rollout_maker(self) -> Rollouts:
         made = self._rollouts is None
         rollouts = super()._rollout_maker()
         if made:
-            options = rollouts.dynamics.config
-            predictor = EnsemblePredictor(
-                rollouts.tables, options.lookup, options.joint_obs_weight, options.k,
-                options.linear_bound, seed=self.config.seed, **self.ensemble,
-            )  # fmt: skip
-            rollouts.dynamics.interpolator = predictor  # type: ignore[assignment]
-            report = predictor.model.report
-            self.fits.append(
-                {
-                    "epochs": report.epochs,
-                    "seconds": round(report.seconds, 2),
-                    "holdout_mse": float(np.mean(report.holdout_mse)),
-                    "transitions": report.train_transitions + report.holdout_transitions,
-                }
-            )
-            if predictor.stop_scale is not None:
-                rollouts.dynamics = SpreadStop(rollouts.dynamics, predictor)  # type: ignore[assignment]
-            if self.oracle is not None and self.real_part is not None:
-                rollouts.dynamics = RealPart(  # type: ignore[assignment]
-                    rollouts.dynamics, self.oracle, self.real_part, rollouts.tables
-                )
+            made_by = {"compiled": rollouts.dynamics, "real": self.oracle}
+            if "ensemble" in (self.source, self.reward_from):
+                made_by["ensemble"] = self._ensemble(rollouts)
+            state, reward = made_by[self.source], made_by[self.reward_from]
+            if self.source == self.reward_from:
+                rollouts.dynamics = state  # type: ignore[assignment]
+            else:
+                stop = self.ensemble.get("stop_quantile") is not None
+                rollouts.dynamics = Mixed(  # type: ignore[assignment]
+                    state, reward, rollouts.tables, self.source == "real",
+                    "reward" if stop and self.reward_from == "ensemble" else "state",
+                )  # fmt: skip
         return rollouts
 
+    def _ensemble(self, rollouts: Rollouts) -> Any:
+        """A delta simulator over the rollouts' tables, the ensemble answering its steps."""
+        options = rollouts.dynamics.config
+        predictor = EnsemblePredictor(
+            rollouts.tables, options.lookup, options.joint_obs_weight, options.k,
+            options.linear_bound, seed=self.config.seed, **self.ensemble,
+        )  # fmt: skip
+        dynamics = SimDynamics(rollouts.tables, options)
+        dynamics.interpolator = predictor  # type: ignore[assignment]
+        report = predictor.model.report
+        self.fits.append(
+            {
+                "epochs": report.epochs,
+                "seconds": round(report.seconds, 2),
+                "holdout_mse": float(np.mean(report.holdout_mse)),
+                "transitions": report.train_transitions + report.holdout_transitions,
+            }
+        )
+        if predictor.stop_scale is not None:
+            return SpreadStop(dynamics, predictor)
+        return dynamics
+
     def summary_extra(self) -> dict[str, Any]:
-        return {**self.ensemble, "real_part": self.real_part, "fits": self.fits}
+        extra: dict[str, Any] = {"reward_from": self.reward_from}
+        if self.oracle is not None:
+            extra["real_env_rollout_steps"] = self.oracle.steps_taken
+            extra["max_state_gap"] = self.oracle.max_gap
+        if "ensemble" in (self.source, self.reward_from):
+            extra.update(self.ensemble, fits=self.fits)
+        return extra
 
 
-SOURCES = {"real": OracleTrainer, "ensemble": EnsembleTrainer}
+#: Where a rollout step's next state or reward can come from (``--source``, ``--reward-from``).
+SOURCES = ("compiled", "ensemble", "real")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--source", choices=sorted(SOURCES), required=True)
+    parser.add_argument("--source", choices=SOURCES, required=True, help="what steps the rollouts")
+    parser.add_argument(
+        "--reward-from",
+        choices=SOURCES,
+        default=None,
+        help="their rewards' source (default: --source)",
+    )
     parser.add_argument("--env", required=True)
     parser.add_argument("--seed", type=int, required=True)
     parser.add_argument("--data", type=Path, required=True, help="the seed's prior dataset")
@@ -244,7 +272,7 @@ def main() -> None:
     parser.add_argument("--grid", type=Path, required=True, help="the grid of the config")
     parser.add_argument("--config", required=True, help="the grid's config to run")
     parser.add_argument("--out", type=Path, required=True)
-    ensemble = parser.add_argument_group("--source ensemble (learned_model.EnsemblePredictor)")
+    ensemble = parser.add_argument_group("the ensemble (learned_model.EnsemblePredictor)")
     ensemble.add_argument("--member", choices=("mean", "random"), default="mean")
     ensemble.add_argument(
         "--stop-quantile",
@@ -255,12 +283,6 @@ def main() -> None:
     )
     ensemble.add_argument("--first-epochs", type=int, default=FIRST_EPOCHS)
     ensemble.add_argument("--warm-epochs", type=int, default=WARM_EPOCHS)
-    ensemble.add_argument(
-        "--real-part",
-        choices=REAL_PARTS,
-        default=None,
-        help="take this part of each rollout step from the real env put in the state",
-    )
     args = parser.parse_args()
     grid = tomllib.loads(args.grid.read_text())
     budget = int(grid["envs"][args.env]["real_budget"])
@@ -269,17 +291,16 @@ def main() -> None:
         "eval_budget": BENCH_EVAL_BUDGET_FACTOR * budget,
         **grid["configs"][args.config],
     }
-    extra: dict[str, Any] = {}
-    if args.source == "ensemble":
-        extra["ensemble"] = {
-            "member": args.member,
-            "stop_quantile": args.stop_quantile,
-            "first_epochs": args.first_epochs,
-            "warm_epochs": args.warm_epochs,
-        }
-        extra["real_part"] = args.real_part
-        if args.stop_quantile is not None:
-            keys["rollout_max_uncertainty"] = 1.0
+    ensemble = {
+        "member": args.member,
+        "stop_quantile": args.stop_quantile,
+        "first_epochs": args.first_epochs,
+        "warm_epochs": args.warm_epochs,
+    }
+    if args.stop_quantile is not None:
+        if "ensemble" not in (args.source, args.reward_from):
+            raise SystemExit("--stop-quantile: the rollouts use no ensemble")
+        keys["rollout_max_uncertainty"] = 1.0
     if args.out.exists():
         raise SystemExit(f"--out {args.out}: exists; choose a new folder")
     args.out.mkdir(parents=True)
@@ -294,8 +315,12 @@ def main() -> None:
         real_budget=budget,
         seed=args.seed,
     )
-    trainer = SOURCES[args.source](
-        config, log=lambda line: print(line, file=sys.stderr, flush=True), **extra
+    trainer = SourcedTrainer(
+        config,
+        log=lambda line: print(line, file=sys.stderr, flush=True),
+        source=args.source,
+        reward_from=args.reward_from,
+        ensemble=ensemble,
     )
     summary = trainer.run()
     summary["rollout_source"] = {

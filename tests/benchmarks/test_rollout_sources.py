@@ -10,7 +10,7 @@ from rehearsal_data.sim.artifact import SimArtifact
 from rehearsal_data.sim.dynamics import SimDynamics
 from rehearsal_data.sim.options import SimEnvConfig
 from rehearsal_data.sim.tables import tables_of
-from tests.benchmarks.scripts import load_script
+from tests.benchmarks.scripts import BENCHMARKS, load_script
 from tests.train.trainer_helpers import make_sim
 
 sources = load_script("rollout_sources")
@@ -38,22 +38,27 @@ def test_the_real_env_answers_as_itself_from_each_state(reacher) -> None:
     assert np.allclose(b.reward, -dist - (args[3] ** 2).sum(1), atol=1e-6)
 
 
-@pytest.mark.parametrize("part", ["reward", "next_state"])
-def test_real_part_takes_one_half_of_the_answer_from_the_env(reacher, part) -> None:
+@pytest.mark.parametrize("state_is_real", [False, True])
+def test_mixed_takes_the_next_state_from_one_source_and_the_reward_from_another(
+    reacher, state_is_real
+) -> None:
     t, dyn, args = reacher
     real = sources.RealDynamics("Reacher-v5")
-    mixed = sources.RealPart(dyn, real, part, t).step(*args)
-    model, env = dyn.step(*args), real.step(*args)
-    if part == "reward":
-        assert np.allclose(mixed.reward, env.reward) and not np.allclose(mixed.reward, model.reward)
-        assert np.array_equal(mixed.next_obs, model.next_obs)
-    else:
-        assert np.allclose(mixed.next_obs, env.next_obs)
-        assert np.array_equal(mixed.next_cells, t.assign_cells(env.next_obs))
-        assert np.array_equal(mixed.reward, model.reward)
+    state, reward = (real, dyn) if state_is_real else (dyn, real)
+    mixed = sources.Mixed(state, reward, t, state_is_real).step(*args)
+    moved, paid = state.step(*args), reward.step(*args)
+    assert np.allclose(mixed.next_obs, moved.next_obs)
+    assert np.allclose(mixed.reward, paid.reward) and not np.allclose(mixed.reward, moved.reward)
+    # The next step's cell is the next observation's own.
+    assert np.array_equal(mixed.next_cells, t.assign_cells(moved.next_obs))
 
 
-def test_real_part_refuses_an_unknown_part(reacher) -> None:
-    t, dyn, _ = reacher
-    with pytest.raises(ValueError, match="part"):
-        sources.RealPart(dyn, sources.RealDynamics("Reacher-v5"), "terminal", t)
+def test_a_stop_quantile_without_an_ensemble_is_refused(monkeypatch, tmp_path) -> None:
+    argv = ["rollout_sources.py", "--source", "real", "--reward-from", "compiled"]
+    argv += ["--env", "Reacher-v5", "--seed", "0", "--data", "d", "--sim", "s"]
+    argv += ["--grid", str(BENCHMARKS / "grids" / "box-utd.toml"), "--config", "sac-rehearse-utd2"]
+    argv += ["--out", str(tmp_path / "out"), "--stop-quantile", "0.9"]
+    monkeypatch.setattr("sys.argv", argv)
+    with pytest.raises(SystemExit, match="no ensemble"):
+        sources.main()
+    assert not (tmp_path / "out").exists()
