@@ -373,6 +373,7 @@ class EnsemblePredictor:
             real data they were not trained on (MOPO's and M2AC's signal).
         first_epochs, warm_epochs: epochs of a process's first fit and of a fit warm-
             started from the last one (early stopping may end either sooner).
+        patience: epochs without a 1 % held-out improvement before a fit stops.
         seed: seeds a fit and the member draws.
     """
 
@@ -387,6 +388,7 @@ class EnsemblePredictor:
         stop_quantile: float | None = None,
         first_epochs: int = FIRST_EPOCHS,
         warm_epochs: int = WARM_EPOCHS,
+        patience: int = 5,
         seed: int = 0,
     ) -> None:
         if member not in ("mean", "random"):
@@ -398,7 +400,7 @@ class EnsemblePredictor:
         self.joint_obs_weight = float(joint_obs_weight)
         self.k = int(k) if bound == "neighbours" else 1
         self.member = member
-        self.model = self._fitted(tables, seed, first_epochs, warm_epochs)
+        self.model = self._fitted(tables, seed, first_epochs, warm_epochs, patience)
         self._rng = np.random.default_rng(seed)
         # What the neighbours answered: the reward, then each dimension of the change.
         self._targets = (
@@ -414,7 +416,9 @@ class EnsemblePredictor:
         self.last_uncertainty: np.ndarray | None = None
 
     @staticmethod
-    def _fitted(t: SimTables, seed: int, first_epochs: int, warm_epochs: int) -> EnsembleModel:
+    def _fitted(
+        t: SimTables, seed: int, first_epochs: int, warm_epochs: int, patience: int
+    ) -> EnsembleModel:
         key = t.artifact_id
         if key in _FITS:
             return _FITS[key]
@@ -428,6 +432,7 @@ class EnsemblePredictor:
             t.terminated,
             **SIM_ENSEMBLE,
             max_epochs=warm_epochs if warm is not None else first_epochs,
+            patience=patience,
             seed=seed,
             init=warm,
             obs_target=t.obs,

@@ -19,7 +19,7 @@ another one, :class:`Mixed`, to read off which half of a model's answer harms):
   the run's ``k`` nearest stored answers; the step's row is the nearest stored one.
   ``--member random`` draws one member per step (MBPO); ``--stop-quantile Q`` ends a
   rollout where the members disagree more than on the fit's held-out quantile Q
-  (:class:`SpreadStop`); ``--first-epochs``/``--warm-epochs`` set the fits' lengths.
+  (:class:`SpreadStop`); ``--first-epochs``/``--warm-epochs``/``--patience`` set the fits' lengths.
 
 It is a measurement, not a feature (a user's system cannot be reset into a chosen state,
 and the ensemble lost in training), and it spends no real step of the run's budget: the
@@ -283,6 +283,7 @@ def main() -> None:
     )
     ensemble.add_argument("--first-epochs", type=int, default=FIRST_EPOCHS)
     ensemble.add_argument("--warm-epochs", type=int, default=WARM_EPOCHS)
+    ensemble.add_argument("--patience", type=int, default=5, help="of each fit's early stop")
     args = parser.parse_args()
     grid = tomllib.loads(args.grid.read_text())
     budget = int(grid["envs"][args.env]["real_budget"])
@@ -296,6 +297,7 @@ def main() -> None:
         "stop_quantile": args.stop_quantile,
         "first_epochs": args.first_epochs,
         "warm_epochs": args.warm_epochs,
+        "patience": args.patience,
     }
     if args.stop_quantile is not None:
         if "ensemble" not in (args.source, args.reward_from):
