@@ -302,6 +302,10 @@ def main() -> None:
     if args.stop_quantile is not None:
         if "ensemble" not in (args.source, args.reward_from):
             raise SystemExit("--stop-quantile: the rollouts use no ensemble")
+        if not 0.0 < args.stop_quantile < 1.0:
+            raise SystemExit(
+                f"--stop-quantile: expected a share in (0, 1), got {args.stop_quantile}"
+            )
         keys["rollout_max_uncertainty"] = 1.0
     if args.out.exists():
         raise SystemExit(f"--out {args.out}: exists; choose a new folder")

@@ -53,12 +53,18 @@ def test_mixed_takes_the_next_state_from_one_source_and_the_reward_from_another(
     assert np.array_equal(mixed.next_cells, t.assign_cells(moved.next_obs))
 
 
-def test_a_stop_quantile_without_an_ensemble_is_refused(monkeypatch, tmp_path) -> None:
-    argv = ["rollout_sources.py", "--source", "real", "--reward-from", "compiled"]
+@pytest.mark.parametrize(
+    ("reward_from", "quantile", "message"),
+    [("compiled", "0.9", "no ensemble"), ("ensemble", "1.5", "a share in")],
+)
+def test_a_bad_stop_quantile_is_refused_before_anything_is_made(
+    monkeypatch, tmp_path, reward_from, quantile, message
+) -> None:
+    argv = ["rollout_sources.py", "--source", "real", "--reward-from", reward_from]
     argv += ["--env", "Reacher-v5", "--seed", "0", "--data", "d", "--sim", "s"]
     argv += ["--grid", str(BENCHMARKS / "grids" / "box-utd.toml"), "--config", "sac-rehearse-utd2"]
-    argv += ["--out", str(tmp_path / "out"), "--stop-quantile", "0.9"]
+    argv += ["--out", str(tmp_path / "out"), "--stop-quantile", quantile]
     monkeypatch.setattr("sys.argv", argv)
-    with pytest.raises(SystemExit, match="no ensemble"):
+    with pytest.raises(SystemExit, match=message):
         sources.main()
     assert not (tmp_path / "out").exists()
