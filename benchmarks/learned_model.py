@@ -45,7 +45,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from rehearsal_data.sim.interpolate import Prediction
+from rehearsal_data.sim.interpolate import Prediction, clip_to_neighbours, nearest_k
 from rehearsal_data.sim.tables import SimTables
 
 __all__ = [
@@ -453,12 +453,9 @@ class EnsemblePredictor:
             scaled_actions: (n, act_dim) float64 scaled proposed actions.
         """
         t = self.tables
-        if self.lookup == "joint":
-            found, _ = t.joint_search(
-                cells, scaled_actions, scaled_obs, self.joint_obs_weight, self.k
-            )
-        else:
-            found, _ = t.search(cells, scaled_actions, self.k)
+        found = nearest_k(
+            t, self.lookup, cells, scaled_obs, scaled_actions, self.k, self.joint_obs_weight
+        )
         rows = found[:, 0].astype(np.int64)
         distance = np.linalg.norm(t.rows("scaled_action", rows) - scaled_actions, axis=1)
         n = len(rows)
@@ -472,10 +469,8 @@ class EnsemblePredictor:
         if self._targets is not None:
             valid = found >= 0
             targets = self._targets[np.where(valid, found, found[:, :1])]
-            lo = np.where(valid[:, :, None], targets, np.inf).min(axis=1)
-            hi = np.where(valid[:, :, None], targets, -np.inf).max(axis=1)
-            reward = np.clip(reward, lo[:, 0], hi[:, 0])
-            change = np.clip(change, lo[:, 1:], hi[:, 1:])
+            answer = clip_to_neighbours(np.column_stack([reward, change]), targets, valid)
+            reward, change = answer[:, 0], answer[:, 1:]
         return Prediction(
             rows=rows,
             action_distance=distance,

@@ -47,7 +47,7 @@ import numpy as np
 
 from rehearsal_data.sim.tables import SimTables
 
-__all__ = ["MAX_CONDITION", "Interpolator", "Prediction"]
+__all__ = ["MAX_CONDITION", "Interpolator", "Prediction", "clip_to_neighbours", "nearest_k"]
 
 #: Above this condition number of the regularized Gram matrix a local fit is not trusted
 #: and the weighted mean is used instead.
@@ -150,23 +150,13 @@ class Interpolator:
             }
         )
 
-    def _search(
-        self, cells: np.ndarray, scaled_obs: np.ndarray, scaled_actions: np.ndarray
-    ) -> np.ndarray:
-        t = self.tables
-        if self.lookup == "joint":
-            found, _ = t.joint_search(
-                cells, scaled_actions, scaled_obs, self.joint_obs_weight, self.k
-            )
-        else:
-            found, _ = t.search(cells, scaled_actions, self.k)
-        return found
-
     def _predict(
         self, cells: np.ndarray, scaled_obs: np.ndarray, scaled_actions: np.ndarray
     ) -> Prediction:
         t, act_dim = self.tables, self.tables.act_dim
-        found = self._search(cells, scaled_obs, scaled_actions)
+        found = nearest_k(
+            t, self.lookup, cells, scaled_obs, scaled_actions, self.k, self.joint_obs_weight
+        )
         valid = found >= 0
         # Missing neighbours (a cell smaller than k) stand in as the nearest, weight 0.
         rows = np.where(valid, found, found[:, :1])
@@ -185,9 +175,7 @@ class Interpolator:
         mean = np.matmul(coef[:, None, :], targets)[:, 0]
         if self.combine == "linear" and self.bound == "neighbours":
             # The weighted mean lies within the neighbours' answers; a fit may leave them.
-            lo = np.where(valid[:, :, None], targets, np.inf).min(axis=1)
-            hi = np.where(valid[:, :, None], targets, -np.inf).max(axis=1)
-            mean = np.clip(mean, lo, hi)
+            mean = clip_to_neighbours(mean, targets, valid)
         votes = np.matmul(weights[:, None, :], t.terminated[rows, None].astype(np.float64))
         return Prediction(
             rows=rows[:, 0].astype(np.int64),
@@ -241,3 +229,31 @@ class Interpolator:
             z = np.linalg.solve(gram[ok], x_bar[ok].transpose(0, 2, 1))  # (m, dim, 1)
             coef[ok] *= 1.0 - np.matmul(xc[ok], z)[:, :, 0]
         return coef, ok
+
+
+def nearest_k(
+    tables: SimTables,
+    lookup: str,
+    cells: np.ndarray,
+    scaled_obs: np.ndarray,
+    scaled_actions: np.ndarray,
+    k: int,
+    joint_obs_weight: float = 1.0,
+) -> np.ndarray:
+    """Each query's ``k`` nearest stored rows in its cell, (n, k) int64 (-1 past the
+    cell's size), in the ``"joint"`` (scaled action and observation) or ``"action"``
+    neighbourhood."""
+    if lookup == "joint":
+        found, _ = tables.joint_search(cells, scaled_actions, scaled_obs, joint_obs_weight, k)
+    else:
+        found, _ = tables.search(cells, scaled_actions, k)
+    return found
+
+
+def clip_to_neighbours(answer: np.ndarray, targets: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``answer`` (n, q) clipped, quantity by quantity, to the range the valid neighbours'
+    ``targets`` (n, k, q) span (``valid`` (n, k) bool): what keeps a fitted answer near
+    the data."""
+    lo = np.where(valid[:, :, None], targets, np.inf).min(axis=1)
+    hi = np.where(valid[:, :, None], targets, -np.inf).max(axis=1)
+    return np.clip(answer, lo, hi)
