@@ -45,6 +45,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from rehearsal_data.sim.dynamics import SimDynamics
 from rehearsal_data.sim.interpolate import Prediction, clip_to_neighbours, nearest_k
 from rehearsal_data.sim.tables import SimTables
 
@@ -55,6 +56,7 @@ __all__ = [
     "EnsembleModel",
     "EnsemblePredictor",
     "FitReport",
+    "ensemble_dynamics",
 ]
 
 #: The rollouts' ensemble: smaller than MBPO's 7 × (4 × 200),
@@ -480,3 +482,18 @@ class EnsemblePredictor:
             fitted=np.ones(n, dtype=bool),
             neighbours=np.ones(n, dtype=np.int64),
         )
+
+
+def ensemble_dynamics(
+    tables: SimTables, options: Any, k: int | None = None, **predictor: Any
+) -> SimDynamics:
+    """A simulator over ``tables`` with the run's ``options`` (a ``SimEnvConfig``), the
+    ensemble answering its steps (:class:`EnsemblePredictor` in the options' lookup,
+    joint weight, ``k`` unless given, and bound; ``predictor`` its other arguments). The
+    predictor is the result's ``interpolator``."""
+    dynamics = SimDynamics(tables, options)
+    dynamics.interpolator = EnsemblePredictor(  # type: ignore[assignment]
+        tables, options.lookup, options.joint_obs_weight, options.k if k is None else k,
+        options.linear_bound, **predictor,
+    )  # fmt: skip
+    return dynamics

@@ -114,13 +114,9 @@ def dynamics(tables: SimTables, cfg: TrainConfig, lookup: str | None) -> SimDyna
     if lookup:
         combine, _, k = lookup.partition(":")
         if combine == "ensemble":  # learned_model.py's, as rollout_sources.py steps it
-            from learned_model import EnsemblePredictor
+            from learned_model import ensemble_dynamics
 
-            dyn = SimDynamics(tables, options)
-            dyn.interpolator = EnsemblePredictor(
-                tables, options.lookup, options.joint_obs_weight, int(k or 1), options.linear_bound
-            )
-            return dyn
+            return ensemble_dynamics(tables, options, k=int(k or 1))
         options = dataclasses.replace(options, combine=combine, k=int(k or options.k))
     return SimDynamics(tables, options)
 

@@ -56,10 +56,10 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from learned_model import FIRST_EPOCHS, WARM_EPOCHS, EnsemblePredictor  # noqa: E402
+from learned_model import FIRST_EPOCHS, WARM_EPOCHS, EnsemblePredictor, ensemble_dynamics  # noqa: E402
 from offpolicy_diagnose import put_in_state  # noqa: E402
 
-from rehearsal_data.sim.dynamics import END_REASONS, SimDynamics  # noqa: E402
+from rehearsal_data.sim.dynamics import END_REASONS  # noqa: E402
 from rehearsal_data.train.presets import config_from_keys  # noqa: E402
 from rehearsal_data.train.rollouts import Rollouts  # noqa: E402
 from rehearsal_data.train.sweep import BENCH_EVAL_BUDGET_FACTOR, BENCH_EVAL_EPISODES  # noqa: E402
@@ -126,7 +126,6 @@ class SpreadStop:
     def __init__(self, dynamics: Any, predictor: EnsemblePredictor) -> None:
         self.dynamics, self.predictor = dynamics, predictor
         self.random_steps = dynamics.random_steps
-        self.config = dynamics.config
 
     def step(self, *args: np.ndarray) -> Any:
         batch = self.dynamics.step(*args)
@@ -222,13 +221,10 @@ class SourcedTrainer(Trainer):
 
     def _ensemble(self, rollouts: Rollouts) -> Any:
         """A delta simulator over the rollouts' tables, the ensemble answering its steps."""
-        options = rollouts.dynamics.config
-        predictor = EnsemblePredictor(
-            rollouts.tables, options.lookup, options.joint_obs_weight, options.k,
-            options.linear_bound, seed=self.config.seed, **self.ensemble,
-        )  # fmt: skip
-        dynamics = SimDynamics(rollouts.tables, options)
-        dynamics.interpolator = predictor  # type: ignore[assignment]
+        dynamics = ensemble_dynamics(
+            rollouts.tables, rollouts.dynamics.config, seed=self.config.seed, **self.ensemble
+        )
+        predictor: Any = dynamics.interpolator
         report = predictor.model.report
         self.fits.append(
             {

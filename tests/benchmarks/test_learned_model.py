@@ -25,9 +25,7 @@ EnsembleModel, EnsemblePredictor, WARM_EPOCHS = (
 
 def _dynamics(tables, k: int = 1) -> SimDynamics:
     """The delta simulator with the ensemble answering its steps."""
-    dyn = SimDynamics(tables, SimEnvConfig(next_obs="delta", lookup="joint"))
-    dyn.interpolator = EnsemblePredictor(tables, "joint", 1.0, k)
-    return dyn
+    return learned.ensemble_dynamics(tables, SimEnvConfig(next_obs="delta", lookup="joint"), k=k)
 
 
 @pytest.fixture(scope="module")
@@ -160,8 +158,10 @@ def test_spread_stop_gives_the_rollouts_the_members_disagreement(pendulum) -> No
     the run's ``max_uncertainty`` ends rollouts where the members disagree."""
     t = pendulum
     spread_stop = load_script("rollout_sources").SpreadStop
-    dyn = SimDynamics(t, SimEnvConfig(next_obs="delta", lookup="joint"))
-    dyn.interpolator = p = EnsemblePredictor(t, "joint", 1.0, 1, stop_quantile=0.5)
+    dyn = learned.ensemble_dynamics(
+        t, SimEnvConfig(next_obs="delta", lookup="joint"), k=1, stop_quantile=0.5
+    )
+    p = dyn.interpolator
     o = t.obs[:50].astype(np.float64)
     args = (t.assign_cells(o), o, np.zeros(50, np.int64), np.zeros((50, 1)), np.zeros(50))
     plain, stopped = dyn.step(*args), spread_stop(dyn, p).step(*args)
