@@ -9,10 +9,11 @@ cross-entropy, and stops early on a held-out split (10 % of the transitions, sha
 the members): each member keeps its best epoch by held-out mean squared error, and
 training stops when no member improved by 1 % for ``patience`` epochs.
 
-The prediction is deterministic: the mean over members of their means (reward, change),
-and the mean of their termination probabilities above 0.5. MBPO samples a member and
-its Gaussian instead; for measuring errors against held-out data the mean is the
-model's best guess.
+The prediction is the mean over members of their means (reward, change), and the mean
+of their termination probabilities above 0.5; for measuring errors against held-out
+data the mean is the model's best guess. MBPO samples a member and its Gaussian
+instead; ``predict(..., member=...)`` and ``EnsemblePredictor(member="random")`` take
+one member's mean.
 
 As the branched rollouts' model (:class:`EnsemblePredictor`, for
 ``benchmarks/rollout_sources.py --source ensemble``) the ensemble answers each step's
