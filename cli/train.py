@@ -207,6 +207,14 @@ def train_command(
             rich_help_panel=_EVAL,
         ),
     ] = None,
+    sim_eval_lookup: Annotated[
+        str | None,
+        typer.Option(
+            help="How those simulated episodes answer a step: same (as training), or a "
+            "simulator preset's lookup: paper, default, offpolicy [same].",
+            rich_help_panel=_EVAL,
+        ),
+    ] = None,
     keep_best: Annotated[
         str | None,
         typer.Option(
@@ -264,7 +272,7 @@ def train_command(
             sim_options=sim_options.values, rollouts=rollout_options.values or None, guard=guard_options.values or None, utd=utd,
             recompile=recompile, refit_growth=refit_growth, eval_episodes=eval_episodes, eval_budget=eval_budget,
             separate_eval_env=separate_eval_env, eval_every=eval_every,
-            sim_eval_episodes=sim_eval_episodes, keep_best=keep_best, well_covered=well_covered,
+            sim_eval_episodes=sim_eval_episodes, sim_eval_lookup=sim_eval_lookup, keep_best=keep_best, well_covered=well_covered,
             bc_init=bc_init, bc_top=bc_top,
             bc_epochs=bc_epochs,
         )  # fmt: skip

@@ -381,6 +381,13 @@ class SimEnvConfig:
             states.setflags(write=False)
             object.__setattr__(self, "start_states", states)
 
+    def with_model_of(self, other: SimEnvConfig) -> SimEnvConfig:
+        """This config with ``other``'s answer to a step (its :data:`MODEL_OPTIONS`), and
+        its own starts, horizon, limit and pessimism: e.g. the trainer evaluating in
+        ``SIM_PRESETS["default"]``'s model a policy that rehearsed in another
+        (``--sim-eval-lookup``)."""
+        return dataclasses.replace(self, **{f: getattr(other, f) for f in MODEL_OPTIONS})
+
     def with_start_states(self, states: np.ndarray | None) -> SimEnvConfig:
         """These options with ``start="states"`` resolved: from ``states``, or, with none
         (before a run's first real phase, or measuring a run's policy outside it), from

@@ -35,6 +35,7 @@ __all__ = [
     "NORMALIZER_UPDATES",
     "NO_EVAL_LIMIT",
     "OFF_POLICY",
+    "SIM_EVAL_LOOKUPS",
     "TrainConfig",
     "sim_preset",
 ]
@@ -61,6 +62,8 @@ OFF_POLICY = ("sac", "td3")
 DEFAULT_SCHEDULES = {"on_policy": "real:2048,sim:8192", "off_policy": "real:2048"}
 #: What picks the policy kept in ``RUN_DIR/best`` (``--keep-best``).
 KEEP_BEST = ("auto", "sim", "real", "off")
+#: How the simulated evaluation answers a step: as training does, or as a named preset.
+SIM_EVAL_LOOKUPS = ("same", *SIM_PRESETS)
 #: Which env's steps update the shared normalizer's running statistics.
 NORMALIZER_UPDATES = ("real", "both")
 #: How a run's recorded simulator options read where config.json lacks a key: a config
@@ -140,6 +143,13 @@ class TrainConfig:
         sim_eval_episodes: deterministic episodes in the simulator per evaluation (0:
             skip); they pick the kept policy (``keep_best``) and draw the learning curve
             where the run evaluates in the simulator only.
+        sim_eval_lookup: how the simulator answers the steps of those episodes:
+            ``"same"`` (default), as in training (``sim_options``); or the name of a
+            :data:`~rehearsal_data.sim.options.SIM_PRESETS` entry, whose
+            :data:`~rehearsal_data.sim.options.MODEL_OPTIONS` replace training's (e.g.
+            rollouts from the nearest stored transition whole, judged by
+            ``"default"``'s joint lookup and ``next_obs="delta"``, which predicts a
+            policy's real return far better than stored next observations do).
         separate_eval_env: open a fresh real env for each evaluation (closed after it)
             instead of evaluating on the run's own real env between phases.
         keep_best: which evaluation picks the policy kept in ``RUN_DIR/best`` (the best
@@ -186,6 +196,7 @@ class TrainConfig:
     eval_budget: int | None = None
     eval_every: int = 0
     sim_eval_episodes: int = 5
+    sim_eval_lookup: str = "same"
     separate_eval_env: bool = False
     keep_best: str = "auto"
     well_covered: int = 4
@@ -277,6 +288,14 @@ class TrainConfig:
         _int_at_least("`eval_budget`", self.eval_budget, 0)
         _int_at_least("`eval_every`", self.eval_every, 0)
         _int_at_least("`sim_eval_episodes`", self.sim_eval_episodes, 0)
+        if self.sim_eval_lookup not in SIM_EVAL_LOOKUPS:
+            raise InputError(
+                f"`sim_eval_lookup`: expected one of {list(SIM_EVAL_LOOKUPS)}, got {self.sim_eval_lookup!r}"
+            )
+        if self.sim_eval_lookup != "same" and self.sim is None:
+            raise InputError(
+                f"`sim_eval_lookup` {self.sim_eval_lookup!r}: needs `sim` (an artifact) to evaluate in"
+            )
         _int_at_least("`well_covered`", self.well_covered, 1)
         _int_at_least("`bc_epochs`", self.bc_epochs, 1)
         growth = self.refit_growth

@@ -25,7 +25,7 @@ from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.sim.artifact import SimArtifact
 from rehearsal_data.sim.dynamics import WORST_CASE_STEPS, episode_limit
 from rehearsal_data.sim.env import RehearsalEnv
-from rehearsal_data.sim.options import SimEnvConfig
+from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
 from rehearsal_data.sim.tables import tables_of
 from rehearsal_data.train.config import TrainConfig
 from rehearsal_data.train.envs import SimEnvs
@@ -125,9 +125,12 @@ class Simulator:
         return self.config.sim_options.with_start_states(self.start_states)
 
     def eval_config(self) -> SimEnvConfig:
-        """Options for the sim-vs-real gap: the training lookup, but full episodes from real
-        episode starts and no pessimism, so its return compares with the real env's."""
+        """Options for the sim-vs-real gap: the training lookup (or the preset's that
+        ``sim_eval_lookup`` names), but full episodes from real episode starts and no
+        pessimism, so its return compares with the real env's."""
         base = self.sim_config()
+        if self.config.sim_eval_lookup != "same":
+            base = base.with_model_of(SIM_PRESETS[self.config.sim_eval_lookup])
         return dataclasses.replace(
             base,
             start="episode_starts",

@@ -114,7 +114,10 @@ def test_sim_option_defaults_and_horizon_zero_means_none(tmp_path: Path) -> None
 def test_every_sim_option_is_a_flag_of_train() -> None:
     result = runner.invoke(app, ["train", "--help"], env={"COLUMNS": "200"})
     assert result.exit_code == 0, result.stderr
-    flags = set(re.findall(r"--sim-[a-z-]+", result.stdout)) - {"--sim-eval-episodes"}
+    flags = set(re.findall(r"--sim-[a-z-]+", result.stdout)) - {
+        "--sim-eval-episodes",
+        "--sim-eval-lookup",
+    }
     assert flags == {o.flag("sim") for o in options_of(SimEnvConfig)}
     assert len(flags) == len(dataclasses.fields(SimEnvConfig)) - 1  # all but start_states
     assert "[default: joint]" in result.stdout  # the trainer's preset, not the paper's
@@ -233,6 +236,15 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
         (
             ["--env", "CartPole-v1", "--schedule", "real-only", "--keep-best", "sim"],
             "--keep-best 'sim': needs --sim (an artifact) and --sim-eval-episodes > 0",
+        ),
+        (
+            ["--env", "CartPole-v1", "--schedule", "real-only", "--sim-eval-lookup", "delta"],
+            "--sim-eval-lookup: expected one of ['same', 'paper', 'default', 'offpolicy'], "
+            "got 'delta'",
+        ),
+        (
+            ["--env", "CartPole-v1", "--schedule", "real-only", "--sim-eval-lookup", "default"],
+            "--sim-eval-lookup 'default': needs --sim (an artifact) to evaluate in",
         ),
         (
             ["--env", "CartPole-v1", "--schedule", "real-only", "--keep-best", "last"],

@@ -56,6 +56,22 @@ def test_the_model_keeps_what_a_step_answers_and_nothing_else() -> None:
     assert (model.pessimism, model.horizon, model.time_limit) == ("none", None, None)
 
 
+def test_with_model_of_takes_how_a_step_is_answered_and_nothing_else() -> None:
+    rehearsed = dataclasses.replace(
+        SIM_PRESETS["default"], combine="draw", k=1, next_obs="stored", horizon=5,
+        pessimism="penalty", penalty_coef=2.0, start="any",
+    )  # fmt: skip
+    judged = rehearsed.with_model_of(SIM_PRESETS["offpolicy"])
+    for name in MODEL_OPTIONS:
+        assert getattr(judged, name) == getattr(SIM_PRESETS["offpolicy"], name), name
+    others = {f.name for f in dataclasses.fields(SimEnvConfig)} - set(MODEL_OPTIONS)
+    assert {n: getattr(judged, n) for n in others if n != "start_states"} == {
+        n: getattr(rehearsed, n) for n in others if n != "start_states"
+    }
+    assert (judged.next_obs, judged.combine, judged.k) == ("delta", "linear", 32)
+    assert rehearsed.with_model_of(rehearsed) == rehearsed
+
+
 def test_every_field_but_the_start_states_is_an_option_with_help() -> None:
     names = [f.name for f in dataclasses.fields(SimEnvConfig)]
     assert [o.name for o in options_of(SimEnvConfig)] == [n for n in names if n != "start_states"]

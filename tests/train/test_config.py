@@ -161,6 +161,18 @@ def test_real_evaluation_is_opt_in_with_a_simulator_and_has_its_own_budget() -> 
     assert not nothing.evaluates
 
 
+def test_sim_eval_lookup_is_same_or_a_preset_and_needs_a_simulator() -> None:
+    assert TrainConfig(env_id="Pendulum-v1", out="r", sim="sim").sim_eval_lookup == "same"
+    for name in ("paper", "default", "offpolicy"):
+        TrainConfig(env_id="Pendulum-v1", out="r", sim="sim", sim_eval_lookup=name).validate()
+    with pytest.raises(InputError, match=r"`sim_eval_lookup`: expected one of \['same', 'paper'"):
+        TrainConfig(env_id="Pendulum-v1", out="r", sim="sim", sim_eval_lookup="delta").validate()
+    with pytest.raises(InputError, match="`sim_eval_lookup` 'default': needs `sim`"):
+        TrainConfig(
+            env_id="Pendulum-v1", out="r", schedule="real-only", sim_eval_lookup="default"
+        ).validate()
+
+
 def test_eval_budget_is_checked() -> None:
     with pytest.raises(
         InputError, match=re.escape("`eval_budget`: expected an integer >= 0, got -1")

@@ -295,6 +295,34 @@ def test_simulated_evaluation_is_bounded_where_the_artifact_knows_no_time_limit(
     assert Simulator(artifact, cfg).eval_episode_limit() == WORST_CASE_STEPS
 
 
+def test_simulated_evaluation_answers_with_the_named_presets_lookup(tmp_path) -> None:
+    import dataclasses
+
+    from rehearsal_data.sim.options import SIM_PRESETS
+    from rehearsal_data.train.simulator import Simulator
+
+    _, sim = make_sim(tmp_path, env_id="Pendulum-v1", steps=300, cells=5)
+    stored = {"combine": "draw", "k": 1, "next_obs": "stored", "horizon": 5}
+    artifact = SimArtifact.load(sim)
+    same = Simulator(artifact, tiny_config(tmp_path / "a", sim=sim, sim_options=stored))
+    judged = Simulator(
+        artifact,
+        tiny_config(tmp_path / "b", sim=sim, sim_options=stored, sim_eval_lookup="default"),
+    )
+    # Training's simulator is the same; only the evaluation's answer to a step changes.
+    assert same.sim_config() == judged.sim_config()
+    assert same.eval_config().next_obs == "stored"
+    default = SIM_PRESETS["default"]
+    want = dataclasses.replace(same.eval_config(), lookup=default.lookup, next_obs="delta")
+    assert judged.eval_config() == want
+    assert judged.eval_config().horizon is None  # full episodes, as every evaluation
+    env = judged.eval_env()
+    try:
+        assert env.unwrapped.config.next_obs == "delta"
+    finally:
+        env.close()
+
+
 def _evals(run: Path) -> list[dict[str, str]]:
     return [r for r in RunFolder(run).read_metrics() if r["kind"] == "eval"]
 
