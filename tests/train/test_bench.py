@@ -93,6 +93,11 @@ def test_bad_grids(tmp_path: Path, text: str, message: str) -> None:
         ("sim_eval_episode = 0", "sim_eval_episode: unknown key; did you mean sim_eval_episodes?"),
         ("sim_horizon = -3", "[configs.more]: sim_horizon: expected an integer >= 1, got -3"),
         (
+            'sim_eval_lookup = "delta"',
+            "[configs.more]: `sim_eval_lookup`: expected one of ['same', 'paper', 'default', "
+            "'offpolicy'], got 'delta'",
+        ),
+        (
             'sim_lookup = "nearest"',
             "sim_lookup: expected one of ['action', 'joint'], got 'nearest'",
         ),
