@@ -23,12 +23,17 @@ last checkpoint (policy, critic, normalizer) and last artifact:
    when the action moves by ``--delta`` along a random direction, in the simulator
    against the real env (Pearson correlation over starts and dimensions; 1: the simulator
    responds to the action as the system does, 0: not at all).
+6. With ``--critic-starts N``, the **critic's bias**: from N of the starts, Q(s, a) for
+   an action the policy draws against the soft return that follows on the real env
+   (``--critic-steps`` steps; :func:`critic_bias`).
 
 Each figure is computed for the run's own simulator options and for each
 ``--lookup`` given beside (e.g. ``linear:32``: ``combine="linear", k=32``;
 ``ensemble:K``: ``learned_model.py``'s ensemble, fitted on the run's last artifact, its
-answers clipped to the K nearest stored ones' range when K >= 2), on the same starts and
-actions, so the lever can be read off directly.
+answers clipped to the K nearest stored ones' range when K >= 2; ``preset:NAME``: the
+model of ``SIM_PRESETS[NAME]``, e.g. ``preset:default`` beside a run that rehearsed in
+stored next observations), on the same starts and actions, so the lever can be read off
+directly.
 
 Run (any SAC rehearsal run folder)::
 
@@ -59,6 +64,7 @@ from rehearsal_data.data.policy import MODEL_FILE, NORMALIZER_FILE  # noqa: E402
 from rehearsal_data.data.store import TransitionStore  # noqa: E402
 from rehearsal_data.sim.artifact import SimArtifact  # noqa: E402
 from rehearsal_data.sim.dynamics import END_REASONS, SimDynamics  # noqa: E402
+from rehearsal_data.sim.options import SIM_PRESETS  # noqa: E402
 from rehearsal_data.sim.tables import SimTables, tables_of  # noqa: E402
 from rehearsal_data.train.config import TrainConfig  # noqa: E402
 from rehearsal_data.train.normalize import SharedNormalizer, policy_inputs  # noqa: E402
@@ -85,13 +91,13 @@ def load_run(run: Path) -> dict[str, Any]:
             norm_reward=cfg.normalize_reward,
         )
         normalizer.load(directory / NORMALIZER_FILE)
-    artifact = SimArtifact.load(Path(state.artifact_path or cfg.sim or ""))
+    where = state.artifact_path or cfg.sim  # a real-only run has none: its critic alone
     return {
         "cfg": cfg,
         "state": state,
         "model": model,
         "normalizer": normalizer,
-        "tables": tables_of(artifact),
+        "tables": tables_of(SimArtifact.load(Path(where))) if where else None,
     }
 
 
@@ -117,6 +123,10 @@ def dynamics(tables: SimTables, cfg: TrainConfig, lookup: str | None) -> SimDyna
             from learned_model import ensemble_dynamics
 
             return ensemble_dynamics(tables, options, k=int(k or 1))
+        if combine == "preset":  # a named preset's model, as --sim-eval-lookup takes it
+            if k not in SIM_PRESETS:
+                raise SystemExit(f"--lookup {lookup}: no such preset; one of {list(SIM_PRESETS)}")
+            return SimDynamics(tables, options.with_model_of(SIM_PRESETS[k]))
         options = dataclasses.replace(options, combine=combine, k=int(k or options.k))
     return SimDynamics(tables, options)
 
@@ -273,6 +283,53 @@ def action_response(
     }
 
 
+def critic_bias(
+    run: dict[str, Any], starts: np.ndarray, steps: int, seed: int
+) -> dict[str, float | int]:
+    """The critic's value against what the real env pays: from each start, Q(s, a) for an
+    action a the policy draws, and the soft return that follows for real, ``r_0 +
+    sum_t gamma^t (r_t - alpha log pi(a_t | s_t))`` over ``steps`` real steps (or to a
+    termination), the quantity SAC's Q estimates; both in the critic's reward units.
+    Positive bias: the critic overestimates."""
+    cfg, model, normalizer = run["cfg"], run["model"], run["normalizer"]
+    env = gym.make(cfg.env_id, max_episode_steps=steps + 1)
+    env.reset(seed=seed)
+    torch.manual_seed(seed)
+    scale = normalizer.reward_scale() if normalizer is not None else 1.0
+    alpha = float(torch.exp(model.log_ent_coef.detach())) if hasattr(model, "log_ent_coef") else 0.0
+    gamma = float(model.gamma)
+
+    def act(obs: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, float]:
+        with torch.no_grad():
+            x = torch.as_tensor(policy_inputs(normalizer, obs[None]))
+            a, logp = model.actor.action_log_prob(x)
+        return x, a, float(logp.reshape(-1)[0])
+
+    q, paid = [], []
+    for o in starts:
+        if not put_in_state(env, o):
+            continue
+        x, a, _ = act(o)
+        with torch.no_grad():
+            q.append(float(torch.min(torch.cat(model.critic(x, a), dim=1))))
+        ret, discount, logp = 0.0, 1.0, 0.0  # the first action's entropy is not in Q
+        for _ in range(steps):
+            obs, reward, terminated, _, _ = env.step(model.policy.unscale_action(a.numpy()[0]))
+            ret += discount * (float(reward) * scale - alpha * logp)
+            discount *= gamma
+            if terminated:
+                break
+            _, a, logp = act(np.asarray(obs, dtype=np.float64))
+        paid.append(ret)
+    env.close()
+    bias = np.asarray(q) - np.asarray(paid)
+    return {
+        "starts": len(q), "steps": steps, "mean_q": float(np.mean(q)),
+        "mean_real_soft_return": float(np.mean(paid)), "bias_mean": float(bias.mean()),
+        "bias_std": float(bias.std()),
+    }  # fmt: skip
+
+
 def markdown(results: list[dict[str, Any]]) -> str:
     lines = [
         "| lookup | reward error h=1 / h=H | state error h=1 / h=H | alive at H | target bias (mean ± std) | mean Q | reward / state response corr. |",
@@ -303,13 +360,23 @@ def main() -> None:
     parser.add_argument(
         "--lookup", action="append", default=[], help="COMBINE:K beside the run's, e.g. linear:32"
     )
+    parser.add_argument(
+        "--critic-starts",
+        type=int,
+        default=0,
+        help="also measure the critic against the real soft return from this many starts",
+    )
+    parser.add_argument("--critic-steps", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     run = load_run(args.run)
     rng = np.random.default_rng(args.seed)
     starts = recent_starts(run["cfg"], run["state"].run_id, args.starts, args.recent, rng)
-    results = [diagnose(run, starts, lookup, args) for lookup in [None, *args.lookup]]
+    if run["tables"] is None and not args.critic_starts:
+        raise SystemExit(f"--run {args.run}: no simulator; only --critic-starts measures it")
+    lookups = [None, *args.lookup] if run["tables"] is not None else []
+    results = [diagnose(run, starts, lookup, args) for lookup in lookups]
     report = {
         "run": str(args.run), "env_id": run["cfg"].env_id, "real_steps": run["state"].real_steps,
         "command": "benchmarks/offpolicy_diagnose.py " + " ".join(
@@ -317,6 +384,17 @@ def main() -> None:
         ) + f" --starts {args.starts} --horizon {args.horizon} --seed {args.seed}",
         "results": results,
     }  # fmt: skip
+    if args.critic_starts:
+        critic = critic_bias(run, starts[: args.critic_starts], args.critic_steps, args.seed)
+        report["critic"] = critic
+        report["command"] += (
+            f" --critic-starts {args.critic_starts} --critic-steps {args.critic_steps}"
+        )
+        print(
+            f"critic: mean Q {critic['mean_q']:.2f}, real soft return "
+            f"{critic['mean_real_soft_return']:.2f}, bias {critic['bias_mean']:+.2f} ± "
+            f"{critic['bias_std']:.2f} ({critic['starts']} starts, {critic['steps']} steps)"
+        )
     print(markdown(results))
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
