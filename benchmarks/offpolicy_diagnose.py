@@ -162,14 +162,19 @@ def target(
         x = torch.as_tensor(policy_inputs(normalizer, nxt))
         a, logp = model.actor.action_log_prob(x)
         q = torch.min(torch.cat(model.critic(x, a), dim=1), dim=1).values
-        alpha = (
-            float(torch.exp(model.log_ent_coef.detach())) if hasattr(model, "log_ent_coef") else 0.0
-        )
-        v = (q - alpha * logp.reshape(-1)).numpy()
-    # The critic learned from rewards as the normalizer scales them: its values are in
-    # those units, so the target is too.
-    scale = normalizer.reward_scale() if normalizer is not None else 1.0
-    return reward * scale + float(model.gamma) * (1.0 - done) * v
+        v = (q - entropy_coef(model) * logp.reshape(-1)).numpy()
+    return reward * reward_scale(normalizer) + float(model.gamma) * (1.0 - done) * v
+
+
+def entropy_coef(model: SAC) -> float:
+    """SAC's entropy coefficient α as it stands (0 for a model without one)."""
+    return float(torch.exp(model.log_ent_coef.detach())) if hasattr(model, "log_ent_coef") else 0.0
+
+
+def reward_scale(normalizer: Any) -> float:
+    """What the normalizer multiplies raw rewards by. The critic learned from rewards so
+    scaled: its values are in those units, and so is every return set against them."""
+    return normalizer.reward_scale() if normalizer is not None else 1.0
 
 
 def q_values(
@@ -295,31 +300,30 @@ def critic_bias(
     env = gym.make(cfg.env_id, max_episode_steps=steps + 1)
     env.reset(seed=seed)
     torch.manual_seed(seed)
-    scale = normalizer.reward_scale() if normalizer is not None else 1.0
-    alpha = float(torch.exp(model.log_ent_coef.detach())) if hasattr(model, "log_ent_coef") else 0.0
-    gamma = float(model.gamma)
+    scale, alpha, gamma = reward_scale(normalizer), entropy_coef(model), float(model.gamma)
 
-    def act(obs: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, float]:
+    def act(obs: np.ndarray) -> tuple[np.ndarray, float]:
+        """A scaled action the policy draws at ``obs``, and its log-probability."""
         with torch.no_grad():
-            x = torch.as_tensor(policy_inputs(normalizer, obs[None]))
-            a, logp = model.actor.action_log_prob(x)
-        return x, a, float(logp.reshape(-1)[0])
+            a, logp = model.actor.action_log_prob(
+                torch.as_tensor(policy_inputs(normalizer, obs[None]))
+            )
+        return a.numpy(), float(logp.reshape(-1)[0])
 
     q, paid = [], []
     for o in starts:
         if not put_in_state(env, o):
             continue
-        x, a, _ = act(o)
-        with torch.no_grad():
-            q.append(float(torch.min(torch.cat(model.critic(x, a), dim=1))))
+        a, _ = act(o)
+        q.append(float(q_values(model, normalizer, o[None], a)[0]))
         ret, discount, logp = 0.0, 1.0, 0.0  # the first action's entropy is not in Q
         for _ in range(steps):
-            obs, reward, terminated, _, _ = env.step(model.policy.unscale_action(a.numpy()[0]))
+            obs, reward, terminated, _, _ = env.step(model.policy.unscale_action(a[0]))
             ret += discount * (float(reward) * scale - alpha * logp)
             discount *= gamma
             if terminated:
                 break
-            _, a, logp = act(np.asarray(obs, dtype=np.float64))
+            a, logp = act(np.asarray(obs, dtype=np.float64))
         paid.append(ret)
     env.close()
     bias = np.asarray(q) - np.asarray(paid)
@@ -371,10 +375,10 @@ def main() -> None:
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     run = load_run(args.run)
-    rng = np.random.default_rng(args.seed)
-    starts = recent_starts(run["cfg"], run["state"].run_id, args.starts, args.recent, rng)
     if run["tables"] is None and not args.critic_starts:
         raise SystemExit(f"--run {args.run}: no simulator; only --critic-starts measures it")
+    rng = np.random.default_rng(args.seed)
+    starts = recent_starts(run["cfg"], run["state"].run_id, args.starts, args.recent, rng)
     lookups = [None, *args.lookup] if run["tables"] is not None else []
     results = [diagnose(run, starts, lookup, args) for lookup in lookups]
     report = {
