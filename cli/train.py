@@ -210,8 +210,9 @@ def train_command(
     sim_eval_lookup: Annotated[
         str | None,
         typer.Option(
-            help="How those simulated episodes answer a step: same (as training), or a "
-            "simulator preset's lookup: paper, default, offpolicy [same].",
+            help="How those simulated episodes answer a step: same (as training), or as a "
+            "simulator preset's model (its lookup, next-obs rule, k, combine, termination): "
+            "paper, default, offpolicy [same].",
             rich_help_panel=_EVAL,
         ),
     ] = None,

@@ -148,8 +148,9 @@ class TrainConfig:
             :data:`~rehearsal_data.sim.options.SIM_PRESETS` entry, whose
             :data:`~rehearsal_data.sim.options.MODEL_OPTIONS` replace training's (e.g.
             rollouts from the nearest stored transition whole, judged by
-            ``"default"``'s joint lookup and ``next_obs="delta"``, which predicts a
-            policy's real return far better than stored next observations do).
+            ``"default"``'s joint lookup and ``next_obs="delta"``: on Reacher-v5 that put
+            such runs' policies within 0.6 of their real return, against 5–7 below it
+            in their own model; on Hopper-v5 neither was reliably closer).
         separate_eval_env: open a fresh real env for each evaluation (closed after it)
             instead of evaluating on the run's own real env between phases.
         keep_best: which evaluation picks the policy kept in ``RUN_DIR/best`` (the best
