@@ -36,7 +36,7 @@ _OLD_FLAGS = {
     "sim",
     into="sim_options",
     defaults=UNTRAINED,
-    default_note="a --policy run's own, else",
+    default_note="the model a --policy run judged its policies in, else",
     panel="Simulator options",
     exclude=(
         "pessimism",
@@ -137,9 +137,9 @@ def eval_sim_command(
         if not (steps.isdigit() and int(steps) >= 1):
             raise InputError(f"--horizon-steps: expected an integer >= 1, got {steps}")
     from rehearsal_data.sim.eval_sim import eval_sim_report, measured_options
-    from rehearsal_data.train.run import trained_sim_options
+    from rehearsal_data.train.run import judged_sim_options
 
-    trained = trained_sim_options(policy) if policy is not None else None
+    trained = judged_sim_options(policy) if policy is not None else None
     config = measured_options(trained, sim_options.values)
     check_artifact(artifact)
     report = eval_sim_report(

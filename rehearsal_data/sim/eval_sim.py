@@ -31,8 +31,8 @@ def measured_options(
     """The simulator as it is trained in, under the options ``given``.
 
     Args:
-        trained: the options a run trained with
-            (:func:`rehearsal_data.train.run.trained_sim_options`); None: :data:`UNTRAINED`.
+        trained: the options a run judged its policies with
+            (:func:`rehearsal_data.train.run.judged_sim_options`); None: :data:`UNTRAINED`.
         given: options by field name, as a flag or a dict gives them; they win.
 
     A run that started at its last real phase's states (``"states"``) is measured from the

@@ -41,7 +41,7 @@ from rehearsal_data.data.policy import (
 )
 from rehearsal_data.errors import InputError
 from rehearsal_data.killpoints import kill_point
-from rehearsal_data.sim.options import SimEnvConfig
+from rehearsal_data.sim.options import SIM_PRESETS, SimEnvConfig
 from rehearsal_data.train.config import TrainConfig
 
 __all__ = [
@@ -49,6 +49,7 @@ __all__ = [
     "METRIC_COLUMNS",
     "RunFolder",
     "RunState",
+    "judged_sim_options",
     "run_summary",
     "trained_sim_options",
     "undo_new_run",
@@ -514,18 +515,39 @@ def _guard_summary(guard_state: dict[str, Any]) -> dict[str, Any] | None:
     return {k: guard_state.get(k, 0) for k in ("kept", "rolled_back", "scale", "probes")}
 
 
-def trained_sim_options(path: str | Path) -> SimEnvConfig | None:
-    """The simulator a ``rehearsal train`` run trained in: the options its ``config.json``
-    records, for the run folder ``path`` names (:func:`~rehearsal_data.data.policy.find_run_folder`:
-    the folder, a checkpoint in it, or a model file in one); None if it names no run.
-
-    ``start="states"`` is returned as recorded; :meth:`SimEnvConfig.with_start_states`
-    resolves it, as the trainer does (:meth:`.simulator.Simulator.sim_config`).
-    """
+def _run_config(path: str | Path) -> TrainConfig | None:
+    """The ``config.json`` of the run folder ``path`` names
+    (:func:`~rehearsal_data.data.policy.find_run_folder`: the folder, a checkpoint in it,
+    or a model file in one); None if it names no run."""
     found = find_run_folder(path)
     if found is None:
         return None
     run = RunFolder(found)
     if not run.is_run():
         return None
-    return TrainConfig.load(run.config_path).sim_options
+    return TrainConfig.load(run.config_path)
+
+
+def trained_sim_options(path: str | Path) -> SimEnvConfig | None:
+    """The simulator a ``rehearsal train`` run trained in: the options its ``config.json``
+    records, for the run folder ``path`` names (the folder, a checkpoint in it, or a model
+    file in one); None if it names no run.
+
+    ``start="states"`` is returned as recorded; :meth:`SimEnvConfig.with_start_states`
+    resolves it, as the trainer does (:meth:`.simulator.Simulator.sim_config`).
+    """
+    config = _run_config(path)
+    return None if config is None else config.sim_options
+
+
+def judged_sim_options(path: str | Path) -> SimEnvConfig | None:
+    """The simulator a ``rehearsal train`` run judged its policies in (its simulated
+    evaluation, which ``--keep-best sim`` picks by): :func:`trained_sim_options`, with the
+    model of the run's ``sim_eval_lookup`` preset when that is not ``"same"``
+    (:meth:`SimEnvConfig.with_model_of`); None if ``path`` names no run."""
+    config = _run_config(path)
+    if config is None:
+        return None
+    if config.sim_eval_lookup == "same":
+        return config.sim_options
+    return config.sim_options.with_model_of(SIM_PRESETS[config.sim_eval_lookup])
