@@ -362,6 +362,13 @@ class TrainConfig:
                 "`guard` 'twin': a real-only twin beside off-policy rehearsal needs `algo` sac "
                 "or td3, `sim` (an artifact) and a rollout ratio > 0 (--rollout-ratio)"
             )
+        if self.rollouts.conservative and not self.rehearses_off_policy:
+            raise InputError(
+                f"the conservative critic term {self.rollouts.conservative} "
+                "(--rollout-conservative): acts on the simulated rows of the critic's batches, "
+                "so it needs `algo` sac or td3, `sim` (an artifact) and a rollout ratio > 0 "
+                "(--rollout-ratio)"
+            )
         if self.bc_init and self.sim is None and self.dataset is None:
             raise InputError("`bc_init`: needs past data, give `sim` (an artifact) or `dataset`")
         return self

@@ -133,6 +133,8 @@ class MixedReplayBuffer(ReplayBuffer):
         simulated: the :class:`SimulatedBuffer`.
         real_sampled: real transitions handed out in batches so far.
         sim_sampled: simulated transitions handed out in batches so far.
+        last_batch: the last batch handed out and its ``(real, simulated)`` rows (None
+            before the first): what :mod:`.conservative` reads at the critic's update.
     """
 
     def __init__(
@@ -168,6 +170,7 @@ class MixedReplayBuffer(ReplayBuffer):
         self.simulated = SimulatedBuffer(sim_size, observation_space, action_space, device=device)
         self.real_sampled = 0
         self.sim_sampled = 0
+        self.last_batch: tuple[ReplayBufferSamples, int, int] | None = None
 
     def split(self, batch_size: int) -> tuple[int, int]:
         """``(real, simulated)`` rows of a batch of ``batch_size`` as things stand now."""
@@ -182,14 +185,17 @@ class MixedReplayBuffer(ReplayBuffer):
         real = super().sample(n_real, env=env)
         self.real_sampled += n_real
         if n_sim == 0:
+            self.last_batch = (real, n_real, 0)
             return real
         sim = self.simulated.sample(n_sim, env=env)
         self.sim_sampled += n_sim
         # Fields SB3 leaves None (e.g. n-step ``discounts``) stay None.
-        return ReplayBufferSamples._make(
+        batch = ReplayBufferSamples._make(
             None if a is None or b is None else torch.cat((a, b), dim=0)
             for a, b in zip(real, sim, strict=True)
         )
+        self.last_batch = (batch, n_real, n_sim)
+        return batch
 
 
 def real_states(buffer: ReplayBuffer, recent_n: int = 0) -> np.ndarray:

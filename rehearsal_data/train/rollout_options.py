@@ -80,6 +80,11 @@ class RolloutConfig:
             exceeds this (None: keep all).
         noise: TD3's exploration noise for rollouts (std in [-1, 1] action units); SAC
             samples its own stochastic policy.
+        conservative: beta of a conservative critic term on simulated states (COMBO's,
+            :mod:`.conservative`): each critic update also lowers the mean Q of the
+            current policy's actions at the batch's simulated states and raises the mean
+            Q of the batch's real (state, action) pairs, by ``beta × (E_sim Q − E_real Q)``
+            added to the critic's loss. 0 (the default): SB3's critic loss as it is.
     """
 
     ratio: float = option(
@@ -106,6 +111,11 @@ class RolloutConfig:
     )
     noise: float = option(
         0.1, help="TD3's rollout exploration noise (std in [-1, 1] action units)."
+    )
+    conservative: float = option(
+        0.0,
+        help="Beta of a conservative critic term (COMBO's): lower Q of the policy's actions "
+        "at simulated states, raise Q of real pairs; 0: off.",
     )
 
     def __post_init__(self) -> None:
@@ -135,8 +145,10 @@ class RolloutConfig:
                 f"expected a number >= 0 or none, got {self.max_uncertainty!r}",
                 RolloutConfig,
             )
-        if not (_number(self.noise) and float(self.noise) >= 0):
-            raise OptionError("noise", f"expected a number >= 0, got {self.noise!r}", RolloutConfig)
+        for name in ("noise", "conservative"):
+            value = getattr(self, name)
+            if not (_number(value) and float(value) >= 0):
+                raise OptionError(name, f"expected a number >= 0, got {value!r}", RolloutConfig)
 
     def horizon_at(self, real_steps: int) -> int:
         """The rollout horizon after ``real_steps`` real steps."""

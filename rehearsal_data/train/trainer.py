@@ -65,6 +65,7 @@ from rehearsal_data.train.algorithms import (
 from rehearsal_data.train.bc import behaviour_clone
 from rehearsal_data.train.callbacks import PhaseBudget, PhaseStats, RealProgress
 from rehearsal_data.train.config import NO_EVAL_LIMIT, OFF_POLICY, TrainConfig
+from rehearsal_data.train.conservative import attach_conservative
 from rehearsal_data.train.envs import (
     RealEnvs,
     SimEnvs,
@@ -213,6 +214,12 @@ class Trainer:
             # off from its phase): it is a policy this run evaluated, so it stays the bar.
             self.state.best = self.folder.read_best() or self.state.best
         self.model.set_logger(configure(str(self.folder.tensorboard / "sb3"), ["tensorboard"]))
+        # Not saved with the model: attached to the built or loaded one alike.
+        self.conservative = (
+            attach_conservative(self.model, cfg.rollouts.conservative)
+            if cfg.rollouts.conservative
+            else None
+        )
         if self.twin is not None:
             self.twin.set_logger(configure(str(self.folder.tensorboard / "twin"), ["tensorboard"]))
         self.metrics = RunMetrics(self.folder)

@@ -294,6 +294,15 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
             ["--env", "CartPole-v1", "--sim-uncertainty-weights", "1,1", "--schedule", "real-only"],
             "--sim-uncertainty-weights: expected 3 or 4 finite weights",
         ),
+        (
+            ["--env", "Pendulum-v1", "--algo", "sac", "--rollout-conservative", "-1"],
+            "--rollout-conservative: expected a number >= 0, got -1.0",
+        ),
+        (
+            ["--env", "Pendulum-v1", "--algo", "sac", "--rollout-conservative", "1"],
+            "the conservative critic term 1.0 (--rollout-conservative): acts on the simulated "
+            "rows of the critic's batches, so it needs --algo sac or td3, --sim (an artifact)",
+        ),
     ],
 )
 def test_bad_input_exits_2_with_one_line(tmp_path: Path, args: list[str], message: str) -> None:

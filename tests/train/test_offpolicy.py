@@ -11,8 +11,8 @@ from rehearsal_data.errors import InputError
 from rehearsal_data.train.config import TrainConfig
 from rehearsal_data.train.replay import MixedReplayBuffer
 from rehearsal_data.train.run import RunFolder
-from rehearsal_data.train.trainer import Trainer, train
-from tests.train.trainer_helpers import make_sim, run_transitions, tiny_config
+from rehearsal_data.train.trainer import Trainer
+from tests.train.trainer_helpers import crash_in_recompile, make_sim, run_transitions, tiny_config
 
 OFF = {"learning_starts": 50, "batch_size": 32}
 ROLLOUTS = {"every": 50, "count": 64, "horizon": "3", "ratio": 0.5}
@@ -75,20 +75,7 @@ def test_ratio_zero_learns_from_real_data_only_and_the_simulator_still_picks_the
 
 def test_a_crashed_off_policy_run_resumes_with_its_buffers_rebuilt(tmp_path, monkeypatch) -> None:
     data, sim = make_sim(tmp_path)
-    cfg = _config(tmp_path, sim, real_budget=300)
-    calls = {"n": 0}
-    original = Trainer._after_real_phase
-
-    def crash_in_second_recompile(self):
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise KeyboardInterrupt  # the process dies; only the disk survives
-        original(self)
-
-    monkeypatch.setattr(Trainer, "_after_real_phase", crash_in_second_recompile)
-    with pytest.raises(KeyboardInterrupt):
-        train(cfg)
-    monkeypatch.setattr(Trainer, "_after_real_phase", original)
+    crash_in_recompile(monkeypatch, _config(tmp_path, sim, real_budget=300))
     resumed = Trainer(TrainConfig(env_id="Pendulum-v1", out=str(tmp_path / "run")), resume=True)
     summary = resumed.run()
     assert summary["real_steps"] == 300

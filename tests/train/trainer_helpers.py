@@ -84,3 +84,28 @@ def train_own_env(root: Path, env_id: str = "tests.own_envs:Drift") -> tuple[Pat
     out = root / "run"
     cfg = tiny_config(out, env_id=env_id, real_budget=128, schedule="real-only:128")
     return out, Trainer(cfg).run()
+
+
+def crash_in_recompile(monkeypatch: Any, cfg: TrainConfig, n: int = 2, seen: Any = None) -> None:
+    """Train ``cfg`` until the process "dies" in its ``n``-th recompile (only the disk
+    survives), calling ``seen(trainer)`` at each recompile first; the trainer is restored
+    after."""
+    import pytest
+
+    from rehearsal_data.train.trainer import Trainer, train
+
+    calls = {"n": 0}
+    original = Trainer._after_real_phase
+
+    def crash(self: Trainer) -> None:
+        calls["n"] += 1
+        if seen is not None:
+            seen(self)
+        if calls["n"] == n:
+            raise KeyboardInterrupt
+        original(self)
+
+    monkeypatch.setattr(Trainer, "_after_real_phase", crash)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg)
+    monkeypatch.setattr(Trainer, "_after_real_phase", original)
