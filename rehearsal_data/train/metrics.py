@@ -58,6 +58,7 @@ class RunMetrics:
         reason: str | None,
         rollouts: RolloutStats | None = None,
         guard: tuple[str | None, float] | None = None,
+        conservative_gap: float | None = None,
     ) -> None:
         """Record a finished phase (``state`` already counts it).
 
@@ -65,7 +66,9 @@ class RunMetrics:
         ``guard``: the rehearsal guard's verdict on the phase (``kept``, ``rolled back``
         or None when it judged nothing) and the next rehearsal's scale.
         ``sim_sampled_share`` is the share of simulated transitions in the gradient
-        batches so far.
+        batches so far. ``conservative_gap``: the conservative critic term's mean gap
+        (``mean Q(s, π(s))`` at simulated states − ``mean Q(s, a)`` of real pairs, per
+        head) over the phase's critic updates (None: no term, or no update added it).
         """
         sampled = state.real_sampled + state.sim_sampled
         self._write(
@@ -95,6 +98,7 @@ class RunMetrics:
                 "rollout_seconds": round(rollouts.seconds, 2) if rollouts else None,
                 "guard": guard[0] if guard else None,
                 "guard_scale": guard[1] if guard else None,
+                "conservative_gap": conservative_gap,
             },
             # Real and simulated training returns are different quantities: two curves.
             rename={"train_return": f"{phase.kind}_train_return"},

@@ -89,6 +89,7 @@ METRIC_COLUMNS = (
     "guard",
     "guard_scale",
     "sim_eval_steps",
+    "conservative_gap",
 )
 
 

@@ -488,6 +488,7 @@ class Trainer:
                 getattr(self.schedule, "reason", None),
                 rollout_stats,
                 guard=self._guard_column(verdict),
+                conservative_gap=self.conservative.take_gap() if self.conservative else None,
             )
             self._checkpoint()
         if cfg.evaluates and (self.policy_changed or state.last_eval_real_steps is None):

@@ -5,6 +5,8 @@ the trainer attaches it to the built and the resumed model."""
 
 from __future__ import annotations
 
+import csv
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -15,7 +17,7 @@ from rehearsal_data.errors import InputError
 from rehearsal_data.train.config import TrainConfig
 from rehearsal_data.train.conservative import ConservativeTerm, attach_conservative
 from rehearsal_data.train.replay import MixedReplayBuffer
-from rehearsal_data.train.trainer import Trainer
+from rehearsal_data.train.trainer import Trainer, train
 from tests.train.test_offpolicy import ROLLOUTS, _config
 from tests.train.trainer_helpers import crash_in_recompile, make_sim
 
@@ -122,7 +124,20 @@ def test_the_trainer_attaches_it_to_the_built_and_the_resumed_model(tmp_path, mo
     assert summary["real_steps"] == 300
     assert resumed.config.rollouts.conservative == 1.0  # read back from config.json
     assert resumed.conservative is not None and resumed.conservative.model is resumed.model
-    assert resumed.conservative.updates > 0  # the loaded model's updates add it too
+    # The loaded model's updates add it too: the phase it trained has the mean gap. (The
+    # phase the crash cut off is not trained again: its real steps were recorded.)
+    with open(tmp_path / "run" / "metrics.csv", newline="") as fh:
+        rows = {r["phase"]: r for r in csv.DictReader(fh) if r["kind"] == "real"}
+    assert np.isfinite(float(rows["0"]["conservative_gap"]))  # the first process's
+    assert np.isfinite(float(rows["2"]["conservative_gap"]))  # the resumed one's
+
+
+def test_without_the_term_metrics_have_no_gap(tmp_path) -> None:
+    _, sim = make_sim(tmp_path)
+    train(_config(tmp_path, sim, real_budget=300))
+    with open(tmp_path / "run" / "metrics.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows and all(r["conservative_gap"] == "" for r in rows)
 
 
 def test_it_is_refused_where_no_simulated_rows_can_come(tmp_path) -> None:
