@@ -369,6 +369,12 @@ class TrainConfig:
                 "so it needs `algo` sac or td3, `sim` (an artifact) and a rollout ratio > 0 "
                 "(--rollout-ratio)"
             )
+        if self.rollouts.actor == "real" and not self.rehearses_off_policy:
+            raise InputError(
+                "the actor at real states only (--rollout-actor real): takes the simulated "
+                "rows out of the actor's batches, so it needs `algo` sac or td3, `sim` (an "
+                "artifact) and a rollout ratio > 0 (--rollout-ratio)"
+            )
         if self.bc_init and self.sim is None and self.dataset is None:
             raise InputError("`bc_init`: needs past data, give `sim` (an artifact) or `dataset`")
         return self

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
-from rehearsal_data.options import OptionError, option
+from rehearsal_data.options import OptionError, check_choices, option
 
 __all__ = ["RolloutConfig", "parse_horizon"]
 
@@ -85,6 +85,10 @@ class RolloutConfig:
             current policy's actions at the batch's simulated states and raises the mean
             Q of the batch's real (state, action) pairs, by ``beta × (E_sim Q − E_real Q)``
             added to the critic's loss. 0 (the default): SB3's critic loss as it is.
+        actor: the states the actor (and SAC's entropy coefficient) learns at: ``"all"``
+            (the default, SB3's way) the whole mixed batch; ``"real"`` the batch's real
+            rows only, the simulated ones still teaching the critic
+            (:mod:`.actor_states`).
     """
 
     ratio: float = option(
@@ -117,8 +121,14 @@ class RolloutConfig:
         help="Beta of a conservative critic term (COMBO's): lower Q of the policy's actions "
         "at simulated states, raise Q of real pairs; 0: off.",
     )
+    actor: Literal["all", "real"] = option(
+        "all",
+        help="States the actor learns at: all (the mixed batch) or real (its real rows only; "
+        "simulated rows still teach the critic).",
+    )
 
     def __post_init__(self) -> None:
+        check_choices(self)
         if not (_number(self.ratio) and 0.0 <= float(self.ratio) < 1.0):
             raise OptionError(
                 "ratio", f"expected a share in [0, 1), got {self.ratio!r}", RolloutConfig

@@ -56,6 +56,7 @@ from rehearsal_data.data.spaces import box_shape
 from rehearsal_data.data.store import TransitionStore
 from rehearsal_data.errors import InputError, RehearsalError
 from rehearsal_data.killpoints import kill_point
+from rehearsal_data.train.actor_states import attach_real_state_actor
 from rehearsal_data.train.algorithms import (
     build_model,
     load_model,
@@ -219,6 +220,9 @@ class Trainer:
             attach_conservative(self.model, cfg.rollouts.conservative)
             if cfg.rollouts.conservative
             else None
+        )
+        self.real_state_actor = (
+            attach_real_state_actor(self.model) if cfg.rollouts.actor == "real" else None
         )
         if self.twin is not None:
             self.twin.set_logger(configure(str(self.folder.tensorboard / "twin"), ["tensorboard"]))

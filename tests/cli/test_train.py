@@ -303,6 +303,15 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
             "the conservative critic term 1.0 (--rollout-conservative): acts on the simulated "
             "rows of the critic's batches, so it needs --algo sac or td3, --sim (an artifact)",
         ),
+        (
+            ["--env", "Pendulum-v1", "--algo", "sac", "--rollout-actor", "sim"],
+            "--rollout-actor: expected one of ['all', 'real'], got 'sim'",
+        ),
+        (
+            ["--env", "Pendulum-v1", "--algo", "sac", "--rollout-actor", "real"],
+            "the actor at real states only (--rollout-actor real): takes the simulated rows "
+            "out of the actor's batches, so it needs --algo sac or td3, --sim (an artifact)",
+        ),
     ],
 )
 def test_bad_input_exits_2_with_one_line(tmp_path: Path, args: list[str], message: str) -> None:
