@@ -30,7 +30,7 @@ from typing import Any
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from rehearsal_data.train.replay import MixedReplayBuffer
+from rehearsal_data.train.replay import last_mixed_batch
 
 __all__ = ["RealStateActor", "attach_real_state_actor"]
 
@@ -51,13 +51,8 @@ class RealStateActor:
     def _real_obs(self) -> torch.Tensor | None:
         """The real rows' observations of the batch SB3 drew; None if it had no simulated
         rows (SB3's gradient is then the real rows' already) or no real ones."""
-        buffer = getattr(self.model, "replay_buffer", None)
-        if not isinstance(buffer, MixedReplayBuffer) or buffer.last_batch is None:
-            return None
-        batch, n_real, n_sim = buffer.last_batch
-        if n_sim == 0 or n_real == 0:
-            return None
-        return batch.observations[:n_real]
+        mixed = last_mixed_batch(self.model)
+        return None if mixed is None else mixed[0].observations[: mixed[1]]
 
     def actor_loss(self, obs: torch.Tensor) -> torch.Tensor:
         """The actor's loss at ``obs``, as SB3's ``train()`` writes it."""
@@ -77,27 +72,28 @@ class RealStateActor:
             _, log_prob = model.actor.action_log_prob(obs)
         return -(model.log_ent_coef * (log_prob.reshape(-1, 1) + model.target_entropy)).mean()
 
-    def on_actor_step(self, optimizer: Any, _args: Any, _kwargs: Any) -> None:
-        """The actor optimizer's step pre-hook: the real rows' gradient replaces SB3's."""
+    def _replace_gradient(self, optimizer: Any, loss: Any) -> bool:
+        """Put ``loss(real rows)``'s gradient in place of the one SB3 left in
+        ``optimizer``'s parameters; False (nothing done) without a mixed batch."""
         obs = self._real_obs()
         if obs is None:
-            return
+            return False
         optimizer.zero_grad()
         with torch.enable_grad():
-            self.actor_loss(obs).backward()
-        self.updates += 1
+            loss(obs).backward()
+        return True
+
+    def on_actor_step(self, optimizer: Any, _args: Any, _kwargs: Any) -> None:
+        """The actor optimizer's step pre-hook: the real rows' gradient replaces SB3's."""
+        if self._replace_gradient(optimizer, self.actor_loss):
+            self.updates += 1
 
     def on_entropy_step(self, optimizer: Any, _args: Any, _kwargs: Any) -> None:
         """SAC's entropy coefficient step pre-hook: keep α as SB3 used it (the actor's loss
         takes it), and put the real rows' gradient in place of SB3's."""
         model: Any = self.model
         self._ent_coef = torch.exp(model.log_ent_coef.detach()).clone()
-        obs = self._real_obs()
-        if obs is None:
-            return
-        optimizer.zero_grad()
-        with torch.enable_grad():
-            self.entropy_loss(obs).backward()
+        self._replace_gradient(optimizer, self.entropy_loss)
 
 
 def attach_real_state_actor(model: BaseAlgorithm) -> RealStateActor:

@@ -26,7 +26,7 @@ from typing import Any
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from rehearsal_data.train.replay import MixedReplayBuffer
+from rehearsal_data.train.replay import last_mixed_batch
 
 __all__ = ["ConservativeTerm", "attach_conservative"]
 
@@ -51,12 +51,10 @@ class ConservativeTerm:
     def gap(self) -> torch.Tensor | None:
         """``Σ_heads (mean_sim Q(s, π(s)) − mean_real Q(s, a))`` on the buffer's last
         batch, with a gradient to the critic only; None without simulated rows."""
-        buffer = getattr(self.model, "replay_buffer", None)
-        if not isinstance(buffer, MixedReplayBuffer) or buffer.last_batch is None:
+        mixed = last_mixed_batch(self.model)
+        if mixed is None:
             return None
-        batch, n_real, n_sim = buffer.last_batch
-        if n_sim == 0 or n_real == 0:
-            return None
+        batch, n_real = mixed
         critic, actor = self.model.critic, self.model.actor  # type: ignore[attr-defined]
         sim_obs = batch.observations[n_real:]
         with torch.no_grad():

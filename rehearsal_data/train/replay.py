@@ -36,7 +36,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from rehearsal_data.errors import InputError
 
-__all__ = ["MixedReplayBuffer", "SimulatedBuffer", "real_states"]
+__all__ = ["MixedReplayBuffer", "SimulatedBuffer", "last_mixed_batch", "real_states"]
 
 
 class SimulatedBuffer(ReplayBuffer):
@@ -134,7 +134,8 @@ class MixedReplayBuffer(ReplayBuffer):
         real_sampled: real transitions handed out in batches so far.
         sim_sampled: simulated transitions handed out in batches so far.
         last_batch: the last batch handed out and its ``(real, simulated)`` rows (None
-            before the first): what :mod:`.conservative` reads at the critic's update.
+            before the first): what :mod:`.conservative` and :mod:`.actor_states` read
+            at the update (:func:`last_mixed_batch`).
     """
 
     def __init__(
@@ -196,6 +197,19 @@ class MixedReplayBuffer(ReplayBuffer):
         )
         self.last_batch = (batch, n_real, n_sim)
         return batch
+
+
+def last_mixed_batch(model: Any) -> tuple[ReplayBufferSamples, int] | None:
+    """The batch ``model``'s mixed buffer handed out last and its real rows (they come
+    first); None if it is no :class:`MixedReplayBuffer`, has handed out nothing yet, or
+    the batch lacked simulated or real rows."""
+    buffer = getattr(model, "replay_buffer", None)
+    if not isinstance(buffer, MixedReplayBuffer) or buffer.last_batch is None:
+        return None
+    batch, n_real, n_sim = buffer.last_batch
+    if n_sim == 0 or n_real == 0:
+        return None
+    return batch, n_real
 
 
 def real_states(buffer: ReplayBuffer, recent_n: int = 0) -> np.ndarray:
