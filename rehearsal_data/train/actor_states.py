@@ -20,6 +20,10 @@ before its ``step()``; it zeroes the gradient SB3 computed on the whole batch an
 the real rows' one in its place. Batches without simulated rows are left as they are. A
 hook is not saved with the model, so it is attached again whenever a model is built or
 loaded. SB3's logged ``train/actor_loss`` stays its own, over the whole batch.
+
+Measured on Reacher-v5 (the linear fit, UTD 2, 3 seeds) it is no lever: the critic
+still overestimates as much, and the late mean is -16.7 against -23.4 without it
+(docs/benchmarks.md, "Which half of the simulated answer harms").
 """
 
 from __future__ import annotations

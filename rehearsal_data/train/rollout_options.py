@@ -88,7 +88,7 @@ class RolloutConfig:
         actor: the states the actor (and SAC's entropy coefficient) learns at: ``"all"``
             (the default, SB3's way) the whole mixed batch; ``"real"`` the batch's real
             rows only, the simulated ones still teaching the critic
-            (:mod:`.actor_states`).
+            (:mod:`.actor_states`; no lever on Reacher-v5, docs/benchmarks.md).
     """
 
     ratio: float = option(
