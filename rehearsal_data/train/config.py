@@ -357,24 +357,23 @@ class TrainConfig:
             raise InputError(
                 f"`guard` {self.guard.mode!r}: judges rehearsals, so it needs `sim` (an artifact)"
             )
-        if self.guard.twin and not self.rehearses_off_policy:
-            raise InputError(
-                "`guard` 'twin': a real-only twin beside off-policy rehearsal needs `algo` sac "
-                "or td3, `sim` (an artifact) and a rollout ratio > 0 (--rollout-ratio)"
-            )
-        if self.rollouts.conservative and not self.rehearses_off_policy:
-            raise InputError(
+        # What acts on simulated rows in the gradient batches needs off-policy rehearsal.
+        needs = "`algo` sac or td3, `sim` (an artifact) and a rollout ratio > 0 (--rollout-ratio)"
+        for on, what in (
+            (self.guard.twin, "`guard` 'twin': a real-only twin beside off-policy rehearsal"),
+            (
+                self.rollouts.conservative,
                 f"the conservative critic term {self.rollouts.conservative} "
-                "(--rollout-conservative): acts on the simulated rows of the critic's batches, "
-                "so it needs `algo` sac or td3, `sim` (an artifact) and a rollout ratio > 0 "
-                "(--rollout-ratio)"
-            )
-        if self.rollouts.actor == "real" and not self.rehearses_off_policy:
-            raise InputError(
+                "(--rollout-conservative): acts on the simulated rows of the critic's batches, so it",
+            ),
+            (
+                self.rollouts.actor == "real",
                 "the actor at real states only (--rollout-actor real): takes the simulated "
-                "rows out of the actor's batches, so it needs `algo` sac or td3, `sim` (an "
-                "artifact) and a rollout ratio > 0 (--rollout-ratio)"
-            )
+                "rows out of the actor's batches, so it",
+            ),
+        ):
+            if on and not self.rehearses_off_policy:
+                raise InputError(f"{what} needs {needs}")
         if self.bc_init and self.sim is None and self.dataset is None:
             raise InputError("`bc_init`: needs past data, give `sim` (an artifact) or `dataset`")
         return self
