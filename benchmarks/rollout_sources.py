@@ -78,6 +78,7 @@ class _Step:
     reward: np.ndarray
     terminated: np.ndarray
     end_reason: np.ndarray
+    stitch_distance: np.ndarray
     uncertainty: np.ndarray
     steps: np.ndarray
 
@@ -115,7 +116,8 @@ class RealDynamics:
             next_obs[i], reward[i], terminated[i] = nxt, r, term
         self.steps_taken += n
         end = np.where(terminated, _TERMINATED, 0).astype(np.int8)
-        return _Step(next_obs, cells, reward, terminated, end, np.zeros(n), steps + 1)
+        # The real env steps from the state itself: no stitch, no uncertainty.
+        return _Step(next_obs, cells, reward, terminated, end, np.zeros(n), np.zeros(n), steps + 1)
 
 
 class SpreadStop:

@@ -357,7 +357,8 @@ class TrainConfig:
             raise InputError(
                 f"`guard` {self.guard.mode!r}: judges rehearsals, so it needs `sim` (an artifact)"
             )
-        # What acts on simulated rows in the gradient batches needs off-policy rehearsal.
+        # What acts on the rollouts or on simulated rows in the gradient batches needs off-policy
+        # rehearsal.
         needs = "`algo` sac or td3, `sim` (an artifact) and a rollout ratio > 0 (--rollout-ratio)"
         for on, what in (
             (self.guard.twin, "`guard` 'twin': a real-only twin beside off-policy rehearsal"),
@@ -370,6 +371,14 @@ class TrainConfig:
                 self.rollouts.actor == "real",
                 "the actor at real states only (--rollout-actor real): takes the simulated "
                 "rows out of the actor's batches, so it",
+            ),
+            *(
+                (
+                    getattr(self.rollouts, name) is not None,
+                    f"the rollout cut {getattr(self.rollouts, name)} (--rollout-"
+                    f"{name.replace('_', '-')}): ends branched rollouts, so it",
+                )
+                for name in ("max_uncertainty", "max_distance")
             ),
         ):
             if on and not self.rehearses_off_policy:

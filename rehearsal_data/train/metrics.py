@@ -95,6 +95,7 @@ class RunMetrics:
                 "rollout_transitions": rollouts.transitions if rollouts else None,
                 "rollout_reward": rollouts.mean_reward if rollouts else None,
                 "rollout_uncertainty": rollouts.mean_uncertainty if rollouts else None,
+                "rollout_distance": rollouts.mean_distance if rollouts else None,
                 "rollout_seconds": round(rollouts.seconds, 2) if rollouts else None,
                 "guard": guard[0] if guard else None,
                 "guard_scale": guard[1] if guard else None,

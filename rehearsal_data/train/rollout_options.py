@@ -78,6 +78,12 @@ class RolloutConfig:
             observations (0: any of them).
         max_uncertainty: drop a step, and end its rollout, when its uncertainty u(s, a)
             exceeds this (None: keep all).
+        max_distance: drop a step, and end its rollout, when its stitch distance exceeds
+            this: how far the rollout's current, model-made state is from the stored
+            transition the step is answered from, in units of the stored observations'
+            spread (``g / D_o`` of :mod:`rehearsal_data.sim.uncertainty`, whatever u's
+            weights). None (the default): keep all. The rollouts then stay near the data;
+            on Reacher-v5 0.25 took rehearsing SAC from -23.4 to -6.6 (docs/benchmarks.md).
         noise: TD3's exploration noise for rollouts (std in [-1, 1] action units); SAC
             samples its own stochastic policy.
         conservative: beta of a conservative critic term on simulated states (COMBO's,
@@ -113,6 +119,13 @@ class RolloutConfig:
         parse=_optional_number,
         metavar="U|none",
     )
+    max_distance: float | None = option(
+        None,
+        help="Drop steps (and end their rollout) whose state is farther than D from the stored "
+        "transition answering it, in units of the data's spread; none: keep all.",
+        parse=_optional_number,
+        metavar="D|none",
+    )
     noise: float = option(
         0.1, help="TD3's rollout exploration noise (std in [-1, 1] action units)."
     )
@@ -147,14 +160,12 @@ class RolloutConfig:
             )
         object.__setattr__(self, "horizon", str(self.horizon).replace(" ", ""))
         parse_horizon(self.horizon)
-        if self.max_uncertainty is not None and not (
-            _number(self.max_uncertainty) and float(self.max_uncertainty) >= 0
-        ):
-            raise OptionError(
-                "max_uncertainty",
-                f"expected a number >= 0 or none, got {self.max_uncertainty!r}",
-                RolloutConfig,
-            )
+        for name in ("max_uncertainty", "max_distance"):
+            value = getattr(self, name)
+            if value is not None and not (_number(value) and float(value) >= 0):
+                raise OptionError(
+                    name, f"expected a number >= 0 or none, got {value!r}", RolloutConfig
+                )
         for name in ("noise", "conservative"):
             value = getattr(self, name)
             if not (_number(value) and float(value) >= 0):

@@ -10,8 +10,10 @@ the :class:`~.replay.MixedReplayBuffer`, which mixes them into every gradient ba
 
 - A rollout stops early at a stored termination or HALT (recorded terminal: no
   bootstrap), at a dead end (the step is kept, not terminal) and, with
-  ``max_uncertainty``, before a step whose uncertainty u(s, a) exceeds it (that step is
-  dropped). Reaching the horizon is a time limit, never a terminal.
+  ``max_uncertainty``, before a step whose uncertainty u(s, a) exceeds it and, with
+  ``max_distance``, before a step whose state is farther than that from the stored
+  transition answering it (in units of the data's spread); such a step is dropped.
+  Reaching the horizon is a time limit, never a terminal.
 - Pessimism (``pessimism="penalty"`` or ``"halt"``) and the uncertainty weights are the
   run's simulator options, applied to these steps as to PPO's simulated episodes.
 - The policy acts as it explores: SAC samples its stochastic policy, TD3 adds Gaussian
@@ -58,6 +60,7 @@ class RolloutStats:
     dead_ends: int = 0
     reward_sum: float = 0.0
     uncertainty_sum: float = 0.0
+    distance_sum: float = 0.0
     seconds: float = 0.0
 
     @property
@@ -69,6 +72,12 @@ class RolloutStats:
     def mean_uncertainty(self) -> float | None:
         """Mean uncertainty u(s, a) of the simulated transitions kept."""
         return self.uncertainty_sum / self.transitions if self.transitions else None
+
+    @property
+    def mean_distance(self) -> float | None:
+        """Mean stitch distance of the simulated transitions kept, in units of the data's
+        spread (what ``max_distance`` cuts)."""
+        return self.distance_sum / self.transitions if self.transitions else None
 
     def add(self, other: RolloutStats) -> None:
         """Fold ``other``'s counts into these."""
@@ -102,6 +111,8 @@ class Rollouts:
             start_states=None,
         )
         self.dynamics = SimDynamics(tables, dyn_config)
+        #: D_o, the stored observations' spread: the unit of ``max_distance``.
+        self.obs_scale = self.dynamics.uncertainty.obs_scale
         self.rng = np.random.default_rng(seed)
 
     def run(
@@ -145,10 +156,13 @@ class Rollouts:
                 self.rng.random(len(obs)) if self.dynamics.random_steps else np.zeros(len(obs))
             )
             b = self.dynamics.step(cells, obs, steps, actions, uniforms)
+            distance = b.stitch_distance / self.obs_scale
             keep = np.ones(len(obs), dtype=bool)
             if cfg.max_uncertainty is not None:
-                keep = b.uncertainty <= cfg.max_uncertainty
-                stats.dropped += int((~keep).sum())
+                keep &= b.uncertainty <= cfg.max_uncertainty
+            if cfg.max_distance is not None:
+                keep &= distance <= cfg.max_distance
+            stats.dropped += int((~keep).sum())
             n = buffer.simulated.extend(
                 obs[keep].reshape(-1, *obs_shape),
                 b.next_obs[keep].reshape(-1, *obs_shape),
@@ -159,6 +173,7 @@ class Rollouts:
             stats.transitions += n
             stats.reward_sum += float(b.reward[keep].sum())
             stats.uncertainty_sum += float(b.uncertainty[keep].sum())
+            stats.distance_sum += float(distance[keep].sum())
             stats.terminated += int(b.terminated[keep].sum())
             dead = b.end_reason == _DEAD_END
             stats.dead_ends += int(dead[keep].sum())

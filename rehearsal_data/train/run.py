@@ -85,6 +85,7 @@ METRIC_COLUMNS = (
     "rollout_transitions",
     "rollout_reward",
     "rollout_uncertainty",
+    "rollout_distance",
     "rollout_seconds",
     "guard",
     "guard_scale",

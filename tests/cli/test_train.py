@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
 import re
@@ -312,6 +313,23 @@ def test_resume_reads_the_run_folder(tmp_path: Path) -> None:
             "the actor at real states only (--rollout-actor real): takes the simulated rows "
             "out of the actor's batches, so it needs --algo sac or td3, --sim (an artifact)",
         ),
+        (
+            ["--env", "Pendulum-v1", "--algo", "sac", "--rollout-max-distance", "-1"],
+            "--rollout-max-distance: expected a number >= 0 or none, got -1.0",
+        ),
+        (
+            ["--env", "Pendulum-v1", "--algo", "sac", "--rollout-max-distance", "near"],
+            "--rollout-max-distance: expected a number or 'none'",
+        ),
+        (
+            ["--env", "Pendulum-v1", "--algo", "sac", "--rollout-max-distance", "0.25"],
+            "the rollout cut 0.25 (--rollout-max-distance): ends branched rollouts, so it "
+            "needs --algo sac or td3, --sim (an artifact)",
+        ),
+        (
+            ["--env", "Pendulum-v1", "--algo", "sac", "--rollout-max-uncertainty", "0.4"],
+            "the rollout cut 0.4 (--rollout-max-uncertainty): ends branched rollouts",
+        ),
     ],
 )
 def test_bad_input_exits_2_with_one_line(tmp_path: Path, args: list[str], message: str) -> None:
@@ -402,10 +420,16 @@ def test_with_a_box_artifact_and_no_algo_it_trains_sac(tmp_path: Path) -> None:
     assert out["real_steps"] == 150 and out["sim_steps"] == 0 and out["sim_eval_steps"] > 0
     # --rollout-ratio rehearses through branched rollouts.
     rehearsed = run(*sac, "--rollout-ratio", 0.5, "--rollout-every", 50, "--rollout-count", 16,
-                    "--rollout-horizon", 2, "--algo", "auto", "--out", tmp_path / "r")  # fmt: skip
+                    "--rollout-horizon", 2, "--rollout-max-distance", 3, "--algo", "auto",
+                    "--out", tmp_path / "r")  # fmt: skip
     assert rehearsed.exit_code == 0, rehearsed.stderr
     assert "note: --algo sac, the default here" in rehearsed.stderr  # auto said, or left out
     assert json.loads(rehearsed.stdout)["sim_steps"] > 0
+    config = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert config["rollouts"]["max_distance"] == 3
+    with (tmp_path / "r" / "metrics.csv").open(newline="") as fh:
+        kept = [float(r["rollout_distance"]) for r in csv.DictReader(fh) if r["rollout_distance"]]
+    assert kept and max(kept) <= 3
     # PPO's hyperparameters without --algo mean PPO.
     ppo = run("--sim", sim, "--real-budget", 64, *HP[2:], "--out", tmp_path / "b", "--json")
     assert ppo.exit_code == 0, ppo.stderr

@@ -109,6 +109,36 @@ def test_max_uncertainty_drops_the_uncertain_steps(tmp_path) -> None:
     assert stats.transitions < stats.started * 5
 
 
+def _rollout(tmp_path, sim_config: SimEnvConfig, cfg: RolloutConfig):
+    """One round of 5-step rollouts of an untrained SAC on Pendulum's artifact."""
+    _, sim = make_sim(tmp_path)
+    artifact = SimArtifact.load(sim)
+    model = _model("sac", "Pendulum-v1")
+    _fill_real(model, artifact, 200)
+    stats = Rollouts(tables_of(artifact), sim_config, cfg, 0).run(
+        model, model.replay_buffer, lambda o: np.asarray(o, np.float32), horizon=5
+    )
+    return stats, model.replay_buffer.simulated
+
+
+def test_max_distance_ends_rollouts_where_the_state_leaves_the_data(tmp_path) -> None:
+    uncut, _ = _rollout(tmp_path / "a", DELTA, RolloutConfig(count=200))
+    assert uncut.dropped == 0 and uncut.mean_distance > 0
+    limit = 0.5 * uncut.mean_distance
+    cut, kept = _rollout(tmp_path / "b", DELTA, RolloutConfig(count=200, max_distance=limit))
+    assert cut.dropped > 0 and cut.transitions == kept.size() < uncut.transitions
+    assert cut.mean_distance <= limit
+    # The same cut as u made of the stitch distance alone, whatever u's weights are.
+    stitch_u = SimEnvConfig(lookup="joint", next_obs="delta", uncertainty_weights=(0, 0, 0, 1))
+    same, same_kept = _rollout(
+        tmp_path / "c", stitch_u, RolloutConfig(count=200, max_uncertainty=limit)
+    )
+    assert (same.transitions, same.dropped) == (cut.transitions, cut.dropped)
+    n = kept.size()
+    np.testing.assert_array_equal(same_kept.observations[:n], kept.observations[:n])
+    np.testing.assert_array_equal(same_kept.rewards[:n], kept.rewards[:n])
+
+
 def test_horizon_schedules() -> None:
     assert parse_horizon("5") == (5, 5, 0, 0)
     mbpo = RolloutConfig(horizon="1, 15, 20000, 100000")
@@ -123,3 +153,6 @@ def test_horizon_schedules() -> None:
         RolloutConfig(ratio=1)
     with pytest.raises(InputError, match="option every: expected an integer >= 1, got 0"):
         RolloutConfig(every=0)
+    with pytest.raises(InputError, match="option max_distance: expected a number >= 0 or none"):
+        RolloutConfig(max_distance=-0.1)
+    assert RolloutConfig(max_distance=0).max_distance == 0
