@@ -23,7 +23,7 @@ from typing import Any, Protocol, Self
 
 from rehearsal_data.errors import InputError, RehearsalError
 from rehearsal_data.train import worker
-from rehearsal_data.train.bench import BenchGrid, EnvSpec, Job, _safe, plan_jobs
+from rehearsal_data.train.bench import BenchGrid, EnvSpec, Job, _safe, load_grid, plan_jobs
 from rehearsal_data.train.results import (
     RUN_COLUMNS,
     collect_results,
@@ -37,6 +37,7 @@ __all__ = [
     "BENCH_EVAL_EPISODES",
     "Backend",
     "LocalPool",
+    "check_continues",
     "prepare_prior_data",
     "run_grid",
     "run_job",
@@ -225,6 +226,60 @@ class LocalPool:
                 yield future.result()
 
 
+def check_continues(grid: BenchGrid, sweep: Path) -> None:
+    """Refuse a sweep folder whose runs ``grid`` would not run as they ran.
+
+    A grid that keeps every run on disk as it ran continues the sweep: it may add configs,
+    seeds or envs, and change what only the report reads (``name``, ``budgets``, an env's
+    ``plateau``). Runs on disk are those with a folder, finished or not (a killed run
+    resumes as it started); the prior data of an env is kept only if it would be
+    collected the same way.
+
+    Raises:
+        InputError: naming the first run (or env) that the grid drops or would run
+            otherwise, or the sweep's ``grid.toml`` if it cannot be read.
+    """
+    grid_file = sweep / "grid.toml"
+    if not grid_file.is_file() or grid_file.read_text() == grid.source:
+        return
+    refuse = f"{sweep}: holds a sweep of another grid ({grid_file}"
+    fix = "use a new --out, or a grid that keeps its runs as they ran"
+    try:
+        old = load_grid(grid_file)
+    except InputError:
+        raise InputError(f"{refuse} differs and does not load); {fix}") from None
+    new_envs = {env.env_id: env for env in grid.envs}
+    for env in old.envs:
+        prior = (env.initial_steps, env.initial_policy)
+        now = new_envs.get(env.env_id)
+        if (sweep / "data" / _safe(env.env_id)).exists() and (
+            now is None or (now.initial_steps, now.initial_policy) != prior
+        ):
+            raise InputError(
+                f"{refuse}): the prior data of {env.env_id} was collected with other "
+                f"settings than this grid's, or this grid has no such env; {fix}"
+            )
+    new_jobs = {(j.env.env_id, j.config, j.seed): j for j in plan_jobs(grid)}
+    for job in plan_jobs(old):
+        if not job.folder(sweep).exists():
+            continue
+        now_job = new_jobs.get((job.env.env_id, job.config, job.seed))
+        if now_job is None:
+            what = "this grid has no such run"
+        elif (now_job.flags, now_job.compile, now_job.env.real_budget) != (
+            job.flags,
+            job.compile,
+            job.env.real_budget,
+        ):
+            what = "this grid would run it with other settings"
+        else:
+            continue
+        raise InputError(
+            f"{refuse}): {job.env.env_id} {job.config} seed {job.seed} has a run here and "
+            f"{what}; {fix}"
+        )
+
+
 def run_grid(
     grid: BenchGrid,
     sweep: str | os.PathLike[str],
@@ -257,10 +312,7 @@ def run_grid(
     sweep = Path(sweep)
     sweep.mkdir(parents=True, exist_ok=True)
     grid_file = sweep / "grid.toml"
-    if grid_file.is_file() and grid_file.read_text() != grid.source:
-        raise InputError(
-            f"{sweep}: holds a sweep of another grid ({grid_file} differs); use a new --out"
-        )
+    check_continues(grid, sweep)
     planned = plan_jobs(grid, configs, seeds, envs)
     rows: list[dict[str, Any]] = []
     with backend if backend is not None else LocalPool(jobs) as runner:

@@ -9,6 +9,7 @@ import pytest
 from rehearsal_data.errors import InputError
 from rehearsal_data.train.bench import load_grid, plan_jobs
 from rehearsal_data.train.report import budget_table, load_results
+from rehearsal_data.train.sweep import check_continues
 from tests.train.bench_helpers import GRID, MORE, grid_file
 from tests.train.report.helpers import fake_results
 
@@ -221,3 +222,52 @@ def test_a_config_without_algo_is_checked_as_the_algorithm_its_runs_will_train(
     )
     with pytest.raises(InputError, match=r"\[configs\.sac\]: `utd`: only for off-policy"):
         load_grid(grid_file(tmp_path, discrete))
+
+
+def test_a_sweep_continues_under_a_grid_that_keeps_its_runs_as_they_ran(tmp_path: Path) -> None:
+    sweep = tmp_path / "sweep"
+    (sweep / "data" / "Pendulum-v1").mkdir(parents=True)
+    (sweep / "runs" / "Pendulum-v1" / "real" / "seed0").mkdir(parents=True)  # a run on disk
+    (sweep / "grid.toml").write_text(GRID)
+
+    def check(text: str) -> None:
+        check_continues(load_grid(grid_file(tmp_path, text)), sweep)
+
+    check(GRID)
+    # More configs and seeds, another report, and a change to a config with no run yet.
+    check(
+        GRID.replace("seeds = [0, 1, 2]", "seeds = [0, 1, 2, 3]")
+        .replace("budgets = [100, 200]", "budgets = [300]")
+        .replace("plateau = -500", "plateau = -300")
+        .replace("sim_horizon = 20", "sim_horizon = 30")
+        + MORE
+    )
+    run = "Pendulum-v1 real seed 0 has a run here and this grid"
+    for text, message in (
+        (GRID.replace("seeds = [0, 1, 2]", "seeds = [1, 2]"), f"{run} has no such run"),
+        (
+            GRID.replace('schedule = "real-only"', 'schedule = "real-only"\nhp = ["gamma=0.9"]'),
+            f"{run} would run it with other settings",
+        ),
+        (
+            GRID.replace("real_budget = 300", "real_budget = 400"),
+            f"{run} would run it with other settings",
+        ),
+        (
+            GRID.replace("cells = 8", "cells = 9"),
+            f"{run} would run it with other settings",
+        ),
+        (
+            GRID.replace("initial_steps = 200", "initial_steps = 300"),
+            "the prior data of Pendulum-v1 was collected with other settings",
+        ),
+    ):
+        with pytest.raises(InputError, match=re.escape(message)) as refused:
+            check(text)
+        assert "holds a sweep of another grid" in str(refused.value)
+        assert str(refused.value).endswith(
+            "use a new --out, or a grid that keeps its runs as they ran"
+        )
+    (sweep / "grid.toml").write_text("name = 'other'\n")
+    with pytest.raises(InputError, match="differs and does not load"):
+        check(GRID)
