@@ -23,7 +23,12 @@ last checkpoint (policy, critic, normalizer) and last artifact:
    when the action moves by ``--delta`` along a random direction, in the simulator
    against the real env (Pearson correlation over starts and dimensions; 1: the simulator
    responds to the action as the system does, 0: not at all).
-6. With ``--critic-starts N``, the **critic's bias**: from N of the starts, Q(s, a) for
+6. The **stitch distance** each step is answered at (how far the rollout's state is
+   from the stored transition the step is fitted around, in units of the data's spread:
+   what ``--rollout-max-distance`` cuts): its quantiles per step h, its correlation with
+   the state error, and for each of ``--cuts`` the share of the rollouts' steps a cut
+   there would keep (a rollout ends before its first step above the cut), to choose D.
+7. With ``--critic-starts N``, the **critic's bias**: from N of the starts, Q(s, a) for
    an action the policy draws against the soft return that follows on the real env
    (``--critic-steps`` steps; :func:`critic_bias`).
 
@@ -206,6 +211,8 @@ def diagnose(
     steps = np.zeros(n, dtype=np.int64)
     per_h = []
     first: dict[str, np.ndarray] = {}
+    farthest = np.zeros(n)  # each rollout's largest stitch distance so far
+    reached: list[np.ndarray] = []  # per step taken, the farthest up to it
     torch.manual_seed(args.seed)
     for h in range(args.horizon):
         idx = np.flatnonzero(alive)
@@ -222,12 +229,19 @@ def diagnose(
         r_term = np.array([x[2] for x in real])
         gap = np.abs(b.next_obs - r_next) / std
         err = np.linalg.norm(gap, axis=1) / np.sqrt(starts.shape[1])
+        stitch = b.stitch_distance / dyn.uncertainty.obs_scale
+        farthest[idx] = np.maximum(farthest[idx], stitch)
+        reached.append(farthest[idx].copy())
         per_h.append({
             "h": h + 1, "alive": len(idx) / n,
             "reward_error": float(np.mean(np.abs(b.reward - r_rew))),
             "state_error": float(np.mean(err)),
             "state_error_by_dim": [round(float(x), 4) for x in gap.mean(axis=0)],
             "terminal_disagreement": float(np.mean(b.terminated != r_term)),
+            "stitch_distance_quantiles": {
+                str(q): float(np.quantile(stitch, q)) for q in (0.25, 0.5, 0.75, 0.9)
+            },
+            "stitch_state_error_corr": _corr(stitch, err),
         })  # fmt: skip
         if h == 0:
             first = {
@@ -245,8 +259,10 @@ def diagnose(
     bias = y_sim - y_real
     response = action_response(dyn, t, env, first["obs"], first["actions"], args.delta, rng)
     env.close()
+    taken = np.concatenate(reached)
     return {
         "lookup": lookup or "the run's", "starts": n, "per_step": per_h,
+        "kept_share_at_cut": {str(c): float(np.mean(taken <= c)) for c in args.cuts},
         "target_bias_mean": float(bias.mean()), "target_bias_std": float(bias.std()),
         "target_abs_error": float(np.abs(bias).mean()), "mean_q": float(q.mean()),
         **response,
@@ -278,14 +294,16 @@ def action_response(
     d_s_sim = (a1.next_obs - a0.next_obs).ravel()
     d_s_real = np.concatenate([y[0] - x[0] for x, y in zip(real0, real1, strict=True)])
 
-    def corr(a: np.ndarray, b: np.ndarray) -> float:
-        return float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else 0.0
-
     return {
-        "reward_response_corr": corr(d_r_sim, d_r_real),
-        "state_response_corr": corr(d_s_sim, d_s_real),
+        "reward_response_corr": _corr(d_r_sim, d_r_real),
+        "state_response_corr": _corr(d_s_sim, d_s_real),
         "reward_response_zero_share": float(np.mean(d_r_sim == 0)),
     }
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson's correlation; 0 when either side does not vary."""
+    return float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else 0.0
 
 
 def critic_bias(
@@ -371,6 +389,12 @@ def main() -> None:
         help="also measure the critic against the real soft return from this many starts",
     )
     parser.add_argument("--critic-steps", type=int, default=300)
+    parser.add_argument(
+        "--cuts",
+        type=lambda text: [float(x) for x in text.split(",")],
+        default=[0.1, 0.15, 0.2, 0.25, 0.4],
+        help="stitch-distance cuts whose kept share of steps to report, e.g. 0.15,0.25",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
@@ -385,7 +409,8 @@ def main() -> None:
         "run": str(args.run), "env_id": run["cfg"].env_id, "real_steps": run["state"].real_steps,
         "command": "benchmarks/offpolicy_diagnose.py " + " ".join(
             f"--lookup {x}" for x in args.lookup
-        ) + f" --starts {args.starts} --horizon {args.horizon} --seed {args.seed}",
+        ) + f" --starts {args.starts} --horizon {args.horizon} --seed {args.seed}"
+        + " --cuts " + ",".join(f"{c:g}" for c in args.cuts),
         "results": results,
     }  # fmt: skip
     if args.critic_starts:
