@@ -87,7 +87,7 @@ MINARI_ARGS: dict[str, Any] = {  # what export_minari passes, but the descriptio
 def build(path: Path, transitions: int, seed: int = 0) -> TransitionStore:
     """A Hopper-shaped dataset of ``transitions`` (a multiple of 1000) in 1000-step episodes."""
     if transitions % EPISODE_LEN:
-        raise SystemExit(f"--sizes: expected multiples of {EPISODE_LEN}, got {transitions}")
+        raise ValueError(f"expected a multiple of {EPISODE_LEN} transitions, got {transitions}")
     obs_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float64)
     act_space = spaces.Box(-1.0, 1.0, (ACT_DIM,), np.float32)
     store = TransitionStore.create(path, obs_space, act_space, env_id=ENV_ID)
@@ -485,6 +485,8 @@ def main() -> None:
         "--child", nargs=3, metavar=("WHAT", "DATASET", "SCRATCH"), help=argparse.SUPPRESS
     )
     args = parser.parse_args()
+    if any(n % EPISODE_LEN or n <= 0 for n in args.sizes):
+        parser.error(f"--sizes: expected positive multiples of {EPISODE_LEN}, got {args.sizes}")
     if args.child:
         what, dataset, scratch = args.child
         child(what, Path(dataset), Path(scratch))

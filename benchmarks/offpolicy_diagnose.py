@@ -67,6 +67,7 @@ from stable_baselines3 import SAC  # noqa: E402
 
 from rehearsal_data.data.policy import MODEL_FILE, NORMALIZER_FILE  # noqa: E402
 from rehearsal_data.data.store import TransitionStore  # noqa: E402
+from rehearsal_data.errors import InputError  # noqa: E402
 from rehearsal_data.sim.artifact import SimArtifact  # noqa: E402
 from rehearsal_data.sim.dynamics import END_REASONS, SimDynamics  # noqa: E402
 from rehearsal_data.sim.options import SIM_PRESETS  # noqa: E402
@@ -85,7 +86,7 @@ def load_run(run: Path) -> dict[str, Any]:
     cfg = TrainConfig.load(folder.config_path)
     last = folder.last_checkpoint()
     if last is None:
-        raise SystemExit(f"{run}: no checkpoint")
+        raise InputError(f"--run {run}: no checkpoint")
     state, directory = last
     model = SAC.load(directory / MODEL_FILE, device="cpu")
     normalizer = None
@@ -130,7 +131,7 @@ def dynamics(tables: SimTables, cfg: TrainConfig, lookup: str | None) -> SimDyna
             return ensemble_dynamics(tables, options, k=int(k or 1))
         if combine == "preset":  # a named preset's model, as --sim-eval-lookup takes it
             if k not in SIM_PRESETS:
-                raise SystemExit(f"--lookup {lookup}: no such preset; one of {list(SIM_PRESETS)}")
+                raise InputError(f"--lookup {lookup}: no such preset; one of {list(SIM_PRESETS)}")
             return SimDynamics(tables, options.with_model_of(SIM_PRESETS[k]))
         options = dataclasses.replace(options, combine=combine, k=int(k or options.k))
     return SimDynamics(tables, options)
@@ -398,13 +399,21 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
-    run = load_run(args.run)
+    if not (args.run / "config.json").is_file():
+        parser.error(f"--run {args.run}: not a run folder (no config.json)")
+    try:
+        run = load_run(args.run)
+    except InputError as exc:
+        parser.error(str(exc))
     if run["tables"] is None and not args.critic_starts:
-        raise SystemExit(f"--run {args.run}: no simulator; only --critic-starts measures it")
+        parser.error(f"--run {args.run}: no simulator; only --critic-starts measures it")
     rng = np.random.default_rng(args.seed)
     starts = recent_starts(run["cfg"], run["state"].run_id, args.starts, args.recent, rng)
     lookups = [None, *args.lookup] if run["tables"] is not None else []
-    results = [diagnose(run, starts, lookup, args) for lookup in lookups]
+    try:
+        results = [diagnose(run, starts, lookup, args) for lookup in lookups]
+    except InputError as exc:
+        parser.error(str(exc))
     report = {
         "run": str(args.run), "env_id": run["cfg"].env_id, "real_steps": run["state"].real_steps,
         "command": "benchmarks/offpolicy_diagnose.py " + " ".join(

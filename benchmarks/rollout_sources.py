@@ -299,14 +299,12 @@ def main() -> None:
     }
     if args.stop_quantile is not None:
         if "ensemble" not in (args.source, args.reward_from):
-            raise SystemExit("--stop-quantile: the rollouts use no ensemble")
+            parser.error("--stop-quantile: the rollouts use no ensemble")
         if not 0.0 < args.stop_quantile < 1.0:
-            raise SystemExit(
-                f"--stop-quantile: expected a share in (0, 1), got {args.stop_quantile}"
-            )
+            parser.error(f"--stop-quantile: expected a share in (0, 1), got {args.stop_quantile}")
         keys["rollout_max_uncertainty"] = 1.0
     if args.out.exists():
-        raise SystemExit(f"--out {args.out}: exists; choose a new folder")
+        parser.error(f"--out {args.out}: exists; choose a new folder")
     args.out.mkdir(parents=True)
     shutil.copytree(args.data, args.out / "data")
     shutil.copytree(args.sim, args.out / "sim0")

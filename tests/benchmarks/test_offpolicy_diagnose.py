@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import sys
 from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch
 
 from tests.benchmarks.scripts import load_script
@@ -48,3 +50,11 @@ def test_the_critic_is_set_against_the_real_soft_return_that_follows() -> None:
     assert np.isclose(got["mean_real_soft_return"], np.mean(paid))
     assert np.isclose(got["bias_mean"], 2.0 - np.mean(paid))
     assert got["bias_std"] > 0  # the starts differ
+
+
+def test_a_folder_that_is_no_run_exits_2(tmp_path, monkeypatch, capsys) -> None:
+    monkeypatch.setattr(sys, "argv", ["offpolicy_diagnose.py", "--run", str(tmp_path)])
+    with pytest.raises(SystemExit) as exited:
+        diagnose.main()
+    assert exited.value.code == 2
+    assert f"--run {tmp_path}: not a run folder (no config.json)" in capsys.readouterr().err
