@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import shutil
 from collections.abc import Iterable
 from pathlib import Path
@@ -21,6 +22,7 @@ __all__ = [
     "export_sweep",
     "finished_runs",
     "run_row",
+    "shareable",
     "sweep_summary",
     "write_csv",
 ]
@@ -135,12 +137,43 @@ def sweep_summary(
     return {"sweep": str(sweep), "grid": grid.name, "runs": len(rows), "failed": failed, **report}
 
 
+#: An absolute path into a run folder of a sweep (this one, or the earlier sweep a run was
+#: copied from): group 1 is its part from ``runs/`` on.
+_RUN_PATH = re.compile(r"""(?<![\w.-])/[^\s"'`]*?/(runs/[^/\s"'`]+/[^/\s"'`]+/seed\d+)""")
+#: A step's command line in a run's log: group 1 the interpreter's folder.
+_INTERPRETER = re.compile(r"^\$ (\S*/)(python[\d.]*) ", re.MULTILINE)
+
+
+def shareable(text: str, sweep: Path) -> str:
+    """``text`` of an exported file without this machine's paths: a path into a run folder
+    becomes relative to the sweep (``runs/ENV/CONFIG/seedK/...``, where the export puts
+    it), the sweep's own path its name, and the interpreter of a logged step its name."""
+    text = _RUN_PATH.sub(r"\1", text)
+    for prefix in dict.fromkeys((str(sweep.resolve()), str(sweep))):
+        if prefix not in (".", ""):
+            text = text.replace(prefix, sweep.resolve().name)
+    return _INTERPRETER.sub(r"$ \2 ", text)
+
+
+def _copy_shareable(source: Path, target: Path, sweep: Path) -> None:
+    """Copy ``source`` to ``target``, its text made :func:`shareable` (other files as they are)."""
+    if source.suffix in (".json", ".log", ".md", ".toml"):
+        with open(source, newline="") as fh:  # line ends (and a log's \r) as they are
+            text = shareable(fh.read(), sweep)
+        with open(target, "w", newline="") as fh:
+            fh.write(text)
+        shutil.copystat(source, target)
+    else:
+        shutil.copy2(source, target)
+
+
 def export_sweep(grid: BenchGrid, sweep: Path, dest: Path) -> dict[str, Any]:
     """Copy a sweep's results, without its data, to ``dest`` (small enough to commit).
 
     ``dest`` gets the grid, ``results.csv``, ``runs.csv`` (finished runs), the report and
     its plots, and of each finished run :data:`EXPORTED_RUN_FILES` under the same
-    ``runs/ENV/CONFIG/seedK/`` paths, so ``rehearsal bench GRID --out COPY_OF_DEST``
+    ``runs/ENV/CONFIG/seedK/`` paths, their text without this machine's paths
+    (:func:`shareable`), so ``rehearsal bench GRID --out COPY_OF_DEST``
     resumes the sweep: finished runs are skipped, the prior data is collected again
     (seeded, so the same), and the runs not finished in the sweep start over.
 
@@ -150,7 +183,7 @@ def export_sweep(grid: BenchGrid, sweep: Path, dest: Path) -> dict[str, Any]:
     dest.mkdir(parents=True, exist_ok=True)
     for name in ("grid.toml", "results.csv", "report.md"):
         if (sweep / name).is_file():
-            shutil.copy2(sweep / name, dest / name)
+            _copy_shareable(sweep / name, dest / name, sweep)
     if (sweep / "plots").is_dir():
         shutil.copytree(sweep / "plots", dest / "plots", dirs_exist_ok=True)
     rows = []
@@ -159,7 +192,7 @@ def export_sweep(grid: BenchGrid, sweep: Path, dest: Path) -> dict[str, Any]:
         for rel in EXPORTED_RUN_FILES:
             if (folder / rel).is_file():
                 (target / rel).parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy2(folder / rel, target / rel)
+                _copy_shareable(folder / rel, target / rel, sweep)
         row["run_dir"] = str(Path(row["run_dir"]).relative_to(sweep))
         rows.append(row)
     write_csv(dest / "runs.csv", RUN_COLUMNS, rows)

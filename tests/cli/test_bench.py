@@ -58,6 +58,8 @@ def test_tiny_bench_runs_reports_and_resumes(tmp_path: Path) -> None:
     )
     assert exported.exit_code == 0, exported.output
     assert json.loads(exported.stdout)["runs"] == 2
+    texts = [f.read_text() for f in export.rglob("*") if f.suffix in (".json", ".log", ".md")]
+    assert len(texts) >= 5 and not any(str(tmp_path) in text for text in texts)  # shareable
     assert not any(p.name == "_delta_log" for p in export.rglob("*"))
     assert (
         export / "runs" / "Pendulum-v1" / "rehearse" / "seed0" / "run" / "metrics.csv"

@@ -9,6 +9,7 @@ import pytest
 from rehearsal_data.errors import InputError
 from rehearsal_data.train.bench import load_grid, plan_jobs
 from rehearsal_data.train.report import budget_table, load_results
+from rehearsal_data.train.results import shareable
 from rehearsal_data.train.sweep import check_continues
 from tests.train.bench_helpers import GRID, MORE, grid_file
 from tests.train.report.helpers import fake_results
@@ -271,3 +272,21 @@ def test_a_sweep_continues_under_a_grid_that_keeps_its_runs_as_they_ran(tmp_path
     (sweep / "grid.toml").write_text("name = 'other'\n")
     with pytest.raises(InputError, match="differs and does not load"):
         check(GRID)
+
+
+def test_exported_text_holds_no_path_of_this_machine(tmp_path: Path) -> None:
+    sweep = tmp_path / "bench" / "grid-a"
+    earlier = "/elsewhere/sweeps/old-grid/runs/Hopper-v5/sac-real/seed0/run/artifacts/0003"
+    log = (
+        f"$ /opt/venv/bin/python3.11 -m rehearsal_data.train.worker train "
+        f'\'{{"out": "{sweep}/runs/Hopper-v5/sac/seed2/run", "sim": "{earlier}"}}\'\n'
+        "eval at 0 real steps: return 17.9 ± 0.3\n"
+        f"Runs folder: `{sweep}`.\n"
+    )
+    assert shareable(log, sweep) == (
+        "$ python3.11 -m rehearsal_data.train.worker train "
+        '\'{"out": "runs/Hopper-v5/sac/seed2/run", '
+        '"sim": "runs/Hopper-v5/sac-real/seed0/run/artifacts/0003"}\'\n'
+        "eval at 0 real steps: return 17.9 ± 0.3\n"
+        "Runs folder: `grid-a`.\n"
+    )
