@@ -147,11 +147,11 @@ _INTERPRETER = re.compile(r"^\$ (\S*/)(python[\d.]*) ", re.MULTILINE)
 def shareable(text: str, sweep: Path) -> str:
     """``text`` of an exported file without this machine's paths: a path into a run folder
     becomes relative to the sweep (``runs/ENV/CONFIG/seedK/...``, where the export puts
-    it), the sweep's own path its name, and the interpreter of a logged step its name."""
+    it), as does any other absolute path into the sweep; the sweep's own path becomes its
+    name, and the interpreter of a logged step its name."""
+    root = sweep.resolve()
     text = _RUN_PATH.sub(r"\1", text)
-    for prefix in dict.fromkeys((str(sweep.resolve()), str(sweep))):
-        if prefix not in (".", ""):
-            text = text.replace(prefix, sweep.resolve().name)
+    text = text.replace(f"{root}/", "").replace(str(root), root.name)
     return _INTERPRETER.sub(r"$ \2 ", text)
 
 

@@ -281,12 +281,12 @@ def test_exported_text_holds_no_path_of_this_machine(tmp_path: Path) -> None:
         f"$ /opt/venv/bin/python3.11 -m rehearsal_data.train.worker train "
         f'\'{{"out": "{sweep}/runs/Hopper-v5/sac/seed2/run", "sim": "{earlier}"}}\'\n'
         "eval at 0 real steps: return 17.9 ± 0.3\n"
-        f"Runs folder: `{sweep}`.\n"
+        f"Runs folder: `{sweep}`, prior data in {sweep}/data/Hopper-v5/seed2.\n"
     )
     assert shareable(log, sweep) == (
         "$ python3.11 -m rehearsal_data.train.worker train "
         '\'{"out": "runs/Hopper-v5/sac/seed2/run", '
         '"sim": "runs/Hopper-v5/sac-real/seed0/run/artifacts/0003"}\'\n'
         "eval at 0 real steps: return 17.9 ± 0.3\n"
-        "Runs folder: `grid-a`.\n"
+        "Runs folder: `grid-a`, prior data in data/Hopper-v5/seed2.\n"
     )
