@@ -58,13 +58,14 @@ def test_mixed_takes_the_next_state_from_one_source_and_the_reward_from_another(
     [("compiled", "0.9", "no ensemble"), ("ensemble", "1.5", "a share in")],
 )
 def test_a_bad_stop_quantile_is_refused_before_anything_is_made(
-    monkeypatch, tmp_path, reward_from, quantile, message
+    monkeypatch, capsys, tmp_path, reward_from, quantile, message
 ) -> None:
     argv = ["rollout_sources.py", "--source", "real", "--reward-from", reward_from]
     argv += ["--env", "Reacher-v5", "--seed", "0", "--data", "d", "--sim", "s"]
     argv += ["--grid", str(BENCHMARKS / "grids" / "box-utd.toml"), "--config", "sac-rehearse-utd2"]
     argv += ["--out", str(tmp_path / "out"), "--stop-quantile", quantile]
     monkeypatch.setattr("sys.argv", argv)
-    with pytest.raises(SystemExit, match=message):
+    with pytest.raises(SystemExit) as exited:
         sources.main()
+    assert exited.value.code == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
