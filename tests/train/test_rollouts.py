@@ -98,17 +98,6 @@ def test_a_stored_termination_ends_the_rollout_as_terminal(tmp_path) -> None:
     assert model.replay_buffer.simulated.dones.sum() == stats.terminated
 
 
-def test_max_uncertainty_drops_the_uncertain_steps(tmp_path) -> None:
-    _, sim = make_sim(tmp_path)
-    artifact = SimArtifact.load(sim)
-    model = _model("sac", "Pendulum-v1")
-    _fill_real(model, artifact, 200)
-    run = Rollouts(tables_of(artifact), DELTA, RolloutConfig(count=200, max_uncertainty=0.0), 0)
-    stats = run.run(model, model.replay_buffer, lambda o: np.asarray(o, np.float32), horizon=5)
-    assert stats.dropped > 0 and stats.transitions == model.replay_buffer.simulated.size()
-    assert stats.transitions < stats.started * 5
-
-
 def _rollout(tmp_path, sim_config: SimEnvConfig, cfg: RolloutConfig):
     """One round of 5-step rollouts of an untrained SAC on Pendulum's artifact."""
     _, sim = make_sim(tmp_path)
@@ -119,6 +108,12 @@ def _rollout(tmp_path, sim_config: SimEnvConfig, cfg: RolloutConfig):
         model, model.replay_buffer, lambda o: np.asarray(o, np.float32), horizon=5
     )
     return stats, model.replay_buffer.simulated
+
+
+def test_max_uncertainty_drops_the_uncertain_steps(tmp_path) -> None:
+    stats, kept = _rollout(tmp_path, DELTA, RolloutConfig(count=200, max_uncertainty=0.0))
+    assert stats.dropped > 0 and stats.transitions == kept.size()
+    assert stats.transitions < stats.started * 5
 
 
 def test_max_distance_ends_rollouts_where_the_state_leaves_the_data(tmp_path) -> None:
