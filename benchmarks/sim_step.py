@@ -27,6 +27,9 @@ and simulated batches alternate in rounds of ``--seconds`` each, and each round'
 is taken against the real rate of the same round (the median over ``--rounds`` rounds is
 reported), so a machine shared with other jobs slows both sides alike. ``--threads N``
 caps the BLAS and FAISS (OpenMP) threads at N; the rows name the counts in force.
+``--preset offpolicy`` steps the rollouts with the off-policy trainer's options instead
+(``SIM_PRESETS["offpolicy"]``: the bounded linear fit of the 32 nearest stored
+transitions, episodes ended by a learned tree).
 
 Run::
 
@@ -116,9 +119,10 @@ def time_vector(venv: Any, seconds: float, seed: int, sb3: bool = False) -> floa
             return steps / elapsed
 
 
-def rollout_dynamics(tables: SimTables) -> SimDynamics:
-    """The trainer's default simulator, as branched rollouts step it (their own horizon)."""
-    config = dataclasses.replace(SIM_PRESETS["default"], horizon=None, time_limit=None, start="any")
+def rollout_dynamics(tables: SimTables, preset: str = "default") -> SimDynamics:
+    """A preset simulator (the trainer's default, or the off-policy trainer's), as branched
+    rollouts step it (their own horizon)."""
+    config = dataclasses.replace(SIM_PRESETS[preset], horizon=None, time_limit=None, start="any")
     return SimDynamics(tables, config)
 
 
@@ -188,7 +192,9 @@ def batch_step(artifact: SimArtifact, args: argparse.Namespace) -> dict[str, Any
     """Real Hopper-v5 steps and batched rollout steps, in alternating rounds."""
     tables = tables_of(artifact)
     batches = {
-        n: BatchRollouts(rollout_dynamics(tables), n, args.horizon, args.seed, args.actions)
+        n: BatchRollouts(
+            rollout_dynamics(tables, args.preset), n, args.horizon, args.seed, args.actions
+        )
         for n in (1024, 4096)
     }
     for b in batches.values():  # first use builds the joint index and the crowded cells'
@@ -210,6 +216,7 @@ def batch_step(artifact: SimArtifact, args: argparse.Namespace) -> dict[str, Any
             float((counts.astype(np.float64) ** 2).sum() / counts.sum())
         ),
         "threads": thread_counts(),
+        "preset": args.preset,
         "horizon": args.horizon,
         "actions": args.actions,
         "rounds": args.rounds,
@@ -235,7 +242,8 @@ def print_batch_step(result: dict[str, Any]) -> None:
     print(
         f"{result['env']}: {result['transitions']} transitions, {result['cells']} cells "
         f"(largest {result['largest_cell']}, {result['row_weighted_cell_size']} a row's cell "
-        f"on average); threads {result['threads']}; {result['actions']} actions; "
+        f"on average); threads {result['threads']}; preset {result['preset']}; "
+        f"{result['actions']} actions; "
         f"{result['rounds']} rounds"
     )
     print(f"real {result['env']}: {result['real_steps_per_s']:,d} steps/s (median)")
@@ -278,6 +286,13 @@ def main() -> None:
         default="uniform",
         help="--batch-step: uniform random actions, or the stored actions of the states' cells "
         "plus noise",
+    )
+    parser.add_argument(
+        "--preset",
+        choices=("default", "offpolicy"),
+        default="default",
+        help="--batch-step: the simulator options (SIM_PRESETS): the trainer's default, or the "
+        "off-policy trainer's (linear fit of 32 neighbours, tree termination)",
     )
     parser.add_argument("--threads", type=int, help="cap BLAS and FAISS threads at this many")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
