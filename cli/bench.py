@@ -93,7 +93,7 @@ def bench(
     from rehearsal_data.train.bench import load_grid, plan_jobs
     from rehearsal_data.train.report import write_report
     from rehearsal_data.train.results import collect_results, export_sweep, sweep_summary
-    from rehearsal_data.train.sweep import Backend, LocalPool, run_grid
+    from rehearsal_data.train.sweep import Backend, LocalPool, check_continues, run_grid
 
     check_folder("--out", out)
     backend: Backend = LocalPool(jobs or None)
@@ -122,6 +122,8 @@ def bench(
             raise fail("--config, --seed and --env choose runs to run; --report-only runs none")
         if not out.is_dir():
             raise fail(f"--out {out}: no sweep folder there")
+        # A report under this grid's config names must be of runs it would run as they ran.
+        check_continues(spec, out)
         collect_results(spec, out)
     else:
         total = len(plan_jobs(spec, configs, seeds, envs))

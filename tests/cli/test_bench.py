@@ -97,9 +97,12 @@ def test_bench_refuses_another_grids_sweep(tmp_path: Path) -> None:
     out = tmp_path / "s"
     out.mkdir()
     (out / "grid.toml").write_text("name = 'other'\n")
-    result = CliRunner().invoke(app, ["bench", str(grid), "--out", str(out)])
-    assert result.exit_code == 2
-    assert "holds a sweep of another grid" in result.stderr
+    # Running it, and reporting it (a report of its runs under this grid's config names).
+    for extra in ([], ["--report-only"]):
+        result = CliRunner().invoke(app, ["bench", str(grid), "--out", str(out), *extra])
+        assert result.exit_code == 2
+        assert "holds a sweep of another grid" in result.stderr
+    assert not (out / "report.md").exists()
 
 
 def test_bench_refuses_an_unknown_config_or_seed(tmp_path: Path) -> None:
