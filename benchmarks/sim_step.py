@@ -289,10 +289,10 @@ def main() -> None:
     )
     parser.add_argument(
         "--preset",
-        choices=("default", "offpolicy"),
+        choices=tuple(SIM_PRESETS),
         default="default",
-        help="--batch-step: the simulator options (SIM_PRESETS): the trainer's default, or the "
-        "off-policy trainer's (linear fit of 32 neighbours, tree termination)",
+        help="--batch-step: the simulator options (SIM_PRESETS), e.g. the trainer's default or "
+        "the off-policy trainer's (linear fit of 32 neighbours, tree termination)",
     )
     parser.add_argument("--threads", type=int, help="cap BLAS and FAISS threads at this many")
     parser.add_argument("--json", action="store_true", help="print one JSON object")

@@ -38,7 +38,7 @@ def _pendulum_tables(tmp_path: Path):
     return tables_of(artifact)
 
 
-@pytest.mark.parametrize("preset", ["default", "offpolicy"])
+@pytest.mark.parametrize("preset", sorted(SIM_PRESETS))
 def test_batched_rollouts_step_the_named_preset(tmp_path: Path, preset: str) -> None:
     tables = _pendulum_tables(tmp_path)
     dynamics = sim_step.rollout_dynamics(tables, preset)
