@@ -243,8 +243,7 @@ def print_batch_step(result: dict[str, Any]) -> None:
         f"{result['env']}: {result['transitions']} transitions, {result['cells']} cells "
         f"(largest {result['largest_cell']}, {result['row_weighted_cell_size']} a row's cell "
         f"on average); threads {result['threads']}; preset {result['preset']}; "
-        f"{result['actions']} actions; "
-        f"{result['rounds']} rounds"
+        f"{result['actions']} actions; {result['rounds']} rounds"
     )
     print(f"real {result['env']}: {result['real_steps_per_s']:,d} steps/s (median)")
     print(f"{'SimDynamics.step, states':28s} {'steps/s':>12s} {'x real':>8s} {'range':>14s}")

@@ -3,45 +3,29 @@
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pytest
 
-from rehearsal_data.sim.compiler import CompileConfig, compile_arrays
+from rehearsal_data.sim.artifact import SimArtifact
 from rehearsal_data.sim.options import SIM_PRESETS
 from rehearsal_data.sim.tables import tables_of
 from tests.benchmarks.scripts import load_script
+from tests.train.trainer_helpers import make_sim
 
 sim_step = load_script("sim_step")
 
 
-def _pendulum_tables(tmp_path: Path):
-    env = gym.make("Pendulum-v1")
-    obs, _ = env.reset(seed=0)
-    env.action_space.seed(0)
-    cols: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated")}
-    for _ in range(1500):
-        action = env.action_space.sample()
-        nxt, reward, terminated, truncated, _ = env.step(action)
-        for k, v in zip(cols, (obs, action, reward, nxt, terminated), strict=True):
-            cols[k].append(v)
-        obs = env.reset()[0] if terminated or truncated else nxt
-    artifact = compile_arrays(
-        {k: np.asarray(v) for k, v in cols.items()},
-        tmp_path / "sim",
-        CompileConfig(cells=20, seed=0),
-        observation_space=env.observation_space,
-        action_space=env.action_space,
-    )
-    return tables_of(artifact)
+@pytest.fixture(scope="module")
+def pendulum(tmp_path_factory: pytest.TempPathFactory):
+    """Tables of 1500 random Pendulum-v1 transitions in 20 cells."""
+    _, sim = make_sim(tmp_path_factory.mktemp("p"), steps=1500, cells=20)
+    return tables_of(SimArtifact.load(sim))
 
 
 @pytest.mark.parametrize("preset", sorted(SIM_PRESETS))
-def test_batched_rollouts_step_the_named_preset(tmp_path: Path, preset: str) -> None:
-    tables = _pendulum_tables(tmp_path)
-    dynamics = sim_step.rollout_dynamics(tables, preset)
+def test_batched_rollouts_step_the_named_preset(pendulum, preset: str) -> None:
+    dynamics = sim_step.rollout_dynamics(pendulum, preset)
     want = SIM_PRESETS[preset]
     assert (dynamics.config.combine, dynamics.config.k) == (want.combine, want.k)
     assert dynamics.config.terminate == want.terminate
